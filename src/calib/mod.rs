@@ -1,0 +1,1 @@
+//! Chessboard detection and camera calibration (Zhang initialisation, Levenberg-Marquardt).

@@ -1,0 +1,8 @@
+//! `pinhole bench`.
+
+#[derive(clap::Args)]
+pub struct Args {}
+
+pub fn run(_args: Args) -> anyhow::Result<()> {
+    anyhow::bail!("`pinhole bench` is not built yet")
+}

@@ -1,0 +1,11 @@
+//! Subcommands. Each module has an `Args` (clap) and a `run`.
+
+pub mod bench;
+pub mod calibrate;
+pub mod cameras;
+pub mod develop;
+pub mod quality;
+pub mod replay;
+pub mod run;
+pub mod subscribe;
+pub mod synth;

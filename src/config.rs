@@ -1,0 +1,418 @@
+//! The TOML configuration (`config/pinhole.toml` documents every key). Unknown keys and bad
+//! values are refused with a message that names the key, because a silently ignored typo in a
+//! daemon's config is a bug report a week later.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use crate::error::{Error, Result};
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub source: SourceConfig,
+    pub isp: IspConfig,
+    pub graph: GraphConfig,
+    pub output: OutputConfig,
+    pub publish: PublishConfig,
+}
+
+impl Config {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let mut cfg = Self::parse(&text).map_err(|e| match e {
+            Error::Config { key, message } => Error::Config {
+                key,
+                message: format!("{message} (in {})", path.display()),
+            },
+            other => other,
+        })?;
+        // Relative paths in a config file are relative to the file, not to the working directory.
+        if let Some(dir) = path.parent() {
+            cfg.resolve_paths(dir);
+        }
+        Ok(cfg)
+    }
+
+    pub fn parse(text: &str) -> Result<Self> {
+        let cfg: Config = toml::from_str(text).map_err(|e| {
+            let key = e
+                .message()
+                .split('`')
+                .nth(1)
+                .unwrap_or("(document)")
+                .to_string();
+            Error::config(key, e.to_string().trim_end().to_string())
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    fn resolve_paths(&mut self, dir: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() && !p.as_os_str().is_empty() {
+                *p = dir.join(&*p);
+            }
+        };
+        if let Some(p) = self.source.path.as_mut() {
+            fix(p)
+        }
+        if let Some(p) = self.isp.undistort.calibration.as_mut() {
+            fix(p)
+        }
+        if let Some(p) = self.output.dir.as_mut() {
+            fix(p)
+        }
+    }
+
+    /// Range checks serde cannot express.
+    pub fn validate(&self) -> Result<()> {
+        if let Some(r) = self.source.rate {
+            if !(r.is_finite() && r > 0.0 && r <= 10_000.0) {
+                return Err(Error::config(
+                    "source.rate",
+                    "must be between 0 and 10000 fps",
+                ));
+            }
+        }
+        if self.source.pacing == Pacing::Fixed && self.source.rate.is_none() {
+            return Err(Error::config(
+                "source.rate",
+                "pacing = \"fixed\" needs a rate in frames per second",
+            ));
+        }
+        if let WhiteBalance::Manual(g) = &self.isp.white_balance {
+            if g.iter().any(|v| !(v.is_finite() && *v > 0.0 && *v < 64.0)) {
+                return Err(Error::config(
+                    "isp.white_balance",
+                    "manual gains must be three numbers in (0, 64)",
+                ));
+            }
+        }
+        if let Denoise::Sigma(s) = self.isp.denoise {
+            if !(s.is_finite() && (0.0..=255.0).contains(&s)) {
+                return Err(Error::config("isp.denoise", "sigma must be in 0..=255"));
+            }
+        }
+        let b = self.isp.undistort.balance;
+        if !(0.0..=1.0).contains(&b) {
+            return Err(Error::config("isp.undistort.balance", "must be in 0..=1"));
+        }
+        if !(1..=100).contains(&self.output.jpeg_quality) {
+            return Err(Error::config("output.jpeg_quality", "must be in 1..=100"));
+        }
+        if !(1..=64).contains(&self.graph.threads) {
+            return Err(Error::config("graph.threads", "must be in 1..=64"));
+        }
+        if !(1..=64).contains(&self.graph.queue_depth) {
+            return Err(Error::config("graph.queue_depth", "must be in 1..=64"));
+        }
+        if self.publish.enabled {
+            let name = &self.publish.camera;
+            let ok = !name.is_empty()
+                && name.len() <= 64
+                && name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+            if !ok {
+                return Err(Error::config(
+                    "publish.camera",
+                    "1 to 64 characters of [A-Za-z0-9_-]",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Pacing {
+    /// At the timestamps in the recording's index.
+    #[default]
+    Recorded,
+    /// At `rate` frames per second.
+    Fixed,
+    /// As fast as the graph can take frames.
+    Fast,
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum OnBadFrame {
+    /// Count the frame, log it, go on with the next.
+    #[default]
+    Skip,
+    /// End the run with the error.
+    Stop,
+}
+
+#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SourceConfig {
+    /// A recording directory, one DNG, or a directory of DNGs.
+    pub path: Option<PathBuf>,
+    pub pacing: Pacing,
+    /// Frames per second for `pacing = "fixed"`, and for directories without an index.
+    pub rate: Option<f64>,
+    #[serde(rename = "loop")]
+    pub looping: bool,
+    pub on_bad_frame: OnBadFrame,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub enum WhiteBalance {
+    None,
+    AsShot,
+    GreyWorld,
+    /// Shades of grey (Minkowski p-norm) or grey-edge family estimators.
+    ShadesOfGrey,
+    GreyEdge,
+    Manual([f32; 3]),
+}
+
+impl WhiteBalance {
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s {
+            "none" => Self::None,
+            "as-shot" => Self::AsShot,
+            "grey-world" | "gray-world" => Self::GreyWorld,
+            "shades-of-grey" | "shades-of-gray" => Self::ShadesOfGrey,
+            "grey-edge" | "gray-edge" => Self::GreyEdge,
+            _ => {
+                let v: Vec<f32> = s
+                    .split(',')
+                    .map(|t| t.trim().parse::<f32>())
+                    .collect::<std::result::Result<_, _>>()
+                    .ok()?;
+                Self::Manual(v.try_into().ok()?)
+            }
+        })
+    }
+}
+
+impl<'de> Deserialize<'de> for WhiteBalance {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Name(String),
+            Gains([f32; 3]),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Gains(g) => Ok(Self::Manual(g)),
+            Raw::Name(s) => Self::parse(&s).ok_or_else(|| {
+                serde::de::Error::custom(format!(
+                    "`{s}` is not a white balance: use none, as-shot, grey-world, \
+                     shades-of-grey, grey-edge, or gains [r, g, b]"
+                ))
+            }),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Denoise {
+    Off,
+    /// Estimate the noise from the image (on RAW input: from the sensor data).
+    Auto,
+    /// Noise standard deviation in 8-bit output units.
+    Sigma(f32),
+}
+
+impl Denoise {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "off" | "none" => Some(Self::Off),
+            "auto" => Some(Self::Auto),
+            _ => s.parse::<f32>().ok().map(Self::Sigma),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Denoise {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Name(String),
+            Sigma(f32),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Sigma(s) => Ok(Self::Sigma(s)),
+            Raw::Name(s) => Self::parse(&s).ok_or_else(|| {
+                serde::de::Error::custom(format!(
+                    "`{s}` is not a denoise setting: use off, auto, or a sigma"
+                ))
+            }),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum ColorCorrection {
+    /// Camera-native to sRGB through the DNG colour matrices.
+    #[default]
+    Camera,
+    None,
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Gamma {
+    #[default]
+    Srgb,
+    Linear,
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct IspConfig {
+    /// Subtract the black level and scale by the white level.
+    pub black_level: bool,
+    pub white_balance: WhiteBalance,
+    /// `bilinear`, `malvar`, or `quality` (the best this build has).
+    pub demosaic: String,
+    pub denoise: Denoise,
+    pub color_matrix: ColorCorrection,
+    pub gamma: Gamma,
+    pub undistort: UndistortConfig,
+}
+
+impl Default for IspConfig {
+    fn default() -> Self {
+        Self {
+            black_level: true,
+            white_balance: WhiteBalance::AsShot,
+            demosaic: "malvar".into(),
+            denoise: Denoise::Off,
+            color_matrix: ColorCorrection::Camera,
+            gamma: Gamma::Srgb,
+            undistort: UndistortConfig::default(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct UndistortConfig {
+    /// Undistort and rectify when a calibration is known (from here or from the recording).
+    pub enabled: bool,
+    /// A ROS camera_info or OpenCV YAML file; overrides the recording's.
+    pub calibration: Option<PathBuf>,
+    /// 0 keeps only valid pixels, 1 keeps every source pixel; in between, a blend.
+    pub balance: f64,
+}
+
+impl Default for UndistortConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            calibration: None,
+            balance: 0.0,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraphConfig {
+    /// Worker threads for row bands of heavy stages.
+    pub threads: usize,
+    /// Capacity of each queue between stages (frames in flight per edge).
+    pub queue_depth: usize,
+}
+
+impl Default for GraphConfig {
+    fn default() -> Self {
+        Self {
+            threads: 2,
+            queue_depth: 2,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum Encoding {
+    #[default]
+    None,
+    Png,
+    Jpeg,
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    pub encode: Encoding,
+    pub jpeg_quality: u8,
+    /// Write each developed frame here (encoded as `encode`, PNG when `none`).
+    pub dir: Option<PathBuf>,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        Self {
+            encode: Encoding::None,
+            jpeg_quality: 90,
+            dir: None,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct PublishConfig {
+    /// Publish frames and camera_info over iceoryx2 (`pinhole run`).
+    pub enabled: bool,
+    /// Services are `pinhole/<camera>/frames` and `pinhole/<camera>/camera_info`.
+    pub camera: String,
+    /// Frames a late or slow subscriber can still get (publisher history / subscriber buffer).
+    pub history: usize,
+}
+
+impl Default for PublishConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            camera: "cam0".into(),
+            history: 2,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_config_is_the_default() {
+        assert_eq!(Config::parse("").unwrap(), Config::default());
+    }
+
+    #[test]
+    fn unknown_key_is_named() {
+        let e = Config::parse("[isp]\ndemosiac = \"malvar\"\n").unwrap_err();
+        let msg = e.to_string();
+        assert!(msg.contains("demosiac"), "{msg}");
+    }
+
+    #[test]
+    fn bad_value_is_named() {
+        let e = Config::parse("[isp]\nwhite_balance = \"purple\"\n").unwrap_err();
+        assert!(e.to_string().contains("purple"), "{e}");
+        let e = Config::parse("[isp.undistort]\nbalance = 3.0\n").unwrap_err();
+        assert!(e.to_string().contains("isp.undistort.balance"), "{e}");
+    }
+
+    #[test]
+    fn white_balance_forms() {
+        let c = Config::parse("[isp]\nwhite_balance = [2.0, 1.0, 1.5]\n").unwrap();
+        assert_eq!(c.isp.white_balance, WhiteBalance::Manual([2.0, 1.0, 1.5]));
+        let c = Config::parse("[isp]\nwhite_balance = \"grey-world\"\ndenoise = 4\n").unwrap();
+        assert_eq!(c.isp.white_balance, WhiteBalance::GreyWorld);
+        assert_eq!(c.isp.denoise, Denoise::Sigma(4.0));
+    }
+}

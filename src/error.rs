@@ -1,0 +1,57 @@
+//! One error type for the library. Every message names the thing that is wrong (a file, a
+//! config key, a camera) and, where it can, what to do about it.
+
+use std::path::PathBuf;
+
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file that is not what it claims to be, or that this tool cannot read.
+    #[error("{}: {message}", path.display())]
+    Format { path: PathBuf, message: String },
+    /// A config key or command-line value that is out of range or malformed.
+    #[error("config `{key}`: {message}")]
+    Config { key: String, message: String },
+    /// Input (image, sizes, points) that cannot be processed.
+    #[error("{0}")]
+    Invalid(String),
+    /// A well-formed input this build does not handle.
+    #[error("unsupported: {0}")]
+    Unsupported(String),
+    /// Calibration or geometry that cannot be solved.
+    #[error("geometry: {0}")]
+    Geometry(String),
+    /// Shared-memory transport (iceoryx2) failures.
+    #[error("sharing: {0}")]
+    Share(String),
+}
+
+impl Error {
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Self::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    pub fn format(path: impl Into<PathBuf>, message: impl Into<String>) -> Self {
+        Self::Format {
+            path: path.into(),
+            message: message.into(),
+        }
+    }
+
+    pub fn config(key: impl Into<String>, message: impl Into<String>) -> Self {
+        Self::Config {
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Colour correction: camera-native RGB to linear sRGB from the DNG colour matrices.

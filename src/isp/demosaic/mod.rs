@@ -1,0 +1,1 @@
+//! Demosaicing: bilinear, Malvar-He-Cutler, and a high-quality method.

@@ -1,0 +1,1 @@
+//! Transfer curves: the sRGB curve through a LUT, or linear.

@@ -1,0 +1,1 @@
+//! Undistortion and rectification through a precomputed fixed-point map.

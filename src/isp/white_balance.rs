@@ -1,0 +1,1 @@
+//! White balance: gains from metadata, manual, or estimated from the image.

@@ -1,0 +1,31 @@
+//! pinhole: a camera-capture daemon with an on-device ISP.
+//!
+//! Start at `ARCHITECTURE.md` for the map. With `default-features = false, features =
+//! ["subscriber"]` only the subscriber library (`share::subscriber`) is built.
+
+pub mod error;
+#[cfg(feature = "subscriber")]
+pub mod share;
+
+#[cfg(feature = "daemon")]
+pub mod calib;
+#[cfg(feature = "daemon")]
+pub mod config;
+#[cfg(feature = "daemon")]
+pub mod frame;
+#[cfg(feature = "daemon")]
+pub mod geometry;
+#[cfg(feature = "daemon")]
+pub mod graph;
+#[cfg(feature = "daemon")]
+pub mod isp;
+#[cfg(feature = "daemon")]
+pub mod quality;
+#[cfg(feature = "daemon")]
+pub mod raw;
+#[cfg(feature = "daemon")]
+pub mod recording;
+#[cfg(feature = "daemon")]
+pub mod synth;
+
+pub use error::{Error, Result};

@@ -1,0 +1,61 @@
+//! The `pinhole` command line: one subcommand per job, each in its own module under `cli/`.
+
+mod cli;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "pinhole",
+    version,
+    about = "Camera capture with an on-device ISP"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Replay a recording (directory with recording.toml, one DNG, or a directory of DNGs)
+    /// through the ISP and report frames, fps and per-stage timing.
+    Replay(cli::replay::Args),
+    /// Develop one RAW (or 8-bit RGB) file through the ISP into a PNG/JPEG.
+    Develop(cli::develop::Args),
+    /// Time the full ISP chain on a synthetic or recorded frame.
+    Bench(cli::bench::Args),
+    /// Render a synthetic recording with ground truth.
+    Synth(cli::synth::Args),
+    /// Calibrate a camera from chessboard images.
+    Calibrate(cli::calibrate::Args),
+    /// Image-quality report: demosaic CPSNR, denoise PSNR, colour error, AWB error.
+    Quality(cli::quality::Args),
+    /// Run a configured pipeline and publish frames over iceoryx2 until stopped.
+    Run(cli::run::Args),
+    /// Receive frames published by `pinhole run`.
+    Subscribe(cli::subscribe::Args),
+    /// List the cameras being published on this machine.
+    Cameras(cli::cameras::Args),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Replay(a) => cli::replay::run(a),
+        Command::Develop(a) => cli::develop::run(a),
+        Command::Bench(a) => cli::bench::run(a),
+        Command::Synth(a) => cli::synth::run(a),
+        Command::Calibrate(a) => cli::calibrate::run(a),
+        Command::Quality(a) => cli::quality::run(a),
+        Command::Run(a) => cli::run::run(a),
+        Command::Subscribe(a) => cli::subscribe::run(a),
+        Command::Cameras(a) => cli::cameras::run(a),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("pinhole: error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

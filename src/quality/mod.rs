@@ -1,0 +1,1 @@
+//! Quality reports: demosaic CPSNR on Kodak24, denoise PSNR, colour error, AWB angular error.

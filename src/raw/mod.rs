@@ -1,0 +1,1 @@
+//! RAW decoding (DNG via rawler, then rawloader) and the DNG writer used by `synth`.

@@ -1,0 +1,1 @@
+//! Recordings: a directory of DNG frames with a `recording.toml` index.
