@@ -1,1 +1,178 @@
-//! Transfer curves: the sRGB curve through a LUT, or linear.
+//! Transfer curves from linear light to 8-bit output: the sRGB curve (IEC 61966-2-1) or none.
+//!
+//! sRGB goes through a table because `powf` per sample costs more than the rest of the chain.
+//! The table is indexed by the linear value quantised to 1/LUT_STEPS; the curve is steepest in
+//! its linear toe (slope 12.92, i.e. 3295 output LSB per unit input), so with 8192 steps one
+//! step moves the output by at most 0.41 LSB and the entry (the exact value at the step's
+//! centre, rounded) is within 1 LSB of `round(255 * srgb(x))` for every x in the step.
+//! Linear output is computed directly, not through the table, so that `v / 255` comes back
+//! as exactly `v`, which the 8-bit quality protocols depend on.
+
+/// Table steps over [0, 1]; the table has one entry more, for x = 1.
+pub const LUT_STEPS: usize = 8192;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Curve {
+    Srgb,
+    Linear,
+}
+
+/// Linear f32 (clipped to [0, 1]; NaN counts as 0) to u8.
+#[derive(Clone)]
+pub struct ToneLut {
+    curve: Curve,
+    table: Vec<u8>,
+}
+
+/// The exact sRGB encoding function, linear [0, 1] to encoded [0, 1].
+pub fn srgb_encode(x: f64) -> f64 {
+    if x <= 0.003_130_8 {
+        12.92 * x
+    } else {
+        1.055 * x.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+impl ToneLut {
+    pub fn srgb() -> ToneLut {
+        let table = (0..=LUT_STEPS)
+            .map(|i| {
+                // The step [i, i+1) / LUT_STEPS is sampled at its centre; the top entry only
+                // ever sees x = 1.
+                let x = if i == LUT_STEPS {
+                    1.0
+                } else {
+                    (i as f64 + 0.5) / LUT_STEPS as f64
+                };
+                (255.0 * srgb_encode(x)).round() as u8
+            })
+            .collect();
+        ToneLut {
+            curve: Curve::Srgb,
+            table,
+        }
+    }
+
+    pub fn linear() -> ToneLut {
+        ToneLut {
+            curve: Curve::Linear,
+            table: Vec::new(),
+        }
+    }
+
+    pub fn is_linear(&self) -> bool {
+        self.curve == Curve::Linear
+    }
+
+    /// One value; for tests and one-off use. Rows go through [`ToneLut::apply_row`].
+    #[inline]
+    pub fn apply(&self, x: f32) -> u8 {
+        let x = x.max(0.0).min(1.0);
+        match self.curve {
+            Curve::Linear => (x * 255.0 + 0.5) as u8,
+            Curve::Srgb => self.table[(x * LUT_STEPS as f32) as usize],
+        }
+    }
+
+    /// Maps `linear_rgb` to `out` element by element (any interleaving; lengths must match).
+    ///
+    /// # Panics
+    /// If the two slices differ in length.
+    pub fn apply_row(&self, linear_rgb: &[f32], out: &mut [u8]) {
+        assert_eq!(
+            linear_rgb.len(),
+            out.len(),
+            "ToneLut::apply_row: input and output lengths differ"
+        );
+        match self.curve {
+            Curve::Linear => {
+                for (o, &x) in out.iter_mut().zip(linear_rgb) {
+                    // max/min map NaN to 0; the float-to-int cast saturates.
+                    *o = (x.max(0.0).min(1.0) * 255.0 + 0.5) as u8;
+                }
+            }
+            Curve::Srgb => {
+                let table: &[u8; LUT_STEPS + 1] = self.table[..]
+                    .try_into()
+                    .expect("the sRGB table is built with LUT_STEPS + 1 entries");
+                for (o, &x) in out.iter_mut().zip(linear_rgb) {
+                    // The index is at most LUT_STEPS, so the lookup needs no bounds check.
+                    let i = (x.max(0.0).min(1.0) * LUT_STEPS as f32) as usize;
+                    *o = table[i.min(LUT_STEPS)];
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn linear_is_exact_for_8bit_values() {
+        let lut = ToneLut::linear();
+        let input: Vec<f32> = (0..=255).map(|v| v as f32 / 255.0).collect();
+        let mut out = vec![0u8; 256];
+        lut.apply_row(&input, &mut out);
+        for (v, &o) in out.iter().enumerate() {
+            assert_eq!(o as usize, v);
+        }
+    }
+
+    #[test]
+    fn srgb_within_one_lsb_everywhere() {
+        let lut = ToneLut::srgb();
+        // Dense sweep plus both sides of every table step boundary.
+        let mut xs: Vec<f32> = (0..=2_000_000).map(|i| i as f32 / 2_000_000.0).collect();
+        for i in 0..=LUT_STEPS {
+            let b = i as f32 / LUT_STEPS as f32;
+            xs.extend([b, b.next_down_compat(), b.next_up_compat()]);
+        }
+        let mut out = vec![0u8; xs.len()];
+        lut.apply_row(&xs, &mut out);
+        let mut worst = 0i32;
+        for (&x, &o) in xs.iter().zip(&out) {
+            let want = (255.0 * srgb_encode(x.clamp(0.0, 1.0) as f64)).round() as i32;
+            worst = worst.max((o as i32 - want).abs());
+        }
+        assert!(worst <= 1, "worst error {worst} LSB");
+        // Ends and a known mid value: srgb(0.5) = 0.7354 -> 188.
+        assert_eq!(lut.apply(0.0), 0);
+        assert_eq!(lut.apply(1.0), 255);
+        assert_eq!(lut.apply(0.5), 188);
+    }
+
+    #[test]
+    fn out_of_range_and_nan_clip() {
+        for lut in [ToneLut::srgb(), ToneLut::linear()] {
+            let mut out = [7u8; 5];
+            lut.apply_row(
+                &[-1.0, 2.0, f32::NAN, f32::INFINITY, f32::NEG_INFINITY],
+                &mut out,
+            );
+            assert_eq!(out, [0, 255, 0, 255, 0]);
+        }
+    }
+
+    trait NextF32 {
+        fn next_up_compat(self) -> f32;
+        fn next_down_compat(self) -> f32;
+    }
+    impl NextF32 for f32 {
+        fn next_up_compat(self) -> f32 {
+            if self >= 1.0 {
+                self
+            } else {
+                f32::from_bits(self.to_bits() + 1)
+            }
+        }
+        fn next_down_compat(self) -> f32 {
+            if self <= 0.0 {
+                self
+            } else {
+                f32::from_bits(self.to_bits() - 1)
+            }
+        }
+    }
+}

@@ -1,1 +1,180 @@
-//! Undistortion and rectification through a precomputed fixed-point map.
+//! Undistortion and rectification as a remap through a precomputed fixed-point map.
+//!
+//! The float map from geometry (a source coordinate per output pixel) is converted once into
+//! a compact integer map, so the per-frame work is four loads, integer multiplies and a shift
+//! per channel. Sub-pixel positions are kept in 1/256 px steps (OpenCV's `remap` uses 1/32):
+//! the position error is at most 1/512 px per axis, so the interpolated value is within
+//! 255 / 256 of the exact float bilinear value and the 8-bit result within 1 LSB of it.
+//!
+//! Layout, 6 bytes per output pixel: a `u32` with the top-left source pixel's index (bits
+//! 0..30), a flag "right neighbour is the same pixel" (bit 30, the last column) and one "lower
+//! neighbour is the same pixel" (bit 31, the last row), and the two fractions as `u8`. Those
+//! flags let a coordinate exactly on the last row or column be sampled exactly without reading
+//! past the image. Pixels whose source is NaN or outside `[0, w-1] x [0, h-1]` are listed
+//! separately and written black, so the main loop has no branch.
+
+use crate::{Error, Result};
+
+const LAST_COL: u32 = 1 << 30;
+const LAST_ROW: u32 = 1 << 31;
+const INDEX_MASK: u32 = LAST_COL - 1;
+/// Fraction steps per pixel.
+pub const SUBPIXEL_STEPS: u32 = 256;
+
+pub struct UndistortMap {
+    out_w: usize,
+    out_h: usize,
+    src_w: usize,
+    src_h: usize,
+    /// Source pixel index plus the LAST_COL / LAST_ROW flags, per output pixel.
+    index: Vec<u32>,
+    /// (x fraction, y fraction) in 1/256 px, per output pixel.
+    frac: Vec<[u8; 2]>,
+    /// Output pixel indices with no source, sorted; written black.
+    outside: Vec<u32>,
+}
+
+impl UndistortMap {
+    /// Builds the map from one `[x, y]` source coordinate per output pixel, row-major.
+    pub fn from_source_coords(
+        coords: &[[f32; 2]],
+        out_w: usize,
+        out_h: usize,
+        src_w: usize,
+        src_h: usize,
+    ) -> Result<UndistortMap> {
+        let n_out = out_w.checked_mul(out_h).filter(|&n| n > 0 && n < 1 << 31);
+        let Some(n_out) = n_out else {
+            return Err(Error::Invalid(format!(
+                "undistort map: output size {out_w}x{out_h} is empty or too large"
+            )));
+        };
+        if coords.len() != n_out {
+            return Err(Error::Invalid(format!(
+                "undistort map: {} source coordinates for a {out_w}x{out_h} output",
+                coords.len()
+            )));
+        }
+        let n_src = src_w.checked_mul(src_h);
+        if src_w == 0 || src_h == 0 || !n_src.is_some_and(|n| n <= INDEX_MASK as usize) {
+            return Err(Error::Invalid(format!(
+                "undistort map: source size {src_w}x{src_h} is empty or larger than {} pixels",
+                INDEX_MASK
+            )));
+        }
+        let mut index = Vec::with_capacity(n_out);
+        let mut frac = Vec::with_capacity(n_out);
+        let mut outside = Vec::new();
+        let steps = SUBPIXEL_STEPS as f64;
+        for (i, &[x, y]) in coords.iter().enumerate() {
+            let (x, y) = (x as f64, y as f64);
+            let inside = x >= 0.0 && y >= 0.0 && x <= (src_w - 1) as f64 && y <= (src_h - 1) as f64;
+            if !inside {
+                // NaN fails every comparison and lands here too.
+                outside.push(i as u32);
+                // Pointing at pixel 0 with both flags keeps the branch-free loop's reads
+                // inside the image; the pixel is overwritten afterwards.
+                index.push(LAST_COL | LAST_ROW);
+                frac.push([0, 0]);
+                continue;
+            }
+            let (x0, fx) = split(x, steps, src_w);
+            let (y0, fy) = split(y, steps, src_h);
+            let mut v = (y0 * src_w + x0) as u32;
+            if x0 + 1 == src_w {
+                v |= LAST_COL;
+            }
+            if y0 + 1 == src_h {
+                v |= LAST_ROW;
+            }
+            index.push(v);
+            frac.push([fx, fy]);
+        }
+        Ok(UndistortMap {
+            out_w,
+            out_h,
+            src_w,
+            src_h,
+            index,
+            frac,
+            outside,
+        })
+    }
+
+    pub fn out_size(&self) -> (usize, usize) {
+        (self.out_w, self.out_h)
+    }
+
+    pub fn src_size(&self) -> (usize, usize) {
+        (self.src_w, self.src_h)
+    }
+
+    /// Output pixels that have no source and come out black.
+    pub fn outside_count(&self) -> usize {
+        self.outside.len()
+    }
+}
+
+/// Integer pixel and fraction of a coordinate in `[0, n-1]`, rounded to the nearest step. A
+/// coordinate that rounds up to the next pixel moves there with fraction 0, so a fraction is
+/// never 256; on the last pixel the fraction is 0 (the coordinate is at most n-1).
+fn split(v: f64, steps: f64, n: usize) -> (usize, u8) {
+    let q = (v * steps).round() as u64;
+    let p = (q / steps as u64) as usize;
+    let f = (q % steps as u64) as u8;
+    (p.min(n - 1), if p >= n - 1 { 0 } else { f })
+}
+
+/// Remaps output rows `y0..y1` from an RGB8 source of the map's source size.
+///
+/// # Panics
+/// If `src` is not `src_w * src_h * 3` bytes, the band is outside the output, or `out` is not
+/// `(y1 - y0) * out_w * 3` bytes: the plan sizes them from the same map.
+pub fn remap_rows(map: &UndistortMap, src: &[u8], y0: usize, y1: usize, out: &mut [u8]) {
+    assert_eq!(
+        src.len(),
+        map.src_w * map.src_h * 3,
+        "remap_rows: source is not {}x{} RGB8",
+        map.src_w,
+        map.src_h
+    );
+    assert!(
+        y0 <= y1 && y1 <= map.out_h,
+        "remap_rows: rows {y0}..{y1} outside the map"
+    );
+    assert_eq!(
+        out.len(),
+        (y1 - y0) * map.out_w * 3,
+        "remap_rows: output length"
+    );
+    let p0 = y0 * map.out_w;
+    let p1 = y1 * map.out_w;
+    let stride = map.src_w * 3;
+    for ((o, &iv), &[fx, fy]) in out
+        .chunks_exact_mut(3)
+        .zip(&map.index[p0..p1])
+        .zip(&map.frac[p0..p1])
+    {
+        let base = (iv & INDEX_MASK) as usize * 3;
+        // The flags turn the step to the right / down into 0 at the last column / row.
+        let dx = 3 - 3 * ((iv >> 30) & 1) as usize;
+        let dy = stride - stride * (iv >> 31) as usize;
+        let (fx, fy) = (fx as u32, fy as u32);
+        let (wx0, wy0) = (SUBPIXEL_STEPS - fx, SUBPIXEL_STEPS - fy);
+        let top = &src[base..base + dx + 3];
+        let bot = &src[base + dy..base + dy + dx + 3];
+        for c in 0..3 {
+            let t = top[c] as u32 * wx0 + top[dx + c] as u32 * fx;
+            let b = bot[c] as u32 * wx0 + bot[dx + c] as u32 * fx;
+            // 8 + 8 + 8 bits: at most 255 * 65536, well inside u32; round half up.
+            o[c] = ((t * wy0 + b * fy + (1 << 15)) >> 16) as u8;
+        }
+    }
+    // Pixels without a source, in this band.
+    let lo = map.outside.partition_point(|&i| (i as usize) < p0);
+    let hi = map.outside.partition_point(|&i| (i as usize) < p1);
+    for &i in &map.outside[lo..hi] {
+        let k = (i as usize - p0) * 3;
+        out[k..k + 3].fill(0);
+    }
+}

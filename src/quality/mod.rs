@@ -1,1 +1,2 @@
 //! Quality reports: demosaic CPSNR on Kodak24, denoise PSNR, colour error, AWB angular error.
+pub mod demosaic;

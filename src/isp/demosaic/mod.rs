@@ -1,1 +1,303 @@
-//! Demosaicing: bilinear, Malvar-He-Cutler, and a high-quality method.
+//! Demosaicing: bilinear, Malvar-He-Cutler, and Menon 2007 (DDFAPD, with and without its
+//! refining step) as the high-quality methods.
+//!
+//! Every method is a pure function of the CFA plane: the ISP plan calls [`demosaic_rows`] on
+//! row bands from several threads over one shared read-only plane, so a call may read rows
+//! outside its band but writes only its own output. Borders are handled once, up front: the
+//! band plus a margin is copied into a mirror-padded tile in the caller's [`Scratch`], and the
+//! kernels then run on the tile's interior without any edge tests. Mirroring without repeating
+//! the edge sample (`-1 -> 1`) keeps the CFA phase, so the kernels never see a wrong colour.
+//! Because the tile is a window onto one virtual, infinitely mirrored image, a row comes out
+//! bit-identical whichever band computes it.
+//!
+//! Why Menon as the quality method: on the Kodak protocol it reaches 38.63 dB (39.27 with
+//! refining) with only fixed 3- and 5-tap filters and one direction decision per pixel, so it
+//! stays within a real-time budget; its green is chosen from a horizontal or a vertical
+//! estimate by comparing colour-difference gradients, which is also what suppresses zipper
+//! on edges. Its known weakness is shared by every colour-difference method: where channels
+//! are uncorrelated (saturated synthetic detail) it falls below Malvar and bilinear.
+
+mod linear;
+mod menon;
+
+use crate::frame::BayerPattern;
+
+/// A demosaicing algorithm.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Method {
+    /// Bilinear interpolation of each channel: the baseline every table starts from.
+    Bilinear,
+    /// Malvar, He, Cutler 2004: bilinear plus a Laplacian correction from the other channels.
+    Malvar,
+    /// Menon, Andriani, Calvagno 2007: directional filtering with a posteriori decision
+    /// (DDFAPD), without the refining step.
+    Menon,
+    /// Menon 2007 with its refining step: green and the colour differences re-estimated once
+    /// along the chosen direction.
+    MenonRefine,
+}
+
+impl Method {
+    pub const ALL: [Method; 4] = [
+        Method::Bilinear,
+        Method::Malvar,
+        Method::Menon,
+        Method::MenonRefine,
+    ];
+
+    /// The best-quality method available (`quality` on the command line).
+    pub const QUALITY: Method = Method::MenonRefine;
+
+    /// Accepts the names from [`Method::name`], `mhc` for Malvar, `ddfapd` for Menon with
+    /// refining, and `quality`.
+    pub fn parse(s: &str) -> Option<Method> {
+        let s = s.trim();
+        let m = |n: &str| s.eq_ignore_ascii_case(n);
+        if m("bilinear") {
+            Some(Method::Bilinear)
+        } else if m("malvar") || m("mhc") {
+            Some(Method::Malvar)
+        } else if m("menon") {
+            Some(Method::Menon)
+        } else if m("menon-refine") || m("ddfapd") {
+            Some(Method::MenonRefine)
+        } else if m("quality") {
+            Some(Method::QUALITY)
+        } else {
+            None
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Bilinear => "bilinear",
+            Method::Malvar => "malvar",
+            Method::Menon => "menon",
+            Method::MenonRefine => "menon-refine",
+        }
+    }
+
+    /// Rows of mirrored margin the method needs around a band.
+    fn pad(self) -> usize {
+        match self {
+            // 5x5 filters need 2; 4 lets the odd-width tail reuse the pixel-pair kernel.
+            Method::Bilinear | Method::Malvar => 4,
+            Method::Menon | Method::MenonRefine => menon::PAD,
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Band height that keeps a method's working set in cache. Any band height works; this one
+/// balances the margin recomputed per band against the tile size.
+pub fn preferred_band_rows(method: Method) -> usize {
+    match method {
+        Method::Bilinear | Method::Malvar => 64,
+        Method::Menon | Method::MenonRefine => 32,
+    }
+}
+
+/// Per-thread working memory for [`demosaic_rows`]: the mirror-padded input tile and, for
+/// Menon, its intermediate planes. Allocated once; a call with a larger band or width than
+/// the scratch was made for grows it (a one-off, not a per-frame cost).
+pub struct Scratch {
+    tile: Vec<f32>,
+    planes: menon::Planes,
+}
+
+impl Scratch {
+    pub fn new(method: Method, width: usize, max_band_rows: usize) -> Scratch {
+        let mut s = Scratch {
+            tile: Vec::new(),
+            planes: menon::Planes::default(),
+        };
+        s.reserve(method, width, max_band_rows.max(1));
+        s
+    }
+
+    fn reserve(&mut self, method: Method, width: usize, rows: usize) {
+        let p = method.pad();
+        let len = (rows + 2 * p) * (width + 2 * p);
+        if self.tile.len() < len {
+            self.tile.resize(len, 0.0);
+        }
+        if matches!(method, Method::Menon | Method::MenonRefine) {
+            self.planes.reserve(len);
+        }
+    }
+}
+
+/// Checks the arguments of [`demosaic_rows`] without running it, for callers that take sizes
+/// from outside.
+pub fn check_args(
+    cfa_len: usize,
+    width: usize,
+    height: usize,
+    y0: usize,
+    y1: usize,
+    out_len: usize,
+) -> crate::Result<()> {
+    let n = width.checked_mul(height);
+    if n != Some(cfa_len) {
+        return Err(crate::Error::Invalid(format!(
+            "demosaic: CFA plane has {cfa_len} samples, expected {width}x{height}"
+        )));
+    }
+    if y0 > y1 || y1 > height {
+        return Err(crate::Error::Invalid(format!(
+            "demosaic: band rows {y0}..{y1} outside the image height {height}"
+        )));
+    }
+    if out_len != (y1 - y0) * width * 3 {
+        return Err(crate::Error::Invalid(format!(
+            "demosaic: output has {out_len} values, expected {} for rows {y0}..{y1} x {width} x 3",
+            (y1 - y0) * width * 3
+        )));
+    }
+    Ok(())
+}
+
+/// Demosaics rows `y0..y1` of a linear CFA plane into interleaved RGB f32.
+///
+/// `cfa` is `width * height` samples (after black level and white balance, nominally 0..1);
+/// `out` receives `(y1 - y0) * width * 3` values. Images narrower or shorter than 2 pixels
+/// have no colour to interpolate and come out grey (the sample in all three channels).
+///
+/// # Panics
+/// If the buffer lengths disagree with `width`, `height`, `y0..y1` (see [`check_args`], which
+/// returns the same condition as an error): the plan sizes all three from one frame.
+#[allow(clippy::too_many_arguments)]
+pub fn demosaic_rows(
+    method: Method,
+    cfa: &[f32],
+    width: usize,
+    height: usize,
+    pattern: BayerPattern,
+    y0: usize,
+    y1: usize,
+    out: &mut [f32],
+    scratch: &mut Scratch,
+) {
+    if let Err(e) = check_args(cfa.len(), width, height, y0, y1, out.len()) {
+        panic!("{e}");
+    }
+    if y0 == y1 {
+        return;
+    }
+    if width < 2 || height < 2 {
+        for (o, &v) in out.chunks_exact_mut(3).zip(&cfa[y0 * width..y1 * width]) {
+            o.fill(v);
+        }
+        return;
+    }
+    let rows = y1 - y0;
+    scratch.reserve(method, width, rows);
+    let pad = method.pad();
+    let tw = width + 2 * pad;
+    let th = rows + 2 * pad;
+    let tile = &mut scratch.tile[..tw * th];
+    fill_tile(cfa, width, height, y0, pad, th, tile);
+    // The tile starts `pad` rows and columns before (0, y0); `pad` is even, so the tile's
+    // CFA phase is the image's shifted by y0 only.
+    let pat = pattern.shifted(0, y0 & 1);
+    match method {
+        Method::Bilinear => linear::run::<false>(tile, tw, width, rows, pad, pat, out),
+        Method::Malvar => linear::run::<true>(tile, tw, width, rows, pad, pat, out),
+        Method::Menon => menon::run::<false>(tile, tw, width, rows, pat, out, &mut scratch.planes),
+        Method::MenonRefine => {
+            menon::run::<true>(tile, tw, width, rows, pat, out, &mut scratch.planes)
+        }
+    }
+}
+
+/// Mirror index into `0..n` (n >= 2) without repeating the edge sample; periodic, so margins
+/// wider than the image still land inside it with the right parity.
+#[inline]
+fn mirror(i: isize, n: usize) -> usize {
+    let period = 2 * (n as isize - 1);
+    let m = i.rem_euclid(period);
+    if m < n as isize {
+        m as usize
+    } else {
+        (period - m) as usize
+    }
+}
+
+fn fill_tile(
+    cfa: &[f32],
+    width: usize,
+    height: usize,
+    y0: usize,
+    pad: usize,
+    th: usize,
+    tile: &mut [f32],
+) {
+    let tw = width + 2 * pad;
+    for (r, trow) in tile.chunks_exact_mut(tw).take(th).enumerate() {
+        let sy = mirror(y0 as isize + r as isize - pad as isize, height);
+        let src = &cfa[sy * width..(sy + 1) * width];
+        trow[pad..pad + width].copy_from_slice(src);
+        for k in 0..pad {
+            trow[k] = src[mirror(k as isize - pad as isize, width)];
+            trow[pad + width + k] = src[mirror((width + k) as isize, width)];
+        }
+    }
+}
+
+/// Colours of the two sites of a row: which of the pair is green, and the row's other colour.
+#[derive(Clone, Copy)]
+struct RowKind {
+    green_first: bool,
+    /// RED or BLUE: the non-green colour on this row.
+    a: usize,
+}
+
+fn row_kind(pat: BayerPattern, tile_row_parity: usize) -> RowKind {
+    let t = pat.tile();
+    let left = t[tile_row_parity * 2];
+    let right = t[tile_row_parity * 2 + 1];
+    if left == crate::frame::GREEN {
+        RowKind {
+            green_first: true,
+            a: right,
+        }
+    } else {
+        RowKind {
+            green_first: false,
+            a: left,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mirror_keeps_parity_and_range() {
+        for n in 2..7usize {
+            for i in -20isize..20 {
+                let m = mirror(i, n);
+                assert!(m < n);
+                assert_eq!(m as isize & 1, i & 1, "n={n} i={i}");
+            }
+        }
+        assert_eq!(mirror(-1, 5), 1);
+        assert_eq!(mirror(5, 5), 3);
+    }
+
+    #[test]
+    fn parse_names() {
+        for m in Method::ALL {
+            assert_eq!(Method::parse(m.name()), Some(m));
+        }
+        assert_eq!(Method::parse("quality"), Some(Method::QUALITY));
+        assert_eq!(Method::parse("MALVAR"), Some(Method::Malvar));
+        assert_eq!(Method::parse("ahd"), None);
+    }
+}

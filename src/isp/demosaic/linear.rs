@@ -1,0 +1,111 @@
+//! Bilinear and Malvar-He-Cutler: fixed linear filters, so they are written as one kernel per
+//! pair of CFA sites. Each output row has one fixed colour layout (green and `a` alternating),
+//! the layout is chosen once per row through const generics, and the loop body over
+//! `chunks_exact(6)` has no branches, which lets LLVM keep it in registers and vectorise.
+
+use super::{row_kind, RowKind};
+use crate::frame::BayerPattern;
+
+/// Five tile rows centred on the output row, each starting two columns before the pair.
+type Win<'a> = [&'a [f32]; 5];
+
+pub(super) fn run<const MALVAR: bool>(
+    tile: &[f32],
+    tw: usize,
+    width: usize,
+    rows: usize,
+    pad: usize,
+    pat: BayerPattern,
+    out: &mut [f32],
+) {
+    for (j, orow) in out.chunks_exact_mut(width * 3).take(rows).enumerate() {
+        let r = j + pad;
+        let rows5: Win = std::array::from_fn(|k| &tile[(r + k - 2) * tw..(r + k - 1) * tw]);
+        let kind: RowKind = row_kind(pat, r & 1);
+        match (kind.green_first, kind.a == crate::frame::RED) {
+            (true, true) => row::<MALVAR, true, 0>(&rows5, pad, width, orow),
+            (true, false) => row::<MALVAR, true, 2>(&rows5, pad, width, orow),
+            (false, true) => row::<MALVAR, false, 0>(&rows5, pad, width, orow),
+            (false, false) => row::<MALVAR, false, 2>(&rows5, pad, width, orow),
+        }
+    }
+}
+
+#[inline(always)]
+fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
+    rows5: &Win,
+    pad: usize,
+    width: usize,
+    out: &mut [f32],
+) {
+    let pairs = width / 2;
+    let (body, tail) = out.split_at_mut(pairs * 6);
+    for (i, o) in body.chunks_exact_mut(6).enumerate() {
+        let c = pad + 2 * i;
+        let px = pair::<MALVAR, GREEN_FIRST, A>(rows5, c);
+        o.copy_from_slice(&px);
+    }
+    if !tail.is_empty() {
+        // Odd width: the pad leaves room for a whole pair past the last pixel.
+        let px = pair::<MALVAR, GREEN_FIRST, A>(rows5, pad + 2 * pairs);
+        tail.copy_from_slice(&px[..3]);
+    }
+}
+
+/// RGB of the two sites at tile columns `c` and `c + 1`.
+#[inline(always)]
+fn pair<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
+    rows5: &Win,
+    c: usize,
+) -> [f32; 6] {
+    // Window columns c-2 .. c+3 for every row: index k here is column c - 2 + k.
+    let w: [&[f32]; 5] = std::array::from_fn(|k| &rows5[k][c - 2..c + 4]);
+    let (g_at, a_at) = if GREEN_FIRST { (2, 3) } else { (3, 2) };
+    let (ga, gg, gb) = green_site::<MALVAR>(&w, g_at);
+    let (aa, ag, ab) = colour_site::<MALVAR>(&w, a_at);
+    let b = 2 - A;
+    let mut px = [0.0f32; 6];
+    let (gi, ai) = if GREEN_FIRST { (0, 3) } else { (3, 0) };
+    px[gi + A] = ga;
+    px[gi + 1] = gg;
+    px[gi + b] = gb;
+    px[ai + A] = aa;
+    px[ai + 1] = ag;
+    px[ai + b] = ab;
+    px
+}
+
+/// At a green site on a row whose other colour is `a`: returns (a, g, b). `a` comes from the
+/// row neighbours, `b` from the column neighbours.
+#[inline(always)]
+fn green_site<const MALVAR: bool>(w: &[&[f32]; 5], x: usize) -> (f32, f32, f32) {
+    let ctr = w[2][x];
+    let we = w[2][x - 1] + w[2][x + 1];
+    let ns = w[1][x] + w[3][x];
+    if !MALVAR {
+        return (0.5 * we, ctr, 0.5 * ns);
+    }
+    let wwee = w[2][x - 2] + w[2][x + 2];
+    let nnss = w[0][x] + w[4][x];
+    let diag = w[1][x - 1] + w[1][x + 1] + w[3][x - 1] + w[3][x + 1];
+    // Malvar's 5x5 filters scaled by 1/8; the shared part (5 ctr - diag) is computed once.
+    let common = 5.0 * ctr - diag;
+    let a = (common + 4.0 * we - wwee + 0.5 * nnss) * 0.125;
+    let b = (common + 4.0 * ns - nnss + 0.5 * wwee) * 0.125;
+    (a, ctr, b)
+}
+
+/// At a site of colour `a`: returns (a, g, b). `b` is on the diagonals.
+#[inline(always)]
+fn colour_site<const MALVAR: bool>(w: &[&[f32]; 5], x: usize) -> (f32, f32, f32) {
+    let ctr = w[2][x];
+    let cross = w[2][x - 1] + w[2][x + 1] + w[1][x] + w[3][x];
+    let diag = w[1][x - 1] + w[1][x + 1] + w[3][x - 1] + w[3][x + 1];
+    if !MALVAR {
+        return (ctr, 0.25 * cross, 0.25 * diag);
+    }
+    let far = w[2][x - 2] + w[2][x + 2] + w[0][x] + w[4][x];
+    let g = (4.0 * ctr + 2.0 * cross - far) * 0.125;
+    let b = (6.0 * ctr + 2.0 * diag - 1.5 * far) * 0.125;
+    (ctr, g, b)
+}

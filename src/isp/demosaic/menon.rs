@@ -1,0 +1,316 @@
+//! Menon, Andriani, Calvagno, "Demosaicing With Directional Filtering and a posteriori
+//! Decision", IEEE TIP 16(1), 2007 — without the optional refining step.
+//!
+//! Green at red/blue sites is estimated twice, horizontally and vertically, each with the
+//! 5-tap filter [-1/4, 1/2, 1/2, 1/2, -1/4] (average of the two greens plus a Laplacian of the
+//! site's own colour). The direction whose colour difference (red or blue minus green) varies
+//! less across a 5x5 neighbourhood wins: colour differences are smooth along edges, so this
+//! picks the interpolation along the edge rather than across it. Red and blue are then filled
+//! as green plus a bilinearly interpolated colour difference, along the chosen direction at
+//! the red/blue sites.
+//!
+//! Stages are whole-plane passes over the band's padded tile; each pass covers only the rows
+//! and columns later passes read, and is written over every pixel (green sites included) so
+//! the loops stay contiguous and branch-free. The values it computes at the wrong sites are
+//! either zeroed right after or never read. Planes only hold colour *differences*
+//! (`K = c - G`), from which green and the other colours follow.
+
+use super::{row_kind, RowKind};
+use crate::frame::BayerPattern;
+
+/// Mirrored margin: the decision needs colour-difference gradients two rows further than
+/// its own 5x5 window, which in turn need the 5-tap green estimates (6 in all), the refining
+/// step two more; 10 also keeps the columns clear of the odd-width tail.
+pub(super) const PAD: usize = 10;
+
+#[derive(Default)]
+pub(super) struct Planes {
+    /// Horizontal colour difference c - G_h at red/blue sites, 0 at green sites.
+    ch: Vec<f32>,
+    /// Vertical colour difference c - G_v, 0 at green sites.
+    cv: Vec<f32>,
+    /// |ch(x) - ch(x+2)|, later reused for the refinement term `delta`.
+    dh: Vec<f32>,
+    /// |cv(y) - cv(y+2)|.
+    dv: Vec<f32>,
+    /// The decision at red/blue sites: 1 = horizontal, 0 = vertical.
+    flag: Vec<f32>,
+    /// The chosen colour difference: c - G at red/blue sites, 0 at green sites.
+    k: Vec<f32>,
+}
+
+impl Planes {
+    pub(super) fn reserve(&mut self, len: usize) {
+        for p in [
+            &mut self.ch,
+            &mut self.cv,
+            &mut self.dh,
+            &mut self.dv,
+            &mut self.k,
+            &mut self.flag,
+        ] {
+            if p.len() < len {
+                p.resize(len, 0.0);
+            }
+        }
+    }
+}
+
+pub(super) fn run<const REFINE: bool>(
+    tile: &[f32],
+    tw: usize,
+    width: usize,
+    rows: usize,
+    pat: BayerPattern,
+    out: &mut [f32],
+    planes: &mut Planes,
+) {
+    let th = rows + 2 * PAD;
+    let n = tw * th;
+    let Planes {
+        ch,
+        cv,
+        dh,
+        dv,
+        flag,
+        k,
+    } = planes;
+    let (ch, cv, dh, dv, flag, k) = (
+        &mut ch[..n],
+        &mut cv[..n],
+        &mut dh[..n],
+        &mut dv[..n],
+        &mut flag[..n],
+        &mut k[..n],
+    );
+    // Output rows are PAD..PAD+rows; each stage's row range is what the next one reads.
+    let p = PAD;
+    let (r_end, c_end) = (p + rows, tw);
+    // Refining reads the decision stage's output two rows further out.
+    let e = if REFINE { 2 } else { 0 };
+
+    // 1. Directional green estimates, kept as colour differences.
+    for r in p - 4 - e..r_end + 4 + e {
+        let t = |dr: isize| &tile[((r as isize + dr) as usize) * tw..][..tw];
+        let (u2, u1, m, d1, d2) = (t(-2), t(-1), t(0), t(1), t(2));
+        let chr = &mut ch[r * tw..][..tw];
+        let cvr = &mut cv[r * tw..][..tw];
+        for x in 2..c_end - 2 {
+            let c = m[x];
+            let gh = 0.5 * (m[x - 1] + m[x + 1]) + 0.25 * (2.0 * c - m[x - 2] - m[x + 2]);
+            let gv = 0.5 * (u1[x] + d1[x]) + 0.25 * (2.0 * c - u2[x] - d2[x]);
+            chr[x] = c - gh;
+            cvr[x] = c - gv;
+        }
+        let first_green = if row_kind(pat, r & 1).green_first {
+            0
+        } else {
+            1
+        };
+        for x in (first_green..tw).step_by(2) {
+            chr[x] = 0.0;
+            cvr[x] = 0.0;
+        }
+    }
+
+    // 2. Gradients of the colour differences, two samples apart (same colour).
+    for r in p - 4 - e..r_end + 4 + e {
+        let chr = &ch[r * tw..][..tw];
+        let dhr = &mut dh[r * tw..][..tw];
+        for x in 2..c_end - 4 {
+            dhr[x] = (chr[x] - chr[x + 2]).abs();
+        }
+    }
+    for r in p - 4 - e..r_end + 2 + e {
+        let a = &cv[r * tw..][..tw];
+        let b = &cv[(r + 2) * tw..][..tw];
+        let dvr = &mut dv[r * tw..][..tw];
+        for x in 2..c_end - 2 {
+            dvr[x] = (a[x] - b[x]).abs();
+        }
+    }
+
+    // 3. Decision: weighted sums of the gradients over the 5x5 window (the paper's
+    //    classifier), pick the direction with the smaller total.
+    for r in p - 2 - e..r_end + 2 + e {
+        let h = |dr: isize| &dh[((r as isize + dr) as usize) * tw..][..tw];
+        let v = |dr: isize| &dv[((r as isize + dr) as usize) * tw..][..tw];
+        let (h_2, h_1, h0, h1, h2) = (h(-2), h(-1), h(0), h(1), h(2));
+        let (v_2, v_1, v0) = (v(-2), v(-1), v(0));
+        let chr = &ch[r * tw..][..tw];
+        let cvr = &cv[r * tw..][..tw];
+        let kr = &mut k[r * tw..][..tw];
+        let fr = &mut flag[r * tw..][..tw];
+        for x in 4..c_end - 4 {
+            let sh = 3.0 * (h0[x] + h0[x - 2])
+                + h_1[x - 1]
+                + h1[x - 1]
+                + h_2[x]
+                + h_2[x - 2]
+                + h2[x]
+                + h2[x - 2];
+            let sv = 3.0 * (v0[x] + v_2[x])
+                + v_1[x - 1]
+                + v_1[x + 1]
+                + v0[x - 2]
+                + v_2[x - 2]
+                + v0[x + 2]
+                + v_2[x + 2];
+            let horizontal = sv >= sh;
+            kr[x] = if horizontal { chr[x] } else { cvr[x] };
+            fr[x] = if horizontal { 1.0 } else { 0.0 };
+        }
+    }
+    // 4. At green sites, delta = (vertical mean of K) - (horizontal mean of K): the difference
+    //    between the two non-green colours there, which red/blue sites interpolate next.
+    for r in p - 1..r_end + 1 {
+        let (u, m, d) = (
+            &k[(r - 1) * tw..][..tw],
+            &k[r * tw..][..tw],
+            &k[(r + 1) * tw..][..tw],
+        );
+        let del = &mut dh[r * tw..][..tw];
+        for x in 5..c_end - 5 {
+            del[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+        }
+    }
+
+    // 4b. Refining (the paper's section IV): green at red/blue sites again, from a 3-tap mean
+    //     of the colour difference along the chosen direction, now that the neighbouring
+    //     green sites have estimates of that colour too; then delta again from the new K.
+    if REFINE {
+        let k2 = &mut *ch;
+        for r in p - 2..r_end + 2 {
+            let (u2, m, d2) = (
+                &k[(r - 2) * tw..][..tw],
+                &k[r * tw..][..tw],
+                &k[(r + 2) * tw..][..tw],
+            );
+            let fr = &flag[r * tw..][..tw];
+            let out = &mut k2[r * tw..][..tw];
+            for x in 6..c_end - 6 {
+                let side = if fr[x] > 0.5 {
+                    m[x - 2] + m[x + 2]
+                } else {
+                    u2[x] + d2[x]
+                };
+                // Neighbour differences are themselves means of K: (K + K(+-2)) / 2.
+                out[x] = (2.0 * m[x] + 0.5 * side) * (1.0 / 3.0);
+            }
+        }
+        let del2 = &mut *cv;
+        for r in p - 1..r_end + 1 {
+            let (u, m, d) = (
+                &k2[(r - 1) * tw..][..tw],
+                &k2[r * tw..][..tw],
+                &k2[(r + 1) * tw..][..tw],
+            );
+            let out = &mut del2[r * tw..][..tw];
+            for x in 7..c_end - 7 {
+                out[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+            }
+        }
+    }
+
+    // 5. Output. With refining, green and the colours at green sites use the refined K,
+    //    and the opposite colour at red/blue sites is a 3-tap mean of its old estimate and
+    //    the two refined neighbours.
+    let (kk, d2): (&[f32], &[f32]) = if REFINE { (&*ch, &*cv) } else { (&*k, &*dh) };
+    for (j, orow) in out.chunks_exact_mut(width * 3).take(rows).enumerate() {
+        let r = j + p;
+        let ri = r as isize;
+        let src = OutRows {
+            t: &tile[r * tw..][..tw],
+            du: row_at(dh, ri - 1, tw),
+            d0: row_at(dh, ri, tw),
+            dd: row_at(dh, ri + 1, tw),
+            flag: row_at(flag, ri, tw),
+            ku: row_at(kk, ri - 1, tw),
+            k0: row_at(kk, ri, tw),
+            kd: row_at(kk, ri + 1, tw),
+            d2u: row_at(d2, ri - 1, tw),
+            d20: row_at(d2, ri, tw),
+            d2d: row_at(d2, ri + 1, tw),
+        };
+        let kind: RowKind = row_kind(pat, r & 1);
+        match (kind.green_first, kind.a == crate::frame::RED) {
+            (true, true) => out_row::<REFINE, true, 0>(&src, width, orow),
+            (true, false) => out_row::<REFINE, true, 2>(&src, width, orow),
+            (false, true) => out_row::<REFINE, false, 0>(&src, width, orow),
+            (false, false) => out_row::<REFINE, false, 2>(&src, width, orow),
+        }
+    }
+}
+
+/// Row `r` of a plane; the stage bounds above keep `r` in range.
+#[inline]
+fn row_at(plane: &[f32], r: isize, tw: usize) -> &[f32] {
+    &plane[r as usize * tw..][..tw]
+}
+
+struct OutRows<'a> {
+    t: &'a [f32],
+    ku: &'a [f32],
+    k0: &'a [f32],
+    kd: &'a [f32],
+    du: &'a [f32],
+    d0: &'a [f32],
+    dd: &'a [f32],
+    flag: &'a [f32],
+    d2u: &'a [f32],
+    d20: &'a [f32],
+    d2d: &'a [f32],
+}
+
+#[inline(always)]
+fn out_row<const REFINE: bool, const GREEN_FIRST: bool, const A: usize>(
+    rows: &OutRows,
+    width: usize,
+    out: &mut [f32],
+) {
+    let pairs = width / 2;
+    let (body, tail) = out.split_at_mut(pairs * 6);
+    for (i, o) in body.chunks_exact_mut(6).enumerate() {
+        let px = out_pair::<REFINE, GREEN_FIRST, A>(rows, PAD + 2 * i);
+        o.copy_from_slice(&px);
+    }
+    if !tail.is_empty() {
+        let px = out_pair::<REFINE, GREEN_FIRST, A>(rows, PAD + 2 * pairs);
+        tail.copy_from_slice(&px[..3]);
+    }
+}
+
+#[inline(always)]
+fn out_pair<const REFINE: bool, const GREEN_FIRST: bool, const A: usize>(
+    rows: &OutRows,
+    c: usize,
+) -> [f32; 6] {
+    let (gx, ax) = if GREEN_FIRST { (c, c + 1) } else { (c + 1, c) };
+    let b = 2 - A;
+    let mut px = [0.0f32; 6];
+    let (gi, ai) = if GREEN_FIRST { (0, 3) } else { (3, 0) };
+
+    // Green site: the row colour from its row neighbours' differences, the other from the
+    // column's.
+    let g = rows.t[gx];
+    px[gi + A] = g + 0.5 * (rows.k0[gx - 1] + rows.k0[gx + 1]);
+    px[gi + 1] = g;
+    px[gi + b] = g + 0.5 * (rows.ku[gx] + rows.kd[gx]);
+
+    // Colour site: green from the chosen difference, the opposite colour from delta along the
+    // chosen direction (delta changes sign between rows: a-rows hold b - a, b-rows a - b).
+    let a = rows.t[ax];
+    let horiz = 0.5 * (rows.d0[ax - 1] + rows.d0[ax + 1]);
+    let vert = -0.5 * (rows.du[ax] + rows.dd[ax]);
+    px[ai + A] = a;
+    px[ai + 1] = a - rows.k0[ax];
+    let horizontal = rows.flag[ax] > 0.5;
+    let mut diff = if horizontal { horiz } else { vert };
+    if REFINE {
+        let h2 = rows.d20[ax - 1] + rows.d20[ax + 1];
+        let v2 = -(rows.d2u[ax] + rows.d2d[ax]);
+        diff = (diff + if horizontal { h2 } else { v2 }) * (1.0 / 3.0);
+    }
+    px[ai + b] = a + diff;
+    px
+}
