@@ -8,6 +8,10 @@ pub mod error;
 pub mod share;
 
 #[cfg(feature = "daemon")]
+pub mod app;
+#[cfg(feature = "daemon")]
+pub mod bench_input;
+#[cfg(feature = "daemon")]
 pub mod calib;
 #[cfg(feature = "daemon")]
 pub mod config;

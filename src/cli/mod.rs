@@ -4,6 +4,7 @@ pub mod bench;
 pub mod calibrate;
 pub mod cameras;
 pub mod develop;
+pub mod isp_flags;
 pub mod quality;
 pub mod replay;
 pub mod run;

@@ -1,9 +1,15 @@
 //! The ISP: pure per-pixel kernels over rows or tiles, and the plan that runs them for a frame.
 //! Which thread runs which rows is the stage graph's business, not the kernels'.
+//!
+//! Order of stages: `levels` (black/white level with the white-balance gains folded in),
+//! `demosaic`, `color` (camera to linear sRGB), `gamma` (tone curve to 8 bit), `denoise`
+//! (8-bit sRGB), `undistort`. `plan` holds what is decided once per stream.
 
 pub mod color;
 pub mod demosaic;
 pub mod denoise;
 pub mod gamma;
+pub mod levels;
+pub mod plan;
 pub mod undistort;
 pub mod white_balance;

@@ -1,0 +1,160 @@
+//! The jobs behind the command line, as library functions so that tests, examples and the CLI
+//! run the same code: develop one file, replay a recording, pick the calibration.
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use crate::config::{ColorCorrection, Config, Gamma, WhiteBalance};
+use crate::error::{Error, Result};
+use crate::frame::{RawFrame, RawMeta, SampleLayout};
+use crate::geometry::CameraInfo;
+use crate::graph::bands::BandPool;
+use crate::graph::pipeline::{self, GraphOptions, RunReport};
+use crate::graph::sinks::{fnv1a64, FrameWriter, LocalSink};
+use crate::graph::source::ReplaySource;
+use crate::isp::plan::IspPlan;
+use crate::recording::Recording;
+
+/// What a replay did: the graph's report, each frame's (sequence, FNV-1a 64 hash of its RGB
+/// bytes), and the camera name.
+pub struct ReplayOutcome {
+    pub report: RunReport,
+    pub hashes: Vec<(u64, u64)>,
+    pub camera: String,
+}
+
+/// Reads a DNG as RAW, or an RGB image as an 8-bit linear frame that only the RGB-domain stages
+/// change (the RAW stages are set to identity in `cfg`).
+pub fn load_input(path: &Path, cfg: &mut Config) -> Result<RawFrame> {
+    let is_dng = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("dng"));
+    if is_dng {
+        return crate::raw::decode_file(path);
+    }
+    let img = image::open(path).map_err(|e| {
+        Error::format(
+            path,
+            format!("not a DNG and not a readable PNG/TIFF/JPEG image ({e})"),
+        )
+    })?;
+    if img.color().has_alpha()
+        || img.color().channel_count() != 3 && img.color() != image::ColorType::L8
+    {
+        // Alpha is dropped and 16-bit is reduced: say so rather than surprise.
+        eprintln!(
+            "pinhole: note: {}: {:?} input is converted to 8-bit RGB",
+            path.display(),
+            img.color()
+        );
+    }
+    let rgb = img.to_rgb8();
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let mut meta = RawMeta::new(path.display().to_string(), 8);
+    meta.white_level = [255.0; 4];
+    cfg.isp.black_level = false;
+    cfg.isp.white_balance = WhiteBalance::None;
+    cfg.isp.color_matrix = ColorCorrection::None;
+    cfg.isp.gamma = Gamma::Linear;
+    Ok(RawFrame {
+        width: w,
+        height: h,
+        layout: SampleLayout::LinearRgb,
+        data: rgb.into_raw().into_iter().map(u16::from).collect(),
+        meta,
+    })
+}
+
+/// The calibration to undistort with: the config's, else the recording's.
+pub fn calibration_for(cfg: &Config, recording: Option<&Path>) -> Result<Option<CameraInfo>> {
+    if !cfg.isp.undistort.enabled {
+        return Ok(None);
+    }
+    let path = cfg.isp.undistort.calibration.as_deref().or(recording);
+    match path {
+        Some(p) => Ok(Some(CameraInfo::load(p)?)),
+        None => Ok(None),
+    }
+}
+
+/// Runs a replay of `path` with `cfg`, at most `frames` frames.
+pub fn replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<ReplayOutcome> {
+    let recording = match cfg.source.rate {
+        Some(r) if !path.join("recording.toml").exists() => Recording::open_with_rate(path, r),
+        _ => Recording::open(path),
+    }?;
+    let name = recording.camera.clone();
+    let calibration = calibration_for(cfg, recording.calibration.as_deref())?;
+    let mut source = ReplaySource::new(
+        recording,
+        cfg.source.pacing,
+        cfg.source.rate,
+        cfg.source.looping,
+    )
+    .with_limit(frames);
+    source.preload();
+    let first = source.first_frame().ok_or_else(|| {
+        Error::format(
+            path,
+            "no frame of the recording could be decoded (see `pinhole develop` on one frame)",
+        )
+    })?;
+    let plan = Arc::new(IspPlan::new(
+        &cfg.isp,
+        &first,
+        calibration,
+        cfg.graph.threads,
+    )?);
+    for n in &plan.notes {
+        eprintln!("pinhole: note: {n}");
+    }
+    let frame_len = plan.output_len();
+    let keep = frames.unwrap_or(100_000).min(100_000) as usize;
+    let hashes = Arc::new(Mutex::new(Vec::new()));
+    let out = Arc::clone(&hashes);
+    let writer = match &cfg.output.dir {
+        Some(d) => Some(FrameWriter::new(
+            d.clone(),
+            cfg.output.encode,
+            cfg.output.jpeg_quality,
+        )?),
+        None => None,
+    };
+    let sink: pipeline::SinkFactory = Box::new(move || {
+        let mut s = LocalSink::discard(frame_len).with_callback(move |info, px| {
+            if let Ok(mut h) = out.lock() {
+                if h.len() < keep {
+                    h.push((info.sequence, fnv1a64(px)));
+                }
+            }
+        });
+        if let Some(w) = writer {
+            s = s.with_writer(w);
+        }
+        Ok(Box::new(s))
+    });
+    let opts = GraphOptions {
+        queue_depth: cfg.graph.queue_depth,
+        on_bad_frame: cfg.source.on_bad_frame,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let report = pipeline::run(plan, Box::new(source), sink, &opts, stop)?;
+    let hashes = hashes.lock().map(|h| h.clone()).unwrap_or_default();
+    Ok(ReplayOutcome {
+        report,
+        hashes,
+        camera: name,
+    })
+}
+
+/// Develops one file (DNG, or 8-bit RGB for the RGB-domain stages) with `cfg`.
+pub fn develop_file(cfg: &Config, path: &Path, threads: usize) -> Result<crate::frame::Rgb8Frame> {
+    let mut cfg = cfg.clone();
+    let frame = load_input(path, &mut cfg)?;
+    let calibration = calibration_for(&cfg, None)?;
+    let plan = IspPlan::new(&cfg.isp, &frame, calibration, threads)?;
+    let pool = Arc::new(BandPool::new(threads));
+    plan.develop_frame(&pool.runner(), &frame)
+}

@@ -1,0 +1,574 @@
+//! The running graph: a source thread, one thread per ISP stage, bounded queues between them,
+//! and the sink on the last stage's thread. Stages overlap (frame n+1 is developed while frame n
+//! is undistorted) and each heavy stage splits its frame into row bands on the shared workers.
+//!
+//! ```text
+//! source --q--> develop --q--> [denoise] --q--> [undistort] --> sink (loaned buffer)
+//! ```
+//!
+//! The last stage writes its output straight into the buffer the sink lends, so a shared-memory
+//! sink gets the pixels without a copy. Intermediate buffers come from pools made at start-up.
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+
+use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender};
+
+use crate::config::OnBadFrame;
+use crate::error::{Error, Result};
+use crate::frame::RawFrame;
+use crate::isp::plan::{DevelopScratch, FrameParams, IspPlan};
+
+use super::bands::{BandPool, BandRunner};
+use super::pool::{Pool, Pooled};
+use super::sink::{FrameInfo, FrameSink, PixelFormat};
+use super::stats::StageStats;
+
+/// What a source yields.
+pub enum SourceFrame {
+    /// A frame and the timestamp its recording gives it.
+    Frame(Arc<RawFrame>, Option<u64>),
+    /// A frame that could not be read; `error` says why.
+    Bad(Error),
+}
+
+/// Where frames come from. `next` blocks until the frame is due (pacing is the source's job).
+pub trait FrameSource: Send {
+    /// The next frame, or None at the end of the stream.
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<SourceFrame>;
+    /// Live sources drop the oldest queued frame when the graph falls behind; replay waits.
+    fn is_live(&self) -> bool {
+        false
+    }
+}
+
+/// Makes the sink on the thread that will use it (shared-memory publishers are not `Send`).
+pub type SinkFactory = Box<dyn FnOnce() -> Result<Box<dyn FrameSink>> + Send>;
+
+#[derive(Clone, Debug)]
+pub struct GraphOptions {
+    pub queue_depth: usize,
+    pub on_bad_frame: OnBadFrame,
+}
+
+impl Default for GraphOptions {
+    fn default() -> Self {
+        Self {
+            queue_depth: 2,
+            on_bad_frame: OnBadFrame::Skip,
+        }
+    }
+}
+
+/// What a run did.
+#[derive(Clone)]
+pub struct RunReport {
+    pub frames_in: u64,
+    pub frames_out: u64,
+    /// Frames the source could not read (skipped and counted).
+    pub frames_bad: u64,
+    /// Frames a live source dropped because the graph was behind.
+    pub frames_dropped: u64,
+    /// Frames the sink refused (e.g. encoding or publishing failed).
+    pub frames_failed: u64,
+    pub wall: Duration,
+    pub stages: Vec<StageStats>,
+    /// First error that ended the run early, if any.
+    pub error: Option<String>,
+    /// Messages about skipped frames (first few).
+    pub warnings: Vec<String>,
+}
+
+impl RunReport {
+    pub fn fps(&self) -> f64 {
+        let s = self.wall.as_secs_f64();
+        if s > 0.0 {
+            self.frames_out as f64 / s
+        } else {
+            0.0
+        }
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::json!({
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "frames_bad": self.frames_bad,
+            "frames_dropped": self.frames_dropped,
+            "frames_failed": self.frames_failed,
+            "wall_s": super::stats::round3(self.wall.as_secs_f64()),
+            "fps": super::stats::round3(self.fps()),
+            "stages": self.stages.iter().map(|s| s.to_json()).collect::<Vec<_>>(),
+            "error": self.error,
+        })
+    }
+}
+
+struct RawMsg {
+    frame: Arc<RawFrame>,
+    info: FrameInfo,
+}
+
+struct RgbMsg {
+    buf: Pooled<Vec<u8>>,
+    info: FrameInfo,
+    sigma: Option<f32>,
+}
+
+#[derive(Default)]
+struct Counters {
+    frames_in: AtomicU64,
+    frames_out: AtomicU64,
+    bad: AtomicU64,
+    dropped: AtomicU64,
+    failed: AtomicU64,
+}
+
+fn now_ns() -> (u64, u64) {
+    let wall = SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    (monotonic_ns(), wall)
+}
+
+/// CLOCK_MONOTONIC in nanoseconds, the clock subscribers compare against.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc_timespec::Timespec::default();
+    libc_timespec::monotonic(&mut ts);
+    ts.sec as u64 * 1_000_000_000 + ts.nsec as u64
+}
+
+/// The one libc call we need, without a libc dependency in the daemon's core.
+mod libc_timespec {
+    #[repr(C)]
+    #[derive(Default)]
+    pub struct Timespec {
+        pub sec: i64,
+        pub nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clk: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_MONOTONIC: i32 = 1;
+    pub fn monotonic(ts: &mut Timespec) {
+        // SAFETY: `ts` is a valid, exclusively borrowed timespec of the platform's layout
+        // (64-bit Linux: two i64).
+        unsafe {
+            clock_gettime(CLOCK_MONOTONIC, ts);
+        }
+    }
+}
+
+/// Which ISP stages run as their own threads, in order.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Step {
+    Develop,
+    Denoise,
+    Undistort,
+}
+
+/// Runs `source` through `plan` into the sink until the source ends or `stop` is set.
+pub fn run(
+    plan: Arc<IspPlan>,
+    mut source: Box<dyn FrameSource>,
+    make_sink: SinkFactory,
+    opts: &GraphOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<RunReport> {
+    let depth = opts.queue_depth.max(1);
+    let pool = Arc::new(BandPool::new(plan.bands));
+    let counters = Arc::new(Counters::default());
+    let mut steps = vec![Step::Develop];
+    if plan.denoise_enabled() {
+        steps.push(Step::Denoise);
+    }
+    if plan.rectification.is_some() {
+        steps.push(Step::Undistort);
+    }
+    let started = Instant::now();
+    let fatal: Arc<std::sync::OnceLock<String>> = Arc::new(std::sync::OnceLock::new());
+
+    // Intermediate RGB buffers: enough for every queue slot plus one being written and one being
+    // read by each stage.
+    let rgb_len = plan.width * plan.height * 3;
+    let rgb_pool = Pool::new((steps.len().saturating_sub(1)) * (depth + 2), || {
+        vec![0u8; rgb_len]
+    });
+
+    let (raw_tx, raw_rx) = bounded::<RawMsg>(depth);
+    let live = source.is_live();
+    let drop_rx = raw_rx.clone();
+    let warnings = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
+
+    let mut handles = Vec::new();
+
+    // The source thread.
+    {
+        let stop = Arc::clone(&stop);
+        let counters = Arc::clone(&counters);
+        let fatal = Arc::clone(&fatal);
+        let warnings = Arc::clone(&warnings);
+        let on_bad = opts.on_bad_frame;
+        handles.push(spawn("pinhole-source", move || {
+            let mut stats = StageStats::new("source");
+            let mut seq = 0u64;
+            while !stop.load(Ordering::Relaxed) {
+                let t0 = Instant::now();
+                let Some(item) = source.next_frame(&stop) else {
+                    break;
+                };
+                let (frame, recorded) = match item {
+                    SourceFrame::Frame(f, r) => (f, r),
+                    SourceFrame::Bad(e) => {
+                        counters.bad.fetch_add(1, Ordering::Relaxed);
+                        seq += 1;
+                        let msg = e.to_string();
+                        if let Ok(mut w) = warnings.lock() {
+                            if w.len() < 16 {
+                                w.push(msg.clone());
+                            }
+                        }
+                        if on_bad == OnBadFrame::Stop {
+                            let _ = fatal.set(msg);
+                            stop.store(true, Ordering::Relaxed);
+                            break;
+                        }
+                        continue;
+                    }
+                };
+                let (mono, wall) = now_ns();
+                let info = FrameInfo {
+                    sequence: seq,
+                    capture_monotonic_ns: mono,
+                    capture_wall_ns: wall,
+                    recorded_ns: recorded,
+                    width: 0,
+                    height: 0,
+                    stride: 0,
+                    format: PixelFormat::Rgb8,
+                    exposure_s: frame.meta.exposure_s,
+                    gain: frame.meta.gain,
+                    wb_gains: [1.0; 3],
+                    calibration_id: 0,
+                    intrinsics: None,
+                };
+                seq += 1;
+                counters.frames_in.fetch_add(1, Ordering::Relaxed);
+                stats.record(t0.elapsed(), raw_tx.len());
+                let mut msg = RawMsg { frame, info };
+                if live {
+                    // Never block a live camera: make room by dropping the oldest waiting frame.
+                    loop {
+                        match raw_tx.try_send(msg) {
+                            Ok(()) => break,
+                            Err(crossbeam::channel::TrySendError::Full(m)) => {
+                                if drop_rx.try_recv().is_ok() {
+                                    counters.dropped.fetch_add(1, Ordering::Relaxed);
+                                }
+                                msg = m;
+                            }
+                            Err(crossbeam::channel::TrySendError::Disconnected(_)) => {
+                                return stats;
+                            }
+                        }
+                    }
+                } else if !send_until(&raw_tx, msg, &stop) {
+                    break;
+                }
+            }
+            stats
+        }));
+    }
+
+    // ISP stage threads. The first consumes RawMsg, the rest RgbMsg; the last owns the sink.
+    let mut rgb_rx: Option<Receiver<RgbMsg>> = None;
+    let mut raw_rx = Some(raw_rx);
+    let mut make_sink = Some(make_sink);
+    let last = steps.len() - 1;
+    for (i, step) in steps.iter().copied().enumerate() {
+        let terminal = i == last;
+        let (tx, next_rx) = if terminal {
+            (None, None)
+        } else {
+            let (t, r) = bounded::<RgbMsg>(depth);
+            (Some(t), Some(r))
+        };
+        let input = if i == 0 {
+            StageInput::Raw(raw_rx.take().expect("first stage"))
+        } else {
+            StageInput::Rgb(rgb_rx.take().expect("previous stage output"))
+        };
+        rgb_rx = next_rx;
+        let ctx = StageCtx {
+            plan: Arc::clone(&plan),
+            runner: pool.runner(),
+            stop: Arc::clone(&stop),
+            counters: Arc::clone(&counters),
+            fatal: Arc::clone(&fatal),
+            rgb_pool: rgb_pool.clone(),
+            on_bad: opts.on_bad_frame,
+            warnings: Arc::clone(&warnings),
+        };
+        let sink = if terminal { make_sink.take() } else { None };
+        let name = match step {
+            Step::Develop => "develop",
+            Step::Denoise => "denoise",
+            Step::Undistort => "undistort",
+        };
+        handles.push(spawn(name, move || {
+            stage_loop(step, name, ctx, input, tx, sink)
+        }));
+    }
+
+    let mut stages = Vec::new();
+    for h in handles {
+        match h.join() {
+            Ok(s) => stages.push(s),
+            Err(_) => {
+                let _ = fatal.set("a stage thread panicked".into());
+            }
+        }
+    }
+    let warnings = warnings.lock().map(|w| w.clone()).unwrap_or_default();
+    Ok(RunReport {
+        frames_in: counters.frames_in.load(Ordering::Relaxed),
+        frames_out: counters.frames_out.load(Ordering::Relaxed),
+        frames_bad: counters.bad.load(Ordering::Relaxed),
+        frames_dropped: counters.dropped.load(Ordering::Relaxed),
+        frames_failed: counters.failed.load(Ordering::Relaxed),
+        wall: started.elapsed(),
+        stages,
+        error: fatal.get().cloned(),
+        warnings,
+    })
+}
+
+fn spawn(
+    name: &str,
+    f: impl FnOnce() -> StageStats + Send + 'static,
+) -> std::thread::JoinHandle<StageStats> {
+    std::thread::Builder::new()
+        .name(format!("pinhole-{name}"))
+        .spawn(f)
+        .expect("spawning a stage thread")
+}
+
+/// Sends, waking up now and then to see whether the run was stopped.
+fn send_until<T>(tx: &Sender<T>, mut msg: T, stop: &AtomicBool) -> bool {
+    loop {
+        match tx.send_timeout(msg, Duration::from_millis(50)) {
+            Ok(()) => return true,
+            Err(crossbeam::channel::SendTimeoutError::Timeout(m)) => {
+                if stop.load(Ordering::Relaxed) {
+                    return false;
+                }
+                msg = m;
+            }
+            Err(crossbeam::channel::SendTimeoutError::Disconnected(_)) => return false,
+        }
+    }
+}
+
+fn recv_until<T>(rx: &Receiver<T>, stop: &AtomicBool) -> Option<T> {
+    loop {
+        match rx.recv_timeout(Duration::from_millis(50)) {
+            Ok(m) => return Some(m),
+            Err(RecvTimeoutError::Timeout) => {
+                // Drain what is already queued even after a stop, so nothing in flight is lost
+                // silently; then end.
+                if stop.load(Ordering::Relaxed) && rx.is_empty() {
+                    return None;
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => return None,
+        }
+    }
+}
+
+enum StageInput {
+    Raw(Receiver<RawMsg>),
+    Rgb(Receiver<RgbMsg>),
+}
+
+struct StageCtx {
+    plan: Arc<IspPlan>,
+    runner: BandRunner,
+    stop: Arc<AtomicBool>,
+    counters: Arc<Counters>,
+    fatal: Arc<std::sync::OnceLock<String>>,
+    rgb_pool: Pool<Vec<u8>>,
+    on_bad: OnBadFrame,
+    warnings: Arc<std::sync::Mutex<Vec<String>>>,
+}
+
+fn stage_loop(
+    step: Step,
+    name: &'static str,
+    ctx: StageCtx,
+    input: StageInput,
+    tx: Option<Sender<RgbMsg>>,
+    make_sink: Option<SinkFactory>,
+) -> StageStats {
+    let mut stats = StageStats::new(name);
+    let plan = &*ctx.plan;
+    let fail = |msg: String| {
+        let _ = ctx.fatal.set(msg);
+        ctx.stop.store(true, Ordering::Relaxed);
+    };
+    let mut sink = match make_sink.map(|f| f()) {
+        None => None,
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => {
+            fail(format!("sink: {e}"));
+            return stats;
+        }
+    };
+    // Stage-owned scratch, allocated once.
+    let mut plane = if step == Step::Develop {
+        vec![0f32; plan.plane_len()]
+    } else {
+        Vec::new()
+    };
+    let mut dev_scratch: Vec<DevelopScratch> = if step == Step::Develop {
+        (0..plan.bands).map(|_| plan.develop_scratch()).collect()
+    } else {
+        Vec::new()
+    };
+    let mut den_scratch = if step == Step::Denoise {
+        (0..plan.bands).map(|_| plan.denoise_scratch()).collect()
+    } else {
+        Vec::new()
+    };
+    // Only undistortion changes the size (when it is off, the output size is the input's).
+    let (out_w, out_h) = if step == Step::Undistort {
+        plan.output_size()
+    } else {
+        (plan.width, plan.height)
+    };
+    let out_len = out_w * out_h * 3;
+    let stopped = || ctx.stop.load(Ordering::Relaxed);
+
+    loop {
+        // Receive.
+        let (raw, rgb, mut info, queued) = match &input {
+            StageInput::Raw(rx) => {
+                let q = rx.len();
+                match recv_until(rx, &ctx.stop) {
+                    Some(m) => (Some(m.frame), None, m.info, q),
+                    None => break,
+                }
+            }
+            StageInput::Rgb(rx) => {
+                let q = rx.len();
+                match recv_until(rx, &ctx.stop) {
+                    Some(m) => {
+                        let info = m.info.clone();
+                        (None, Some(m), info, q)
+                    }
+                    None => break,
+                }
+            }
+        };
+        let t0 = Instant::now();
+        let mut params: Option<FrameParams> = None;
+        if let Some(frame) = &raw {
+            match plan.frame_params(frame) {
+                Ok(p) => {
+                    info.wb_gains = p.gains;
+                    params = Some(p);
+                }
+                Err(e) => {
+                    ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
+                    let msg = format!("frame {}: {e}", info.sequence);
+                    if ctx.on_bad == OnBadFrame::Stop {
+                        fail(msg);
+                        break;
+                    }
+                    if let Ok(mut w) = ctx.warnings.lock() {
+                        if w.len() < 16 {
+                            w.push(msg);
+                        }
+                    }
+                    continue;
+                }
+            }
+        }
+        info.width = out_w as u32;
+        info.height = out_h as u32;
+        info.stride = (out_w * 3) as u32;
+        if tx.is_none() {
+            if let Some(r) = &plan.rectification {
+                info.calibration_id = r.calibration_id;
+                let k = r.new_intrinsics;
+                info.intrinsics = Some([k.fx, k.fy, k.cx, k.cy]);
+            }
+        }
+        let sigma = params
+            .as_ref()
+            .and_then(|p| p.sigma)
+            .or(rgb.as_ref().and_then(|m| m.sigma));
+
+        // Output buffer: the sink's loan on the last stage, a pooled buffer otherwise.
+        let mut pooled = None;
+        let out: &mut [u8] = match sink.as_mut() {
+            Some(s) => match s.loan(out_len) {
+                Ok(b) => b,
+                Err(e) => {
+                    ctx.counters.failed.fetch_add(1, Ordering::Relaxed);
+                    fail(format!("sink: {e}"));
+                    break;
+                }
+            },
+            None => match ctx.rgb_pool.take(&stopped) {
+                Some(b) => &mut pooled.insert(b)[..],
+                None => break,
+            },
+        };
+
+        match step {
+            Step::Develop => {
+                let frame = raw.as_ref().expect("develop gets RAW");
+                let p = params.as_ref().expect("params for RAW");
+                plan.develop(&ctx.runner, frame, p, &mut plane, out, &mut dev_scratch);
+            }
+            Step::Denoise => {
+                let m = rgb.as_ref().expect("denoise gets RGB");
+                plan.denoise(
+                    &ctx.runner,
+                    &m.buf,
+                    sigma.unwrap_or(0.0),
+                    out,
+                    &mut den_scratch,
+                );
+            }
+            Step::Undistort => {
+                let m = rgb.as_ref().expect("undistort gets RGB");
+                plan.undistort(&ctx.runner, &m.buf, out);
+            }
+        }
+        // Input buffers go back to their pool before we wait on the next stage.
+        drop(rgb);
+        drop(raw);
+        stats.record(t0.elapsed(), queued);
+
+        if let Some(s) = sink.as_mut() {
+            match s.commit(&info) {
+                Ok(()) => {
+                    ctx.counters.frames_out.fetch_add(1, Ordering::Relaxed);
+                }
+                Err(e) => {
+                    ctx.counters.failed.fetch_add(1, Ordering::Relaxed);
+                    fail(format!("sink: {e}"));
+                    break;
+                }
+            }
+        } else if let (Some(tx), Some(buf)) = (&tx, pooled) {
+            if !send_until(tx, RgbMsg { buf, info, sigma }, &ctx.stop) {
+                break;
+            }
+        }
+    }
+    stats
+}

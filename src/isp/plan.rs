@@ -1,0 +1,404 @@
+//! The ISP plan: everything that can be decided once per stream (kernel choice, LUTs, the
+//! undistortion map, scratch sizes) is decided here, so that developing a frame only runs
+//! kernels over rows. The plan says *what* each stage computes; `crate::graph` says where and
+//! when (which thread, which band).
+
+use std::ops::Range;
+
+use crate::config::{ColorCorrection, Denoise, Gamma, IspConfig, WhiteBalance};
+use crate::error::{Error, Result};
+use crate::frame::{RawFrame, Rgb8Frame, SampleLayout};
+use crate::geometry::{CameraInfo, Intrinsics};
+use crate::graph::bands::BandRunner;
+
+use super::color;
+use super::demosaic::{self, Method};
+use super::denoise::{DenoiseScratch, Denoiser};
+use super::gamma::ToneLut;
+use super::levels::Levels;
+use super::undistort::{remap_rows, UndistortMap};
+use super::white_balance;
+
+/// Largest frame the ISP accepts (a 200 MP sensor); beyond this a header is lying.
+pub const MAX_PIXELS: usize = 200_000_000;
+
+/// Rectification decided once per calibration.
+pub struct Rectification {
+    pub map: UndistortMap,
+    pub width: usize,
+    pub height: usize,
+    /// The camera matrix that holds for the rectified pixels.
+    pub new_intrinsics: Intrinsics,
+    pub calibration_id: u64,
+    pub camera_info: CameraInfo,
+}
+
+/// Parameters that may change from frame to frame (auto white balance, per-frame metadata).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameParams {
+    pub gains: [f32; 3],
+    pub levels: Levels,
+    /// White-balanced camera RGB to linear sRGB.
+    pub ccm: [[f32; 3]; 3],
+    /// Denoise sigma in 8-bit output units (None: off).
+    pub sigma: Option<f32>,
+}
+
+/// Per-band scratch of the develop stage.
+pub struct DevelopScratch {
+    demosaic: demosaic::Scratch,
+    rgb: Vec<f32>,
+}
+
+pub struct IspPlan {
+    pub config: IspConfig,
+    pub width: usize,
+    pub height: usize,
+    pub layout: SampleLayout,
+    pub demosaic: Method,
+    tone: ToneLut,
+    denoiser: Option<Denoiser>,
+    pub rectification: Option<Rectification>,
+    /// Bands per heavy stage.
+    pub bands: usize,
+    /// Things worth telling the user once (no colour matrix in the file, say).
+    pub notes: Vec<String>,
+}
+
+impl IspPlan {
+    /// A plan for frames shaped like `first`. `calibration` is used when undistortion is on.
+    pub fn new(
+        config: &IspConfig,
+        first: &RawFrame,
+        calibration: Option<CameraInfo>,
+        bands: usize,
+    ) -> Result<Self> {
+        check_frame_shape(first)?;
+        let demosaic = Method::parse(&config.demosaic).ok_or_else(|| {
+            let names: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
+            Error::config(
+                "isp.demosaic",
+                format!(
+                    "`{}` is not a demosaic method: use one of {}, or quality",
+                    config.demosaic,
+                    names.join(", ")
+                ),
+            )
+        })?;
+        let tone = match config.gamma {
+            Gamma::Srgb => ToneLut::srgb(),
+            Gamma::Linear => ToneLut::linear(),
+        };
+        let denoiser = match config.denoise {
+            Denoise::Off => None,
+            _ => Some(Denoiser::new(first.width, first.height, bands)),
+        };
+        let mut notes = Vec::new();
+        let rectification = match (config.undistort.enabled, calibration) {
+            (true, Some(info)) => Some(Self::rectify(config, first, info)?),
+            (true, None) => None,
+            (false, _) => None,
+        };
+        if config.color_matrix == ColorCorrection::Camera
+            && first.meta.color_matrices.is_empty()
+            && first.layout != SampleLayout::Mono
+        {
+            notes.push(format!(
+                "{}: no colour matrix in the file; colours stay camera-native",
+                first.meta.camera
+            ));
+        }
+        Ok(Self {
+            config: config.clone(),
+            width: first.width,
+            height: first.height,
+            layout: first.layout,
+            demosaic,
+            tone,
+            denoiser,
+            rectification,
+            bands: bands.clamp(1, crate::graph::bands::MAX_BANDS),
+            notes,
+        })
+    }
+
+    fn rectify(config: &IspConfig, first: &RawFrame, info: CameraInfo) -> Result<Rectification> {
+        let m = &info.model;
+        if m.width as usize != first.width || m.height as usize != first.height {
+            return Err(Error::Invalid(format!(
+                "calibration `{}` is for {}x{} but frames are {}x{}: calibrate at this \
+                 resolution or turn isp.undistort off",
+                info.camera_name, m.width, m.height, first.width, first.height
+            )));
+        }
+        let (w, h) = (first.width, first.height);
+        let new_k =
+            crate::geometry::new_camera_matrix(m, config.undistort.balance, (w as u32, h as u32));
+        let coords = crate::geometry::undistort_rectify_map(
+            m,
+            &info.rectification,
+            &new_k,
+            w as u32,
+            h as u32,
+        );
+        let map = UndistortMap::from_source_coords(&coords, w, h, w, h)?;
+        Ok(Rectification {
+            map,
+            width: w,
+            height: h,
+            new_intrinsics: new_k,
+            calibration_id: info.calibration_id(),
+            camera_info: info,
+        })
+    }
+
+    /// Size of the frames the plan produces.
+    pub fn output_size(&self) -> (usize, usize) {
+        match &self.rectification {
+            Some(r) => (r.width, r.height),
+            None => (self.width, self.height),
+        }
+    }
+
+    pub fn output_len(&self) -> usize {
+        let (w, h) = self.output_size();
+        w * h * 3
+    }
+
+    pub fn denoise_enabled(&self) -> bool {
+        self.denoiser.is_some()
+    }
+
+    /// Per-frame parameters. Refuses a frame whose shape differs from the plan's.
+    pub fn frame_params(&self, frame: &RawFrame) -> Result<FrameParams> {
+        if frame.width != self.width || frame.height != self.height || frame.layout != self.layout {
+            return Err(Error::Invalid(format!(
+                "frame is {}x{} {:?} but the stream started as {}x{} {:?}",
+                frame.width, frame.height, frame.layout, self.width, self.height, self.layout
+            )));
+        }
+        check_frame_shape(frame)?;
+        let normalise = self.config.black_level;
+        let gains = match white_balance::gains(&self.config.white_balance, frame) {
+            Ok(g) => g,
+            // A file without AsShotNeutral is still worth developing; say so once in `notes`.
+            Err(_) if self.config.white_balance == WhiteBalance::AsShot => [1.0; 3],
+            Err(e) => return Err(e),
+        };
+        let ccm = match (self.config.color_matrix, frame.layout) {
+            (ColorCorrection::None, _) | (_, SampleLayout::Mono) => IDENTITY,
+            (ColorCorrection::Camera, _) if frame.meta.color_matrices.is_empty() => IDENTITY,
+            (ColorCorrection::Camera, _) => color::camera_to_srgb(&frame.meta, gains)?,
+        };
+        let sigma = match self.config.denoise {
+            Denoise::Off => None,
+            Denoise::Sigma(s) => Some(s),
+            Denoise::Auto => Some(super::denoise::sigma_from_raw(
+                frame,
+                gains,
+                self.config.gamma == Gamma::Srgb,
+            )),
+        };
+        Ok(FrameParams {
+            gains,
+            levels: Levels::new(frame, gains, normalise),
+            ccm,
+            sigma,
+        })
+    }
+
+    /// Rows a band develops at a time: small enough that the f32 RGB rows stay in cache between
+    /// demosaic, colour and tone, large enough that the demosaic's margin rows are a small
+    /// overhead.
+    fn chunk_rows(&self) -> usize {
+        demosaic::preferred_band_rows(self.demosaic).max(2)
+    }
+
+    /// Scratch for one band of the develop stage.
+    pub fn develop_scratch(&self) -> DevelopScratch {
+        let rows = self.chunk_rows();
+        DevelopScratch {
+            demosaic: demosaic::Scratch::new(self.demosaic, self.width, rows),
+            rgb: vec![0.0; rows * self.width * 3],
+        }
+    }
+
+    pub fn denoise_scratch(&self) -> DenoiseScratch {
+        match &self.denoiser {
+            Some(d) => d.scratch(),
+            None => DenoiseScratch::new(0),
+        }
+    }
+
+    /// Length of the normalised plane `develop` needs.
+    pub fn plane_len(&self) -> usize {
+        self.width * self.height * self.layout.samples_per_pixel()
+    }
+
+    /// RAW to 8-bit RGB: levels and WB, demosaic, colour matrix, tone curve.
+    /// `plane` is a stage-owned buffer of `plane_len()`, `out` holds `width * height * 3`.
+    pub fn develop(
+        &self,
+        runner: &BandRunner,
+        frame: &RawFrame,
+        params: &FrameParams,
+        plane: &mut [f32],
+        out: &mut [u8],
+        scratch: &mut [DevelopScratch],
+    ) {
+        let (w, h) = (self.width, self.height);
+        let spp = self.layout.samples_per_pixel();
+        let row_len = w * spp;
+        // Pass 1: normalise, band-parallel. Demosaic needs neighbour rows of other bands, so it
+        // waits for the whole plane.
+        runner.run_bands(
+            plane,
+            row_len,
+            scratch,
+            &|rows: Range<usize>, out_rows, _| {
+                let src = &frame.data[rows.start * row_len..rows.end * row_len];
+                match self.layout {
+                    SampleLayout::LinearRgb => params.levels.apply_rgb_rows(src, out_rows),
+                    _ => params.levels.apply_cfa_rows(src, w, rows.start, out_rows),
+                }
+            },
+        );
+        let plane: &[f32] = plane;
+        let chunk = self.chunk_rows();
+        runner.run_bands(out, w * 3, scratch, &|rows: Range<usize>, out_rows, s| {
+            let mut y = rows.start;
+            while y < rows.end {
+                let y1 = (y + chunk).min(rows.end);
+                let rgb = &mut s.rgb[..(y1 - y) * w * 3];
+                match self.layout {
+                    SampleLayout::Cfa(pattern) => demosaic::demosaic_rows(
+                        self.demosaic,
+                        plane,
+                        w,
+                        h,
+                        pattern,
+                        y,
+                        y1,
+                        rgb,
+                        &mut s.demosaic,
+                    ),
+                    SampleLayout::LinearRgb => {
+                        rgb.copy_from_slice(&plane[y * w * 3..y1 * w * 3]);
+                    }
+                    SampleLayout::Mono => {
+                        for (d, &v) in rgb.chunks_exact_mut(3).zip(&plane[y * w..y1 * w]) {
+                            d.fill(v);
+                        }
+                    }
+                }
+                if params.ccm != IDENTITY {
+                    color::apply_row(&params.ccm, rgb);
+                }
+                let dst = &mut out_rows[(y - rows.start) * w * 3..(y1 - rows.start) * w * 3];
+                self.tone.apply_row(rgb, dst);
+                y = y1;
+            }
+        });
+    }
+
+    /// 8-bit RGB to 8-bit RGB, band-parallel.
+    pub fn denoise(
+        &self,
+        runner: &BandRunner,
+        src: &[u8],
+        sigma: f32,
+        out: &mut [u8],
+        scratch: &mut [DenoiseScratch],
+    ) {
+        let Some(d) = &self.denoiser else {
+            out.copy_from_slice(src);
+            return;
+        };
+        let (w, h) = (self.width, self.height);
+        runner.run_bands(out, w * 3, scratch, &|rows: Range<usize>, o, s| {
+            // The plan sized every buffer from one frame: an error here is a bug, not input.
+            if let Err(e) = d.denoise_rows(src, w, h, sigma, rows.start, rows.end, o, s) {
+                panic!("denoise band {rows:?}: {e}");
+            }
+        });
+    }
+
+    /// Undistort and rectify, band-parallel; `out` is `output_len()`.
+    pub fn undistort(&self, runner: &BandRunner, src: &[u8], out: &mut [u8]) {
+        let Some(r) = &self.rectification else {
+            out.copy_from_slice(src);
+            return;
+        };
+        let mut slots = [(); crate::graph::bands::MAX_BANDS];
+        runner.run_bands(
+            out,
+            r.width * 3,
+            &mut slots[..self.bands],
+            &|rows: Range<usize>, o, _| {
+                remap_rows(&r.map, src, rows.start, rows.end, o);
+            },
+        );
+    }
+
+    /// Develops one frame start to finish on the calling thread's runner (for `develop`, tests
+    /// and tools; allocates its buffers).
+    pub fn develop_frame(&self, runner: &BandRunner, frame: &RawFrame) -> Result<Rgb8Frame> {
+        let params = self.frame_params(frame)?;
+        let mut scratch: Vec<DevelopScratch> =
+            (0..self.bands).map(|_| self.develop_scratch()).collect();
+        let mut plane = vec![0f32; self.plane_len()];
+        let mut rgb = Rgb8Frame::new(self.width, self.height);
+        self.develop(
+            runner,
+            frame,
+            &params,
+            &mut plane,
+            &mut rgb.data,
+            &mut scratch,
+        );
+        if let Some(sigma) = params.sigma {
+            let mut ds: Vec<DenoiseScratch> =
+                (0..self.bands).map(|_| self.denoise_scratch()).collect();
+            let mut den = Rgb8Frame::new(self.width, self.height);
+            self.denoise(runner, &rgb.data, sigma, &mut den.data, &mut ds);
+            rgb = den;
+        }
+        if self.rectification.is_some() {
+            let (w, h) = self.output_size();
+            let mut out = Rgb8Frame::new(w, h);
+            self.undistort(runner, &rgb.data, &mut out.data);
+            rgb = out;
+        }
+        Ok(rgb)
+    }
+}
+
+pub const IDENTITY: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+/// Refuses frames whose sizes do not add up before any kernel indexes them.
+pub fn check_frame_shape(f: &RawFrame) -> Result<()> {
+    let px = f.width.checked_mul(f.height).unwrap_or(usize::MAX);
+    if f.width < 2 || f.height < 2 || px > MAX_PIXELS {
+        return Err(Error::Invalid(format!(
+            "frame size {}x{} is outside 2x2 ..= {} pixels",
+            f.width, f.height, MAX_PIXELS
+        )));
+    }
+    if f.data.len() != px * f.layout.samples_per_pixel() {
+        return Err(Error::Invalid(format!(
+            "frame has {} samples, {}x{} {:?} needs {}",
+            f.data.len(),
+            f.width,
+            f.height,
+            f.layout,
+            px * f.layout.samples_per_pixel()
+        )));
+    }
+    if !(1..=16).contains(&f.meta.bits_per_sample) {
+        return Err(Error::Invalid(format!(
+            "{} bits per sample is outside 1..=16",
+            f.meta.bits_per_sample
+        )));
+    }
+    Ok(())
+}
