@@ -46,6 +46,7 @@ fn remap_all(map: &UndistortMap, src: &[u8]) -> Vec<u8> {
 }
 
 #[test]
+#[allow(clippy::needless_range_loop)]
 fn random_maps_within_one_lsb_of_float_bilinear() {
     let mut rng = Rng(0x1234_5678_9abc_def1);
     for &(sw, sh, ow, oh) in &[(37, 29, 41, 23), (64, 48, 64, 48), (2, 2, 9, 9)] {

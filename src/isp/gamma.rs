@@ -67,7 +67,7 @@ impl ToneLut {
     /// One value; for tests and one-off use. Rows go through [`ToneLut::apply_row`].
     #[inline]
     pub fn apply(&self, x: f32) -> u8 {
-        let x = x.max(0.0).min(1.0);
+        let x = x.clamp(0.0, 1.0);
         match self.curve {
             Curve::Linear => (x * 255.0 + 0.5) as u8,
             Curve::Srgb => self.table[(x * LUT_STEPS as f32) as usize],
@@ -87,8 +87,8 @@ impl ToneLut {
         match self.curve {
             Curve::Linear => {
                 for (o, &x) in out.iter_mut().zip(linear_rgb) {
-                    // max/min map NaN to 0; the float-to-int cast saturates.
-                    *o = (x.max(0.0).min(1.0) * 255.0 + 0.5) as u8;
+                    // NaN stays NaN through clamp and the saturating cast turns it into 0.
+                    *o = (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
                 }
             }
             Curve::Srgb => {
@@ -97,7 +97,7 @@ impl ToneLut {
                     .expect("the sRGB table is built with LUT_STEPS + 1 entries");
                 for (o, &x) in out.iter_mut().zip(linear_rgb) {
                     // The index is at most LUT_STEPS, so the lookup needs no bounds check.
-                    let i = (x.max(0.0).min(1.0) * LUT_STEPS as f32) as usize;
+                    let i = (x.clamp(0.0, 1.0) * LUT_STEPS as f32) as usize;
                     *o = table[i.min(LUT_STEPS)];
                 }
             }

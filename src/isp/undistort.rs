@@ -130,6 +130,7 @@ fn split(v: f64, steps: f64, n: usize) -> (usize, u8) {
 /// # Panics
 /// If `src` is not `src_w * src_h * 3` bytes, the band is outside the output, or `out` is not
 /// `(y1 - y0) * out_w * 3` bytes: the plan sizes them from the same map.
+#[allow(clippy::needless_range_loop)]
 pub fn remap_rows(map: &UndistortMap, src: &[u8], y0: usize, y1: usize, out: &mut [u8]) {
     assert_eq!(
         src.len(),

@@ -238,6 +238,7 @@ pub fn to_u8(v: &[f32]) -> Vec<u8> {
 }
 
 /// (CPSNR, per-channel PSNR) between two RGB8 images, ignoring `crop` pixels at each border.
+#[allow(clippy::needless_range_loop)]
 pub fn psnr_u8(a: &[u8], b: &[u8], width: usize, height: usize, crop: usize) -> (f64, [f64; 3]) {
     let mut se = [0f64; 3];
     let mut n = 0usize;

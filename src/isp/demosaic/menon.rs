@@ -15,6 +15,9 @@
 //! either zeroed right after or never read. Planes only hold colour *differences*
 //! (`K = c - G`), from which green and the other colours follow.
 
+// Stencils read neighbours at fixed offsets from the loop index; index form says that best.
+#![allow(clippy::needless_range_loop)]
+
 use super::{row_kind, RowKind};
 use crate::frame::BayerPattern;
 
