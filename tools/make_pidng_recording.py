@@ -4,7 +4,7 @@ uses), so the decoding path real Raspberry Pi DNGs take (PiDNG's packed 10-bit s
 tile) is covered by tests that need no Python.
 
 Usage (from the repository root):  python3 tools/make_pidng_recording.py
-Needs: cargo, numpy, rawpy, pidng. Deterministic: same command, same bytes.
+Needs: a built `pinhole` (target/debug/pinhole, or set PINHOLE=path), numpy, rawpy, pidng. Deterministic: same command, same bytes.
 """
 import os
 import shutil
@@ -30,7 +30,7 @@ def main():
     tmp = tempfile.mkdtemp(prefix="pinhole-pidng-")
     try:
         subprocess.run(
-            ["cargo", "run", "--quiet", "--", "synth", "--out", tmp, "--size", f"{W}x{H}",
+            [os.environ.get("PINHOLE", "target/debug/pinhole"), "synth", "--out", tmp, "--size", f"{W}x{H}",
              "--pattern", "rggb", "--bits", str(BITS), "--frames", str(FRAMES),
              "--scene", "mixed", "--seed", "7", "--camera", "PiDNG synth"],
             check=True)

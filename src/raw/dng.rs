@@ -275,7 +275,11 @@ pub fn inspect(tiff: &Tiff<'_>) -> Result<DngInfo> {
                     t.len()
                 )));
             }
-            Some(t.into_iter().map(|v| v.min(65535) as u16).collect::<Vec<u16>>())
+            Some(
+                t.into_iter()
+                    .map(|v| v.min(65535) as u16)
+                    .collect::<Vec<u16>>(),
+            )
         }
         None => None,
     };
