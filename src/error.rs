@@ -31,6 +31,21 @@ pub enum Error {
     /// Shared-memory transport (iceoryx2) failures.
     #[error("sharing: {0}")]
     Share(String),
+    /// A subscriber asked for a camera nobody publishes.
+    #[error("no camera `{camera}` is being published on this machine ({available}); start `pinhole run` or check `pinhole cameras`")]
+    NoSuchCamera { camera: String, available: String },
+    /// The publisher of a camera went away (stopped or crashed).
+    #[error(
+        "camera `{camera}`: the publishing daemon is gone; restart `pinhole run` and reconnect"
+    )]
+    DaemonGone { camera: String },
+    /// Daemon and library disagree on the shared-memory layout.
+    #[error("camera `{camera}`: the daemon publishes layout version {daemon}, this library reads version {library}; rebuild the subscriber against the daemon's pinhole version")]
+    VersionMismatch {
+        camera: String,
+        daemon: String,
+        library: u32,
+    },
 }
 
 impl Error {
