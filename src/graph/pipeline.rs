@@ -11,7 +11,7 @@
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant};
 
 use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender};
 
@@ -125,40 +125,9 @@ struct Counters {
     failed: AtomicU64,
 }
 
+/// CLOCK_MONOTONIC (what subscribers measure latency against) and the wall clock, now.
 fn now_ns() -> (u64, u64) {
-    let wall = SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0);
-    (monotonic_ns(), wall)
-}
-
-/// CLOCK_MONOTONIC in nanoseconds, the clock subscribers compare against.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc_timespec::Timespec::default();
-    libc_timespec::monotonic(&mut ts);
-    ts.sec as u64 * 1_000_000_000 + ts.nsec as u64
-}
-
-/// The one libc call we need, without a libc dependency in the daemon's core.
-mod libc_timespec {
-    #[repr(C)]
-    #[derive(Default)]
-    pub struct Timespec {
-        pub sec: i64,
-        pub nsec: i64,
-    }
-    extern "C" {
-        fn clock_gettime(clk: i32, ts: *mut Timespec) -> i32;
-    }
-    const CLOCK_MONOTONIC: i32 = 1;
-    pub fn monotonic(ts: &mut Timespec) {
-        // SAFETY: `ts` is a valid, exclusively borrowed timespec of the platform's layout
-        // (64-bit Linux: two i64).
-        unsafe {
-            clock_gettime(CLOCK_MONOTONIC, ts);
-        }
-    }
+    (crate::share::monotonic_ns(), crate::share::wall_ns())
 }
 
 /// Which ISP stages run as their own threads, in order.
