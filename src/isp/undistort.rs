@@ -56,7 +56,7 @@ impl UndistortMap {
             )));
         }
         let n_src = src_w.checked_mul(src_h);
-        if src_w == 0 || src_h == 0 || !n_src.is_some_and(|n| n <= INDEX_MASK as usize) {
+        if src_w == 0 || src_h == 0 || n_src.is_none_or(|n| n > INDEX_MASK as usize) {
             return Err(Error::Invalid(format!(
                 "undistort map: source size {src_w}x{src_h} is empty or larger than {} pixels",
                 INDEX_MASK
