@@ -4,11 +4,13 @@
 
 use std::path::{Path, PathBuf};
 
-use pinhole::calib::chessboard::{BoardSize, ChessboardDetector};
+use pinhole::calib::{BoardSize, ChessboardDetector};
 use pinhole::config::{Config, Gamma, Pacing, WhiteBalance};
 
 fn rec(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("recordings")
+        .join(name)
 }
 
 fn fast(mut cfg: Config) -> Config {
@@ -20,7 +22,10 @@ fn hashes(cfg: &Config, name: &str) -> Vec<String> {
     let out = pinhole::app::replay(cfg, &rec(name), None).unwrap();
     assert_eq!(out.report.frames_bad, 0, "{:?}", out.report.warnings);
     assert_eq!(out.report.frames_out, out.report.frames_in);
-    out.hashes.iter().map(|(_, h)| format!("{h:016x}")).collect()
+    out.hashes
+        .iter()
+        .map(|(_, h)| format!("{h:016x}"))
+        .collect()
 }
 
 /// Configs the goldens are kept for.
@@ -36,7 +41,11 @@ fn configs() -> Vec<(&'static str, Config)> {
     quality.isp.demosaic = "quality".into();
     quality.isp.white_balance = WhiteBalance::GreyWorld;
     quality.isp.undistort.balance = 1.0;
-    vec![("default", default), ("raw-like", raw_like), ("quality", quality)]
+    vec![
+        ("default", default),
+        ("raw-like", raw_like),
+        ("quality", quality),
+    ]
 }
 
 const RECORDINGS: [&str; 3] = ["synth-720p-rggb12", "synth-1080p-bggr10", "pidng-rggb10"];
@@ -171,7 +180,13 @@ fn chessboard_lines_are_straight_after_undistortion() {
         cfg.isp.undistort.enabled = false;
         let bent = board_residual(&cfg, &dng);
         eprintln!("{name}: worst corner-to-line distance {bent:.3} px distorted, {straight:.3} px undistorted");
-        assert!(bent > 1.0, "{name}: the test lens must bend lines visibly ({bent:.3} px)");
-        assert!(straight < 0.25, "{name}: lines not straight after undistortion ({straight:.3} px)");
+        assert!(
+            bent > 1.0,
+            "{name}: the test lens must bend lines visibly ({bent:.3} px)"
+        );
+        assert!(
+            straight < 0.25,
+            "{name}: lines not straight after undistortion ({straight:.3} px)"
+        );
     }
 }

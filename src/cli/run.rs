@@ -90,7 +90,7 @@ pub fn run(a: Args) -> Result<()> {
     let info_msg = camera_info_msg(&plan, w, h);
     let cam = camera.clone();
     let sink: pipeline::SinkFactory = Box::new(move || {
-        let mut p = Publisher::new(&cam, &opts)?;
+        let p = Publisher::new(&cam, &opts)?;
         p.publish_camera_info(&info_msg)?;
         eprintln!(
             "pinhole: publishing pinhole/{cam}/frames ({w}x{h} RGB8), shared memory budget {:.1} MiB",
