@@ -322,9 +322,9 @@ pub fn inspect(tiff: &Tiff<'_>) -> Result<DngInfo> {
         black_v.get(i).or(black_v.first()).copied().unwrap_or(0.0)
     };
     if spp == 3 {
-        for s in 0..3 {
+        for (s, &white) in white_per_sample.iter().enumerate().take(3) {
             meta.black_level[s] = black_at(0, 0, s) as f32;
-            meta.white_level[s] = white_per_sample[s] as f32;
+            meta.white_level[s] = white as f32;
         }
         meta.black_level[3] = meta.black_level[1];
         meta.white_level[3] = meta.white_level[1];
@@ -412,12 +412,12 @@ fn cfa_pattern(c: &Ctx<'_, '_>) -> Result<BayerPattern> {
     // CFAPlaneColor maps pattern values to colours; default is 0=R,1=G,2=B.
     let planes = c.uints(CFA_PLANE_COLOR)?.unwrap_or_else(|| vec![0, 1, 2]);
     let mut tile = [0u8; 4];
-    for i in 0..4 {
+    for (i, t) in tile.iter_mut().enumerate() {
         let v = *pat
             .get(i)
             .ok_or_else(|| c.fail(format!("CFAPattern has {} values, expected 4", pat.len())))?;
         let colour = planes.get(v as usize).copied().unwrap_or(255);
-        tile[i] = colour.min(255) as u8;
+        *t = colour.min(255) as u8;
     }
     BayerPattern::from_cfa_colors(tile).ok_or_else(|| {
         Error::Unsupported(format!(

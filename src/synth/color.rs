@@ -74,9 +74,9 @@ pub const CHECKER: [(&str, [u8; 3]); 24] = [
 
 pub fn mul(a: &M3, b: &M3) -> M3 {
     let mut r = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            r[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+    for (i, row) in r.iter_mut().enumerate() {
+        for (j, v) in row.iter_mut().enumerate() {
+            *v = (0..3).map(|k| a[i][k] * b[k][j]).sum();
         }
     }
     r
@@ -98,13 +98,8 @@ pub fn inverse(m: &M3) -> Option<M3> {
         let (c0, c1) = ((j + 1) % 3, (j + 2) % 3);
         m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0]
     };
-    let mut r = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            r[j][i] = c(i, j) / det;
-        }
-    }
-    Some(r)
+    // The inverse is the transposed cofactor matrix over the determinant.
+    Some(std::array::from_fn(|j| std::array::from_fn(|i| c(i, j) / det)))
 }
 
 /// Bradford adaptation matrix taking XYZ under white `from` to XYZ under white `to`.
