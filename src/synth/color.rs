@@ -99,7 +99,9 @@ pub fn inverse(m: &M3) -> Option<M3> {
         m[r0][c0] * m[r1][c1] - m[r0][c1] * m[r1][c0]
     };
     // The inverse is the transposed cofactor matrix over the determinant.
-    Some(std::array::from_fn(|j| std::array::from_fn(|i| c(i, j) / det)))
+    Some(std::array::from_fn(|j| {
+        std::array::from_fn(|i| c(i, j) / det)
+    }))
 }
 
 /// Bradford adaptation matrix taking XYZ under white `from` to XYZ under white `to`.
