@@ -28,6 +28,10 @@ pub enum Error {
     /// Calibration or geometry that cannot be solved.
     #[error("geometry: {0}")]
     Geometry(String),
+    /// A tag or field the operation needs is absent from the input's metadata (for example
+    /// AsShotNeutral for as-shot white balance); callers may fall back.
+    #[error("missing {tag}: {what}")]
+    MissingMetadata { tag: &'static str, what: String },
     /// Shared-memory transport (iceoryx2) failures.
     #[error("sharing: {0}")]
     Share(String),

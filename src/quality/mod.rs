@@ -1,1 +1,3 @@
 //! Quality reports: demosaic CPSNR on Kodak24, denoise PSNR, colour error, AWB angular error.
+pub mod colour;
+pub mod denoise;

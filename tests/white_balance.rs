@@ -1,0 +1,114 @@
+//! White-balance gains: the modes, the estimators on synthetic scenes with a known illuminant,
+//! and the errors.
+
+use pinhole::config::WhiteBalance;
+use pinhole::frame::{RawFrame, RawMeta, SampleLayout};
+use pinhole::isp::white_balance::{angular_error_deg, estimate_illuminant, gains, Estimator};
+use pinhole::quality::colour::{awb_report, mondrian, SynthSensor};
+use pinhole::Error;
+
+fn render(cct: f64, seed: u64) -> (RawFrame, [f32; 3]) {
+    let s = SynthSensor::default();
+    let f = s.render(256, 192, cct, 0.8, seed, mondrian(seed, 256, 192));
+    (f, s.neutral(cct).map(|v| v as f32))
+}
+
+#[test]
+fn modes() {
+    let (f, truth) = render(3500.0, 3);
+    assert_eq!(gains(&WhiteBalance::None, &f).unwrap(), [1.0; 3]);
+    let g = gains(&WhiteBalance::AsShot, &f).unwrap();
+    for c in 0..3 {
+        assert!(
+            (g[c] * truth[c] - 1.0).abs() < 1e-5,
+            "{g:?} vs neutral {truth:?}"
+        );
+    }
+    assert_eq!(
+        gains(&WhiteBalance::Manual([4.0, 2.0, 3.0]), &f).unwrap(),
+        [2.0, 1.0, 1.5]
+    );
+    assert!(gains(&WhiteBalance::Manual([1.0, 0.0, 1.0]), &f).is_err());
+}
+
+#[test]
+fn as_shot_without_the_tag_is_a_distinct_error() {
+    let (mut f, _) = render(5000.0, 1);
+    f.meta.as_shot_neutral = None;
+    match gains(&WhiteBalance::AsShot, &f) {
+        Err(Error::MissingMetadata { tag, .. }) => assert_eq!(tag, "AsShotNeutral"),
+        other => panic!("expected MissingMetadata, got {other:?}"),
+    }
+    f.meta.as_shot_neutral = Some([0.5, 1.0, f32::NAN]);
+    assert!(matches!(
+        gains(&WhiteBalance::AsShot, &f),
+        Err(Error::Invalid(_))
+    ));
+}
+
+#[test]
+fn estimators_recover_a_known_illuminant() {
+    // Stated bound: on balanced Mondrians (scene kind 0) every estimator is within 4 degrees,
+    // and on average over all kinds shades of grey beats grey-world.
+    for cct in [2856.0, 5003.0, 7500.0] {
+        let (f, truth) = render(cct, 3 * 7);
+        for est in [
+            Estimator::GreyWorld,
+            Estimator::ShadesOfGrey,
+            Estimator::GreyEdge,
+        ] {
+            let e = estimate_illuminant(&f, est).unwrap();
+            let err = angular_error_deg(e, truth);
+            assert!(err < 4.0, "{cct} K {est:?}: {err:.2} deg");
+        }
+    }
+    let r = awb_report(&SynthSensor::default(), &[2856.0, 5003.0, 7500.0], 12).unwrap();
+    let gw = r.iter().find(|a| a.method == "grey-world").unwrap();
+    let sog = r.iter().find(|a| a.method == "shades-of-grey").unwrap();
+    assert!(sog.mean_deg < gw.mean_deg, "{r:?}");
+}
+
+#[test]
+fn linear_rgb_and_grey_scene() {
+    // A grey scene under a coloured light, as LinearRaw: every estimator finds the light.
+    let light = [0.6f32, 1.0, 0.45];
+    let (w, h) = (64, 48);
+    let mut data = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            let s = 0.2 + 0.6 * ((x + y) % 17) as f32 / 16.0;
+            for l in light {
+                data.push((s * l * 4000.0) as u16);
+            }
+        }
+    }
+    let f = RawFrame {
+        width: w,
+        height: h,
+        layout: SampleLayout::LinearRgb,
+        data,
+        meta: RawMeta::new("linear", 12),
+    };
+    for est in [
+        Estimator::GreyWorld,
+        Estimator::ShadesOfGrey,
+        Estimator::GreyEdge,
+    ] {
+        let e = estimate_illuminant(&f, est).unwrap();
+        assert!(angular_error_deg(e, light) < 0.5, "{est:?} {e:?}");
+    }
+}
+
+#[test]
+fn unusable_frames_are_errors_not_panics() {
+    let (mut f, _) = render(5000.0, 2);
+    let full = (1u16 << 12) - 1;
+    f.data.iter_mut().for_each(|v| *v = full);
+    assert!(estimate_illuminant(&f, Estimator::GreyWorld).is_err());
+    f.data.truncate(10);
+    assert!(estimate_illuminant(&f, Estimator::GreyEdge).is_err());
+    let (mut f, _) = render(5000.0, 2);
+    f.meta.white_level = [100.0; 4];
+    f.meta.black_level = [200.0; 4];
+    assert!(gains(&WhiteBalance::GreyWorld, &f).is_err());
+}
