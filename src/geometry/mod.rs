@@ -656,8 +656,7 @@ mod tests {
             let (x, y) = (0.31, -0.22);
             let (_, j) = d.distort_with_jacobian(x, y);
             let h = 1e-6;
-            for c in 0..2 {
-                let (dx, dy) = if c == 0 { (h, 0.0) } else { (0.0, h) };
+            for (c, (dx, dy)) in [(h, 0.0), (0.0, h)].into_iter().enumerate() {
                 let a = d.distort(x + dx, y + dy);
                 let b = d.distort(x - dx, y - dy);
                 for r in 0..2 {
