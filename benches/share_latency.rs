@@ -38,7 +38,7 @@ impl Kind {
 }
 
 enum Sender {
-    Iox(Publisher),
+    Iox(Box<Publisher>),
     Socket(UnixStream, Vec<u8>),
 }
 
@@ -92,7 +92,16 @@ impl Link {
                         let _ = tx.send(now - frame.header().publish_monotonic_ns);
                     }
                 });
-                (Sender::Iox(publisher), handle)
+                // Frames sent before the subscriber exists are not for it.
+                let deadline = std::time::Instant::now() + Duration::from_secs(30);
+                while publisher.subscriber_count() == 0 {
+                    assert!(
+                        std::time::Instant::now() < deadline,
+                        "subscriber never connected"
+                    );
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                (Sender::Iox(Box::new(publisher)), handle)
             }
             Kind::UnixSocket => {
                 let (a, mut b) = UnixStream::pair().expect("socketpair");

@@ -178,7 +178,7 @@ mod tests {
 
     #[test]
     fn heap_memory_is_not_shared_memory() {
-        let v = vec![1u8; 16];
+        let v = [1u8; 16];
         assert_eq!(shm_location(v.as_ptr()), None);
     }
 

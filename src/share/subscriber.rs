@@ -23,6 +23,8 @@ use super::{
 };
 use crate::error::{Error, Result};
 
+type FrameSample = Sample<Ipc, [u8], FrameHeader>;
+
 /// A camera seen on this machine.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct CameraEntry {
@@ -372,7 +374,7 @@ impl Subscriber {
         Ok(())
     }
 
-    fn receive_sample(&mut self) -> Result<Option<(Sample<Ipc, [u8], FrameHeader>, u64)>> {
+    fn receive_sample(&mut self) -> Result<Option<(FrameSample, u64)>> {
         let sample = match self.frames.receive() {
             Ok(Some(s)) => s,
             Ok(None) => return Ok(None),
@@ -399,7 +401,7 @@ impl Subscriber {
         Ok(Some((sample, gap)))
     }
 
-    fn wrap(&self, sample: Sample<Ipc, [u8], FrameHeader>, gap: u64) -> Frame<'_> {
+    fn wrap(&self, sample: FrameSample, gap: u64) -> Frame<'_> {
         Frame {
             sample,
             gap,
