@@ -124,7 +124,10 @@ fn subscriber_gets_what_develop_gives() {
         if let Some(s) = daemon.0.try_wait().unwrap() {
             break s;
         }
-        assert!(t0.elapsed() < Duration::from_secs(20), "daemon did not stop on SIGTERM");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "daemon did not stop on SIGTERM"
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
     let mut err = String::new();

@@ -7,7 +7,7 @@
 
 use std::ops::Range;
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
@@ -22,7 +22,15 @@ struct Job {
     run: unsafe fn(*const (), usize) -> bool,
     ctx: *const (),
     band: usize,
-    done: *const Sender<bool>,
+    done: *const Done,
+}
+
+/// Completion of one call's bands. The caller parks until `remaining` reaches zero; workers
+/// unpark it. Parking allocates nothing, unlike a channel's first blocking receive.
+struct Done {
+    remaining: AtomicUsize,
+    failed: AtomicBool,
+    waiter: std::thread::Thread,
 }
 
 // SAFETY: the pointers refer to data the calling thread keeps alive and does not touch until all
@@ -33,8 +41,19 @@ impl Job {
     fn execute(self) {
         // SAFETY: see `Job`; `run` is the trampoline for the `ctx` type it was made with.
         let ok = unsafe { (self.run)(self.ctx, self.band) };
-        // SAFETY: the done sender outlives the call (it belongs to the waiting `BandRunner`).
-        let _ = unsafe { &*self.done }.send(ok);
+        self.finish(ok);
+    }
+
+    fn finish(self, ok: bool) {
+        // SAFETY: `done` lives on the caller's stack until `remaining` is zero; after our
+        // decrement it may be gone, so everything needed afterwards is taken first.
+        let done = unsafe { &*self.done };
+        if !ok {
+            done.failed.store(true, Ordering::Relaxed);
+        }
+        let waiter = done.waiter.clone();
+        done.remaining.fetch_sub(1, Ordering::AcqRel);
+        waiter.unpark();
     }
 }
 
@@ -70,7 +89,7 @@ impl BandPool {
                         while let Ok(job) = rx.recv() {
                             if shared.stop.load(Ordering::Relaxed) {
                                 // Still signal, so a caller never waits forever.
-                                let _ = unsafe { &*job.done }.send(false);
+                                job.finish(false);
                                 continue;
                             }
                             job.execute();
@@ -94,11 +113,8 @@ impl BandPool {
 
     /// A handle for one stage to run bands with.
     pub fn runner(self: &Arc<Self>) -> BandRunner {
-        let (done, done_rx) = bounded(MAX_BANDS);
         BandRunner {
             pool: Arc::clone(self),
-            done,
-            done_rx,
         }
     }
 }
@@ -131,8 +147,6 @@ pub fn split_rows(rows: usize, bands: usize) -> impl Iterator<Item = Range<usize
 /// A stage's handle on the band workers.
 pub struct BandRunner {
     pool: Arc<BandPool>,
-    done: Sender<bool>,
-    done_rx: Receiver<bool>,
 }
 
 struct Ctx<'a, T, S, F> {
@@ -200,12 +214,17 @@ impl BandRunner {
         };
         let ctx_ptr = &ctx as *const Ctx<'_, T, S, F> as *const ();
         let run = trampoline::<T, S, F> as unsafe fn(*const (), usize) -> bool;
+        let done = Done {
+            remaining: AtomicUsize::new(n - 1),
+            failed: AtomicBool::new(false),
+            waiter: std::thread::current(),
+        };
         for band in 1..n {
             let job = Job {
                 run,
                 ctx: ctx_ptr,
                 band,
-                done: &self.done,
+                done: &done,
             };
             // Queue full or no workers: run it here. Either way it reports on `done`.
             if let Err(e) = self.pool.jobs.try_send(job) {
@@ -213,26 +232,16 @@ impl BandRunner {
             }
         }
         let mut ok = unsafe { run(ctx_ptr, 0) };
-        // Help with queued bands (ours or another stage's) while waiting, then collect ours.
-        let mut received = 0;
-        while received < n - 1 {
-            if let Ok(v) = self.done_rx.try_recv() {
-                ok &= v;
-                received += 1;
-                continue;
-            }
+        // Help with queued bands (ours or another stage's) while waiting, then park until the
+        // last of ours reports.
+        while done.remaining.load(Ordering::Acquire) > 0 {
             if let Ok(job) = self.pool.job_rx.try_recv() {
                 job.execute();
                 continue;
             }
-            match self.done_rx.recv() {
-                Ok(v) => {
-                    ok &= v;
-                    received += 1;
-                }
-                Err(_) => break,
-            }
+            std::thread::park_timeout(std::time::Duration::from_millis(2));
         }
+        ok &= !done.failed.load(Ordering::Relaxed);
         if !ok {
             panic!("a band of a stage panicked (see the message above)");
         }
