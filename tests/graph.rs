@@ -109,7 +109,7 @@ impl FrameSource for Flaky {
             return None;
         }
         self.n += 1;
-        if !self.live && self.n % 3 == 0 {
+        if !self.live && self.n.is_multiple_of(3) {
             return Some(SourceFrame::Bad(Error::format(
                 format!("frame{}.dng", self.n),
                 "truncated",

@@ -191,7 +191,7 @@ impl BandRunner {
         F: Fn(Range<usize>, &mut [T], &mut S) + Sync,
     {
         assert!(
-            row_len > 0 && out.len() % row_len == 0,
+            row_len > 0 && out.len().is_multiple_of(row_len),
             "output is whole rows"
         );
         let rows = out.len() / row_len;

@@ -23,8 +23,11 @@ pub struct LocalSink {
     buf: Vec<u8>,
     loaned: usize,
     writer: Option<FrameWriter>,
-    on_commit: Option<Box<dyn FnMut(&FrameInfo, &[u8]) + Send>>,
+    on_commit: Option<CommitFn>,
 }
+
+/// What `LocalSink::with_callback` calls with each committed frame.
+type CommitFn = Box<dyn FnMut(&FrameInfo, &[u8]) + Send>;
 
 impl LocalSink {
     /// A sink that keeps nothing: what a benchmark wants.

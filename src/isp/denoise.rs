@@ -94,7 +94,7 @@ fn dct_matrix() -> [[f32; PATCH]; PATCH] {
 /// far edge. `len >= PATCH`.
 fn grid_len(len: usize, step: usize) -> usize {
     let last = len - PATCH;
-    last / step + 1 + usize::from(last % step != 0)
+    last / step + 1 + usize::from(!last.is_multiple_of(step))
 }
 
 #[inline]
@@ -166,6 +166,7 @@ impl Denoiser {
     }
 
     /// Checks the arguments of a call so that the kernel itself cannot index out of bounds.
+    #[allow(clippy::too_many_arguments)]
     fn check(
         &self,
         src: &[u8],
@@ -433,7 +434,7 @@ unsafe fn patch_avx2(
     patch_generic(c, pl, width, px, py, thr, r0, r1, acc, wsum, orow)
 }
 
-#[allow(clippy::too_many_arguments)]
+#[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
 #[inline(always)]
 fn patch_generic(
     c: &[[f32; PATCH]; PATCH],

@@ -377,7 +377,7 @@ pub const IDENTITY: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0
 
 /// Refuses frames whose sizes do not add up before any kernel indexes them.
 pub fn check_frame_shape(f: &RawFrame) -> Result<()> {
-    let px = f.width.checked_mul(f.height).unwrap_or(usize::MAX);
+    let px = f.width.saturating_mul(f.height);
     if f.width < 2 || f.height < 2 || px > MAX_PIXELS {
         return Err(Error::Invalid(format!(
             "frame size {}x{} is outside 2x2 ..= {} pixels",

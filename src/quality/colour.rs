@@ -207,6 +207,7 @@ impl SynthSensor {
 
     /// The XYZ->camera matrix this sensor has under an illuminant of temperature `cct`: the
     /// same 1/CCT interpolation a DNG reader does, so the metadata describes the sensor.
+    #[allow(clippy::needless_range_loop)]
     pub fn xyz_to_camera(&self, cct: f64) -> [[f64; 3]; 3] {
         let (ta, td) = (2856.0, 6504.0);
         let w = ((1.0 / cct - 1.0 / td) / (1.0 / ta - 1.0 / td)).clamp(0.0, 1.0);
