@@ -40,6 +40,9 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    // iceoryx2 warns that it runs on its default config, which is what we want; keep its
+    // errors, and let IOX2_LOG_LEVEL override for debugging.
+    iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error);
     let result = match cli.command {
         Command::Replay(a) => cli::replay::run(a),
         Command::Develop(a) => cli::develop::run(a),
