@@ -79,8 +79,14 @@ pub fn calibration_for(cfg: &Config, recording: Option<&Path>) -> Result<Option<
     }
 }
 
-/// Runs a replay of `path` with `cfg`, at most `frames` frames.
-pub fn replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<ReplayOutcome> {
+/// A replay source for `path` and the ISP plan for its frames, as `cfg` says: the recording
+/// opened, its frames preloaded when they fit, the calibration chosen, the plan sized from the
+/// first frame that decodes. Returns the camera name too.
+pub fn prepare_replay(
+    cfg: &Config,
+    path: &Path,
+    frames: Option<u64>,
+) -> Result<(ReplaySource, Arc<IspPlan>, String)> {
     let recording = match cfg.source.rate {
         Some(r) if !path.join("recording.toml").exists() => Recording::open_with_rate(path, r),
         _ => Recording::open(path),
@@ -107,6 +113,12 @@ pub fn replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<ReplayOu
         calibration,
         cfg.graph.threads,
     )?);
+    Ok((source, plan, name))
+}
+
+/// Runs a replay of `path` with `cfg`, at most `frames` frames.
+pub fn replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<ReplayOutcome> {
+    let (source, plan, name) = prepare_replay(cfg, path, frames)?;
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }

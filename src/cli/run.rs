@@ -10,9 +10,7 @@ use anyhow::{Context, Result};
 
 use pinhole::config::Config;
 use pinhole::graph::pipeline::{self, GraphOptions};
-use pinhole::graph::source::ReplaySource;
 use pinhole::isp::plan::IspPlan;
-use pinhole::recording::Recording;
 use pinhole::share::{CameraInfoMsg, PublishOptions, Publisher};
 
 #[derive(clap::Args)]
@@ -48,28 +46,7 @@ pub fn run(a: Args) -> Result<()> {
             a.config.display()
         )
     })?;
-    let recording = match cfg.source.rate {
-        Some(r) if !path.join("recording.toml").exists() => Recording::open_with_rate(&path, r),
-        _ => Recording::open(&path),
-    }?;
-    let calibration = pinhole::app::calibration_for(&cfg, recording.calibration.as_deref())?;
-    let mut source = ReplaySource::new(
-        recording,
-        cfg.source.pacing,
-        cfg.source.rate,
-        cfg.source.looping,
-    )
-    .with_limit(a.frames);
-    source.preload();
-    let first = source
-        .first_frame()
-        .with_context(|| format!("{}: no frame could be decoded", path.display()))?;
-    let plan = Arc::new(IspPlan::new(
-        &cfg.isp,
-        &first,
-        calibration,
-        cfg.graph.threads,
-    )?);
+    let (source, plan, _) = pinhole::app::prepare_replay(&cfg, &path, a.frames)?;
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }

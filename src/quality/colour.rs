@@ -19,33 +19,8 @@ use crate::isp::color::{self, bradford, mul, mul_v, xy_of_cct, xyz_of_xy, D65_XY
 use crate::isp::white_balance::{self, angular_error_deg, Estimator};
 use crate::quality::denoise::NoiseRng;
 
-/// ColorChecker Classic, BabelColor averages, 8-bit sRGB.
-pub const COLORCHECKER_SRGB: [(&str, [u8; 3]); 24] = [
-    ("dark skin", [115, 82, 68]),
-    ("light skin", [194, 150, 130]),
-    ("blue sky", [98, 122, 157]),
-    ("foliage", [87, 108, 67]),
-    ("blue flower", [133, 128, 177]),
-    ("bluish green", [103, 189, 170]),
-    ("orange", [214, 126, 44]),
-    ("purplish blue", [80, 91, 166]),
-    ("moderate red", [193, 90, 99]),
-    ("purple", [94, 60, 108]),
-    ("yellow green", [157, 188, 64]),
-    ("orange yellow", [224, 163, 46]),
-    ("blue", [56, 61, 150]),
-    ("green", [70, 148, 73]),
-    ("red", [175, 54, 60]),
-    ("yellow", [231, 199, 31]),
-    ("magenta", [187, 86, 149]),
-    ("cyan", [8, 133, 161]),
-    ("white 9.5", [243, 243, 242]),
-    ("neutral 8", [200, 200, 200]),
-    ("neutral 6.5", [160, 160, 160]),
-    ("neutral 5", [122, 122, 121]),
-    ("neutral 3.5", [85, 85, 85]),
-    ("black 2", [52, 52, 52]),
-];
+/// ColorChecker Classic, BabelColor averages, 8-bit sRGB: the same table the synth chart uses.
+pub use crate::synth::color::CHECKER as COLORCHECKER_SRGB;
 
 /// An XYZ->camera matrix for Standard A and one for D65 of the kind DNG files carry (rows sum
 /// to the camera's response to each XYZ primary); used as the "known sensor" of the renders.
