@@ -3,6 +3,7 @@
 //! destinations; `sink` is the contract every destination (shared memory too) implements.
 
 pub mod bands;
+pub mod link;
 pub mod pipeline;
 pub mod pool;
 pub mod sink;

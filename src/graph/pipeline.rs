@@ -13,14 +13,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use crossbeam::channel::{bounded, Receiver, RecvTimeoutError, Sender};
-
 use crate::config::OnBadFrame;
 use crate::error::{Error, Result};
 use crate::frame::RawFrame;
 use crate::isp::plan::{DevelopScratch, FrameParams, IspPlan};
 
 use super::bands::{BandPool, BandRunner};
+use super::link::{CloseOnDrop, Link};
 use super::pool::{Pool, Pooled};
 use super::sink::{FrameInfo, FrameSink, PixelFormat};
 use super::stats::StageStats;
@@ -166,9 +165,8 @@ pub fn run(
         vec![0u8; rgb_len]
     });
 
-    let (raw_tx, raw_rx) = bounded::<RawMsg>(depth);
+    let raw_link = Arc::new(Link::<RawMsg>::new(depth));
     let live = source.is_live();
-    let drop_rx = raw_rx.clone();
     let warnings = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
 
     let mut handles = Vec::new();
@@ -180,7 +178,10 @@ pub fn run(
         let fatal = Arc::clone(&fatal);
         let warnings = Arc::clone(&warnings);
         let on_bad = opts.on_bad_frame;
+        let out = Arc::clone(&raw_link);
         handles.push(spawn("pinhole-source", move || {
+            out.register_producer();
+            let _close = CloseOnDrop(&*out);
             let mut stats = StageStats::new("source");
             let mut seq = 0u64;
             while !stop.load(Ordering::Relaxed) {
@@ -225,25 +226,14 @@ pub fn run(
                 };
                 seq += 1;
                 counters.frames_in.fetch_add(1, Ordering::Relaxed);
-                stats.record(t0.elapsed(), raw_tx.len());
-                let mut msg = RawMsg { frame, info };
+                stats.record(t0.elapsed(), out.len());
+                let msg = RawMsg { frame, info };
                 if live {
                     // Never block a live camera: make room by dropping the oldest waiting frame.
-                    loop {
-                        match raw_tx.try_send(msg) {
-                            Ok(()) => break,
-                            Err(crossbeam::channel::TrySendError::Full(m)) => {
-                                if drop_rx.try_recv().is_ok() {
-                                    counters.dropped.fetch_add(1, Ordering::Relaxed);
-                                }
-                                msg = m;
-                            }
-                            Err(crossbeam::channel::TrySendError::Disconnected(_)) => {
-                                return stats;
-                            }
-                        }
+                    if out.send_dropping_oldest(msg).is_some() {
+                        counters.dropped.fetch_add(1, Ordering::Relaxed);
                     }
-                } else if !send_until(&raw_tx, msg, &stop) {
+                } else if !out.send(msg, &stop) {
                     break;
                 }
             }
@@ -252,8 +242,8 @@ pub fn run(
     }
 
     // ISP stage threads. The first consumes RawMsg, the rest RgbMsg; the last owns the sink.
-    let mut rgb_rx: Option<Receiver<RgbMsg>> = None;
-    let mut raw_rx = Some(raw_rx);
+    let mut rgb_rx: Option<Arc<Link<RgbMsg>>> = None;
+    let mut raw_rx = Some(raw_link);
     let mut make_sink = Some(make_sink);
     let last = steps.len() - 1;
     for (i, step) in steps.iter().copied().enumerate() {
@@ -261,8 +251,8 @@ pub fn run(
         let (tx, next_rx) = if terminal {
             (None, None)
         } else {
-            let (t, r) = bounded::<RgbMsg>(depth);
-            (Some(t), Some(r))
+            let l = Arc::new(Link::<RgbMsg>::new(depth));
+            (Some(Arc::clone(&l)), Some(l))
         };
         let input = if i == 0 {
             StageInput::Raw(raw_rx.take().expect("first stage"))
@@ -324,41 +314,9 @@ fn spawn(
         .expect("spawning a stage thread")
 }
 
-/// Sends, waking up now and then to see whether the run was stopped.
-fn send_until<T>(tx: &Sender<T>, mut msg: T, stop: &AtomicBool) -> bool {
-    loop {
-        match tx.send_timeout(msg, Duration::from_millis(50)) {
-            Ok(()) => return true,
-            Err(crossbeam::channel::SendTimeoutError::Timeout(m)) => {
-                if stop.load(Ordering::Relaxed) {
-                    return false;
-                }
-                msg = m;
-            }
-            Err(crossbeam::channel::SendTimeoutError::Disconnected(_)) => return false,
-        }
-    }
-}
-
-fn recv_until<T>(rx: &Receiver<T>, stop: &AtomicBool) -> Option<T> {
-    loop {
-        match rx.recv_timeout(Duration::from_millis(50)) {
-            Ok(m) => return Some(m),
-            Err(RecvTimeoutError::Timeout) => {
-                // Drain what is already queued even after a stop, so nothing in flight is lost
-                // silently; then end.
-                if stop.load(Ordering::Relaxed) && rx.is_empty() {
-                    return None;
-                }
-            }
-            Err(RecvTimeoutError::Disconnected) => return None,
-        }
-    }
-}
-
 enum StageInput {
-    Raw(Receiver<RawMsg>),
-    Rgb(Receiver<RgbMsg>),
+    Raw(Arc<Link<RawMsg>>),
+    Rgb(Arc<Link<RgbMsg>>),
 }
 
 struct StageCtx {
@@ -377,11 +335,29 @@ fn stage_loop(
     name: &'static str,
     ctx: StageCtx,
     input: StageInput,
-    tx: Option<Sender<RgbMsg>>,
+    tx: Option<Arc<Link<RgbMsg>>>,
     make_sink: Option<SinkFactory>,
 ) -> StageStats {
     let mut stats = StageStats::new(name);
     let plan = &*ctx.plan;
+    // Closing both links on the way out, whichever way that is, lets the neighbours finish:
+    // the producer stops waiting for room, the consumer drains and ends.
+    match &input {
+        StageInput::Raw(l) => l.register_consumer(),
+        StageInput::Rgb(l) => l.register_consumer(),
+    }
+    let _close_in_raw = match &input {
+        StageInput::Raw(l) => Some(CloseOnDrop(&**l)),
+        StageInput::Rgb(_) => None,
+    };
+    let _close_in_rgb = match &input {
+        StageInput::Rgb(l) => Some(CloseOnDrop(&**l)),
+        StageInput::Raw(_) => None,
+    };
+    if let Some(t) = &tx {
+        t.register_producer();
+    }
+    let _close_out = tx.as_deref().map(CloseOnDrop);
     let fail = |msg: String| {
         let _ = ctx.fatal.set(msg);
         ctx.stop.store(true, Ordering::Relaxed);
@@ -424,14 +400,14 @@ fn stage_loop(
         let (raw, rgb, mut info, queued) = match &input {
             StageInput::Raw(rx) => {
                 let q = rx.len();
-                match recv_until(rx, &ctx.stop) {
+                match rx.recv(&ctx.stop) {
                     Some(m) => (Some(m.frame), None, m.info, q),
                     None => break,
                 }
             }
             StageInput::Rgb(rx) => {
                 let q = rx.len();
-                match recv_until(rx, &ctx.stop) {
+                match rx.recv(&ctx.stop) {
                     Some(m) => {
                         let info = m.info.clone();
                         (None, Some(m), info, q)
@@ -534,7 +510,7 @@ fn stage_loop(
                 }
             }
         } else if let (Some(tx), Some(buf)) = (&tx, pooled) {
-            if !send_until(tx, RgbMsg { buf, info, sigma }, &ctx.stop) {
+            if !tx.send(RgbMsg { buf, info, sigma }, &ctx.stop) {
                 break;
             }
         }
