@@ -93,8 +93,8 @@ fn truth_matches_the_ideal_images() {
                     .unwrap()
                     .iter()
                     .map(|v| {
-                        let lin = color::srgb_to_linear(v.as_integer().unwrap() as f64 / 255.0);
-                        (color::linear_to_srgb(lin * exposure) * 255.0).round() as u8
+                        let lin = color::srgb_decode(v.as_integer().unwrap() as f64 / 255.0);
+                        (color::srgb_encode(lin * exposure) * 255.0).round() as u8
                     })
                     .collect();
                 let got = at(c[0], c[1]);

@@ -24,12 +24,23 @@ pub struct ToneLut {
     table: Vec<u8>,
 }
 
-/// The exact sRGB encoding function, linear [0, 1] to encoded [0, 1].
+/// The exact sRGB encoding function (IEC 61966-2-1), linear to encoded, clamped to [0, 1].
+/// The one definition of the curve: the LUT, synth and the quality reports all use it.
 pub fn srgb_encode(x: f64) -> f64 {
+    let x = x.clamp(0.0, 1.0);
     if x <= 0.003_130_8 {
         12.92 * x
     } else {
         1.055 * x.powf(1.0 / 2.4) - 0.055
+    }
+}
+
+/// The sRGB decoding function, encoded [0, 1] to linear.
+pub fn srgb_decode(v: f64) -> f64 {
+    if v <= 0.040_45 {
+        v / 12.92
+    } else {
+        ((v + 0.055) / 1.055).powf(2.4)
     }
 }
 

@@ -35,24 +35,7 @@ pub const SENSOR_CM_D65: [[f32; 3]; 3] = [
     [-0.1601, 0.2366, 0.7242],
 ];
 
-/// sRGB transfer curve, 0..1 linear to 0..1 encoded.
-pub fn srgb_encode(v: f64) -> f64 {
-    let v = v.clamp(0.0, 1.0);
-    if v <= 0.003_130_8 {
-        12.92 * v
-    } else {
-        1.055 * v.powf(1.0 / 2.4) - 0.055
-    }
-}
-
-/// sRGB transfer curve, 0..1 encoded to linear.
-pub fn srgb_decode(v: f64) -> f64 {
-    if v <= 0.040_45 {
-        v / 12.92
-    } else {
-        ((v + 0.055) / 1.055).powf(2.4)
-    }
-}
+pub use crate::isp::gamma::{srgb_decode, srgb_encode};
 
 /// CIELAB (D65 reference white, the sRGB white) of an 8-bit sRGB colour.
 pub fn srgb8_to_lab(c: [u8; 3]) -> [f64; 3] {

@@ -500,28 +500,7 @@ fn edge_mask(rgb: &[u8], w: usize, h: usize, r: usize) -> Vec<bool> {
     m
 }
 
-/// CIE L*a*b* (D65 white) of an 8-bit sRGB colour.
+/// CIE L*a*b* (D65 white) of an 8-bit sRGB colour (the first three bytes of `c`).
 pub fn srgb8_to_lab(c: &[u8]) -> [f64; 3] {
-    let lin = |v: u8| {
-        let v = v as f64 / 255.0;
-        if v <= 0.04045 {
-            v / 12.92
-        } else {
-            ((v + 0.055) / 1.055).powf(2.4)
-        }
-    };
-    let (r, g, b) = (lin(c[0]), lin(c[1]), lin(c[2]));
-    // IEC 61966-2-1 sRGB to XYZ, normalised by the D65 white.
-    let x = (0.4124 * r + 0.3576 * g + 0.1805 * b) / 0.95047;
-    let y = 0.2126 * r + 0.7152 * g + 0.0722 * b;
-    let z = (0.0193 * r + 0.1192 * g + 0.9505 * b) / 1.08883;
-    let f = |t: f64| {
-        if t > 216.0 / 24389.0 {
-            t.cbrt()
-        } else {
-            (24389.0 / 27.0 * t + 16.0) / 116.0
-        }
-    };
-    let (fx, fy, fz) = (f(x), f(y), f(z));
-    [116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)]
+    crate::quality::colour::srgb8_to_lab([c[0], c[1], c[2]])
 }

@@ -117,22 +117,7 @@ pub fn bradford(from: [f64; 3], to: [f64; 3]) -> M3 {
     mul(&inv, &mul(&d, &BRADFORD))
 }
 
-pub fn srgb_to_linear(v: f64) -> f64 {
-    if v <= 0.04045 {
-        v / 12.92
-    } else {
-        ((v + 0.055) / 1.055).powf(2.4)
-    }
-}
-
-pub fn linear_to_srgb(v: f64) -> f64 {
-    let v = v.clamp(0.0, 1.0);
-    if v <= 0.0031308 {
-        v * 12.92
-    } else {
-        1.055 * v.powf(1.0 / 2.4) - 0.055
-    }
-}
+pub use crate::isp::gamma::{srgb_decode, srgb_encode};
 
 /// The colour model of one synthetic capture.
 #[derive(Clone, Debug)]
@@ -197,7 +182,7 @@ mod tests {
             }
         }
         for v in [0.0, 0.002, 0.2, 0.5, 1.0] {
-            assert!((srgb_to_linear(linear_to_srgb(v)) - v).abs() < 1e-9);
+            assert!((srgb_decode(srgb_encode(v)) - v).abs() < 1e-9);
         }
     }
 }

@@ -309,7 +309,7 @@ fn sense_row(
         let dn = electrons * params.gain + params.read_noise * rng.normal() + black;
         raw[x] = dn.round().clamp(0.0, white) as u16;
         for i in 0..3 {
-            let v = color::linear_to_srgb(c[i] * params.exposure);
+            let v = color::srgb_encode(c[i] * params.exposure);
             ideal[x * 3 + i] = (v * 255.0).round() as u8;
         }
     }

@@ -5,7 +5,7 @@
 //! chart's centre sits at the camera-frame point `t` and is turned by the rotation `r`, so
 //! with `r = I` chart u/v run along image x/y.
 
-use super::color::{linear_to_srgb, srgb_to_linear, CHECKER};
+use super::color::{srgb_decode, srgb_encode, CHECKER};
 use super::prng::Rng;
 use super::SynthParams;
 use crate::geometry::Distortion;
@@ -157,9 +157,9 @@ impl Chart {
         let (tex_w, tex_h) = (img.width() as usize, img.height() as usize);
         let texture = img
             .pixels()
-            .map(|p| p.0.map(|v| srgb_to_linear(v as f64 / 255.0)))
+            .map(|p| p.0.map(|v| srgb_decode(v as f64 / 255.0)))
             .collect();
-        let checker_lin = CHECKER.map(|(_, c)| c.map(|v| srgb_to_linear(v as f64 / 255.0)));
+        let checker_lin = CHECKER.map(|(_, c)| c.map(|v| srgb_decode(v as f64 / 255.0)));
         Ok(Chart {
             kind,
             width_mm: CHART_W,
@@ -170,7 +170,7 @@ impl Chart {
             texture,
             tex_w,
             tex_h,
-            paper: [srgb_to_linear(128.0 / 255.0); 3],
+            paper: [srgb_decode(128.0 / 255.0); 3],
             surround: [0.1; 3],
             checker_lin,
         })
@@ -498,8 +498,8 @@ pub fn write_truth(path: &Path, p: &SynthParams, chart: &Chart, poses: &[Pose]) 
                  values: BabelColor ColorChecker averages; texture: Kodak kodim23; chessboard \
                  squares have linear reflectance {BLACK} / {WHITE} (sRGB {:.0} / {:.0})",
                 p.exposure,
-                linear_to_srgb(BLACK * p.exposure) * 255.0,
-                linear_to_srgb(WHITE * p.exposure) * 255.0
+                srgb_encode(BLACK * p.exposure) * 255.0,
+                srgb_encode(WHITE * p.exposure) * 255.0
             ),
         },
         sensor: TruthSensor {
