@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use pinhole::calib::{BoardSize, ChessboardDetector};
 use pinhole::config::{Config, Gamma, Pacing, WhiteBalance};
+use pinhole::quality::denoise::psnr;
 
 fn rec(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -132,16 +133,6 @@ fn replay_is_deterministic_across_threads_and_runs() {
     assert_eq!(a, c);
     // Frames differ from each other (the chart moves), so equal hashes mean equal frames.
     assert_ne!(a[0], a[1]);
-}
-
-fn psnr(a: &[u8], b: &[u8]) -> f64 {
-    let mse: f64 = a
-        .iter()
-        .zip(b)
-        .map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2))
-        .sum::<f64>()
-        / a.len() as f64;
-    10.0 * (255.0f64 * 255.0 / mse).log10()
 }
 
 #[test]
