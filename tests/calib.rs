@@ -425,3 +425,42 @@ fn detector_is_subpixel_on_a_rendered_distorted_board() {
         }
     }
 }
+
+/// RAW calibration frames go through the ISP (never undistorted): the corners found in a
+/// synth DNG are those of its noise-free render, which has the same lens distortion, up to
+/// the noise.
+#[test]
+fn dng_views_are_developed_and_detected() {
+    let rec = Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/synth-720p-rggb12");
+    let board = BoardSize { cols: 9, rows: 6 };
+    let (det, size) = calib::detect_views(
+        &[rec.join("frame_000.dng"), rec.join("ideal_000.png")],
+        board,
+    )
+    .unwrap();
+    assert_eq!(size, (1280, 720));
+    let raw = det[0].corners.as_ref().expect("board found in the DNG");
+    let ideal = det[1].corners.as_ref().expect("board found in the render");
+    let d: Vec<f64> = raw
+        .iter()
+        .zip(ideal)
+        .map(|(a, b)| (a[0] - b[0]).hypot(a[1] - b[1]))
+        .collect();
+    let mean = d.iter().sum::<f64>() / d.len() as f64;
+    let worst = d.iter().copied().fold(0.0, f64::max);
+    let n = raw.len() as f64;
+    let bias = raw.iter().zip(ideal).fold([0.0; 2], |b, (a, c)| {
+        [b[0] + (a[0] - c[0]) / n, b[1] + (a[1] - c[1]) / n]
+    });
+    eprintln!("DNG vs render corners: mean {mean:.3} px, worst {worst:.3} px, bias {bias:?}");
+    // The render is noise-free and the DNG has shot and read noise, so corners scatter
+    // (0.15 px mean measured); what the ISP must not add is a shift.
+    assert!(
+        mean < 0.25 && worst < 0.6,
+        "DNG corners {mean:.3} (worst {worst:.3}) px off"
+    );
+    assert!(
+        bias[0].abs() < 0.05 && bias[1].abs() < 0.05,
+        "developing shifts corners by {bias:?} px"
+    );
+}

@@ -30,7 +30,8 @@ pub struct Detection {
     pub corners: Option<Vec<[f64; 2]>>,
 }
 
-/// Loads an image file as 8-bit grey (PNG, JPEG, TIFF); returns (pixels, width, height).
+/// Loads an image file as 8-bit grey (PNG, JPEG, TIFF, or a RAW DNG developed through the
+/// ISP); returns (pixels, width, height).
 pub fn load_gray(path: &Path) -> Result<(Vec<u8>, u32, u32)> {
     let ext = path
         .extension()
@@ -38,11 +39,7 @@ pub fn load_gray(path: &Path) -> Result<(Vec<u8>, u32, u32)> {
         .map(str::to_ascii_lowercase)
         .unwrap_or_default();
     if ext == "dng" {
-        return Err(Error::Unsupported(format!(
-            "{}: RAW (.dng) calibration frames need the ISP's develop step, which this build does \
-             not expose yet; develop them with `pinhole develop` to PNG first",
-            path.display()
-        )));
+        return develop_gray(path);
     }
     let reader = image::ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
@@ -65,6 +62,21 @@ pub fn load_gray(path: &Path) -> Result<(Vec<u8>, u32, u32)> {
         .map_err(|e| Error::format(path, format!("cannot decode the image: {e}")))?;
     let g = img.into_luma8();
     let (w, h) = g.dimensions();
+    Ok((g.into_raw(), w, h))
+}
+
+/// A RAW frame through the ISP as the daemon would develop it, but never undistorted: the
+/// calibration is of the lens as the sensor sees it, and its size is the developed frame's
+/// (the DNG's active area), which is the size the daemon's frames have.
+fn develop_gray(path: &Path) -> Result<(Vec<u8>, u32, u32)> {
+    let mut cfg = crate::config::Config::default();
+    cfg.isp.undistort.enabled = false;
+    let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let rgb = crate::app::develop_file(&cfg, path, threads)?;
+    let (w, h) = (rgb.width as u32, rgb.height as u32);
+    let img = image::RgbImage::from_raw(w, h, rgb.data)
+        .ok_or_else(|| Error::format(path, "developed frame has the wrong size"))?;
+    let g = image::DynamicImage::ImageRgb8(img).into_luma8();
     Ok((g.into_raw(), w, h))
 }
 
