@@ -106,10 +106,23 @@ impl ToneLut {
                 let table: &[u8; LUT_STEPS + 1] = self.table[..]
                     .try_into()
                     .expect("the sRGB table is built with LUT_STEPS + 1 entries");
-                for (o, &x) in out.iter_mut().zip(linear_rgb) {
-                    // The index is at most LUT_STEPS, so the lookup needs no bounds check.
-                    let i = (x.clamp(0.0, 1.0) * LUT_STEPS as f32) as usize;
-                    *o = table[i.min(LUT_STEPS)];
+                // Two passes per block: the index arithmetic is a straight map that the
+                // compiler vectorises, the lookups a plain gather. Interleaved in one loop,
+                // neither is vectorised and the row costs about twice as much.
+                const BLOCK: usize = 192;
+                let mut idx = [0u16; BLOCK];
+                for (xs, os) in linear_rgb.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
+                    let idx = &mut idx[..xs.len()];
+                    for (i, &x) in idx.iter_mut().zip(xs) {
+                        // `max` first: it returns 0 for NaN. The product is in 0..=LUT_STEPS.
+                        #[allow(clippy::manual_clamp)]
+                        let v = x.max(0.0).min(1.0);
+                        *i = (v * LUT_STEPS as f32) as u16;
+                    }
+                    for (o, &i) in os.iter_mut().zip(idx.iter()) {
+                        // At most LUT_STEPS, so the lookup needs no bounds check.
+                        *o = table[usize::from(i).min(LUT_STEPS)];
+                    }
                 }
             }
         }

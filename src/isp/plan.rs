@@ -4,6 +4,7 @@
 //! when (which thread, which band).
 
 use std::ops::Range;
+use std::sync::Arc;
 
 use crate::config::{ColorCorrection, Denoise, Gamma, IspConfig, WhiteBalance};
 use crate::error::{Error, Result};
@@ -58,7 +59,9 @@ pub struct IspPlan {
     pub demosaic: Method,
     tone: ToneLut,
     denoiser: Option<Denoiser>,
-    pub rectification: Option<Rectification>,
+    /// Shared so that a running graph can swap in a new calibration (`rectification_for`)
+    /// without rebuilding the plan.
+    pub rectification: Option<Arc<Rectification>>,
     /// Bands per heavy stage.
     pub bands: usize,
     /// Things worth telling the user once (no colour matrix in the file, say).
@@ -95,7 +98,12 @@ impl IspPlan {
         };
         let mut notes = Vec::new();
         let rectification = match (config.undistort.enabled, calibration) {
-            (true, Some(info)) => Some(Self::rectify(config, first, info)?),
+            (true, Some(info)) => Some(Arc::new(Self::rectify(
+                config,
+                first.width,
+                first.height,
+                info,
+            )?)),
             (true, None) => None,
             (false, _) => None,
         };
@@ -122,16 +130,21 @@ impl IspPlan {
         })
     }
 
-    fn rectify(config: &IspConfig, first: &RawFrame, info: CameraInfo) -> Result<Rectification> {
+    /// The rectification for another calibration of the same stream (same frame size), for a
+    /// daemon whose calibration file changed while it runs.
+    pub fn rectification_for(&self, info: CameraInfo) -> Result<Rectification> {
+        Self::rectify(&self.config, self.width, self.height, info)
+    }
+
+    fn rectify(config: &IspConfig, w: usize, h: usize, info: CameraInfo) -> Result<Rectification> {
         let m = &info.model;
-        if m.width as usize != first.width || m.height as usize != first.height {
+        if m.width as usize != w || m.height as usize != h {
             return Err(Error::Invalid(format!(
-                "calibration `{}` is for {}x{} but frames are {}x{}: calibrate at this \
+                "calibration `{}` is for {}x{} but frames are {w}x{h}: calibrate at this \
                  resolution or turn isp.undistort off",
-                info.camera_name, m.width, m.height, first.width, first.height
+                info.camera_name, m.width, m.height
             )));
         }
-        let (w, h) = (first.width, first.height);
         let new_k =
             crate::geometry::new_camera_matrix(m, config.undistort.balance, (w as u32, h as u32));
         let coords = crate::geometry::undistort_rectify_map(
@@ -230,9 +243,13 @@ impl IspPlan {
         }
     }
 
-    /// Length of the normalised plane `develop` needs.
+    /// Length of the normalised plane `develop` needs (none for Bayer frames, which are
+    /// normalised on their way into the demosaic).
     pub fn plane_len(&self) -> usize {
-        self.width * self.height * self.layout.samples_per_pixel()
+        match self.layout {
+            SampleLayout::Cfa(_) => 0,
+            _ => self.width * self.height * self.layout.samples_per_pixel(),
+        }
     }
 
     /// RAW to 8-bit RGB: levels and WB, demosaic, colour matrix, tone curve.
@@ -249,20 +266,22 @@ impl IspPlan {
         let (w, h) = (self.width, self.height);
         let spp = self.layout.samples_per_pixel();
         let row_len = w * spp;
-        // Pass 1: normalise, band-parallel. Demosaic needs neighbour rows of other bands, so it
-        // waits for the whole plane.
-        runner.run_bands(
-            plane,
-            row_len,
-            scratch,
-            &|rows: Range<usize>, out_rows, _| {
-                let src = &frame.data[rows.start * row_len..rows.end * row_len];
-                match self.layout {
-                    SampleLayout::LinearRgb => params.levels.apply_rgb_rows(src, out_rows),
-                    _ => params.levels.apply_cfa_rows(src, w, rows.start, out_rows),
-                }
-            },
-        );
+        // Bayer frames are normalised as their rows enter the demosaic's tiles; the other
+        // layouts have no demosaic and are normalised in a first band-parallel pass.
+        if !matches!(self.layout, SampleLayout::Cfa(_)) {
+            runner.run_bands(
+                plane,
+                row_len,
+                scratch,
+                &|rows: Range<usize>, out_rows, _| {
+                    let src = &frame.data[rows.start * row_len..rows.end * row_len];
+                    match self.layout {
+                        SampleLayout::LinearRgb => params.levels.apply_rgb_rows(src, out_rows),
+                        _ => params.levels.apply_cfa_rows(src, w, rows.start, out_rows),
+                    }
+                },
+            );
+        }
         let plane: &[f32] = plane;
         let chunk = self.chunk_rows();
         runner.run_bands(out, w * 3, scratch, &|rows: Range<usize>, out_rows, s| {
@@ -271,9 +290,12 @@ impl IspPlan {
                 let y1 = (y + chunk).min(rows.end);
                 let rgb = &mut s.rgb[..(y1 - y) * w * 3];
                 match self.layout {
-                    SampleLayout::Cfa(pattern) => demosaic::demosaic_rows(
+                    SampleLayout::Cfa(pattern) => demosaic::demosaic_rows_from(
                         self.demosaic,
-                        plane,
+                        demosaic::Cfa::Raw {
+                            samples: &frame.data,
+                            levels: &params.levels,
+                        },
                         w,
                         h,
                         pattern,
@@ -325,10 +347,14 @@ impl IspPlan {
 
     /// Undistort and rectify, band-parallel; `out` is `output_len()`.
     pub fn undistort(&self, runner: &BandRunner, src: &[u8], out: &mut [u8]) {
-        let Some(r) = &self.rectification else {
-            out.copy_from_slice(src);
-            return;
-        };
+        match &self.rectification {
+            Some(r) => self.remap(runner, r, src, out),
+            None => out.copy_from_slice(src),
+        }
+    }
+
+    /// Undistorts `src` through `r`, which may be newer than the plan's own rectification.
+    pub fn remap(&self, runner: &BandRunner, r: &Rectification, src: &[u8], out: &mut [u8]) {
         let mut slots = [(); crate::graph::bands::MAX_BANDS];
         runner.run_bands(
             out,

@@ -21,6 +21,39 @@ mod linear;
 mod menon;
 
 use crate::frame::BayerPattern;
+use crate::isp::levels::Levels;
+
+/// Where a band's CFA samples come from.
+#[derive(Clone, Copy)]
+pub enum Cfa<'a> {
+    /// A plane already normalised (black level, white level, gains), nominally 0..1.
+    Plane(&'a [f32]),
+    /// The sensor's integers; `levels` are applied as rows are copied into the band's tile.
+    /// This is what the ISP uses: it saves a full-frame pass and a frame-sized f32 buffer
+    /// (8 MB written and read again at 1080p) and gives the same values as normalising first.
+    Raw {
+        samples: &'a [u16],
+        levels: &'a Levels,
+    },
+}
+
+impl Cfa<'_> {
+    fn len(&self) -> usize {
+        match self {
+            Cfa::Plane(p) => p.len(),
+            Cfa::Raw { samples, .. } => samples.len(),
+        }
+    }
+
+    /// Row `y` of the image, normalised, into `out` (`width` values).
+    fn row_into(&self, y: usize, width: usize, out: &mut [f32]) {
+        let span = y * width..(y + 1) * width;
+        match self {
+            Cfa::Plane(p) => out.copy_from_slice(&p[span]),
+            Cfa::Raw { samples, levels } => levels.apply_cfa_rows(&samples[span], width, y, out),
+        }
+    }
+}
 
 /// A demosaicing algorithm.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -183,6 +216,36 @@ pub fn demosaic_rows(
     out: &mut [f32],
     scratch: &mut Scratch,
 ) {
+    demosaic_rows_from(
+        method,
+        Cfa::Plane(cfa),
+        width,
+        height,
+        pattern,
+        y0,
+        y1,
+        out,
+        scratch,
+    )
+}
+
+/// [`demosaic_rows`] from either kind of CFA source; the output is the same for a raw source
+/// and the plane its levels would make.
+///
+/// # Panics
+/// As [`demosaic_rows`].
+#[allow(clippy::too_many_arguments)]
+pub fn demosaic_rows_from(
+    method: Method,
+    cfa: Cfa,
+    width: usize,
+    height: usize,
+    pattern: BayerPattern,
+    y0: usize,
+    y1: usize,
+    out: &mut [f32],
+    scratch: &mut Scratch,
+) {
     if let Err(e) = check_args(cfa.len(), width, height, y0, y1, out.len()) {
         panic!("{e}");
     }
@@ -190,8 +253,12 @@ pub fn demosaic_rows(
         return;
     }
     if width < 2 || height < 2 {
-        for (o, &v) in out.chunks_exact_mut(3).zip(&cfa[y0 * width..y1 * width]) {
-            o.fill(v);
+        let mut row = vec![0f32; width];
+        for (y, orow) in (y0..y1).zip(out.chunks_exact_mut(width * 3)) {
+            cfa.row_into(y, width, &mut row);
+            for (o, &v) in orow.chunks_exact_mut(3).zip(&row) {
+                o.fill(v);
+            }
         }
         return;
     }
@@ -229,7 +296,7 @@ fn mirror(i: isize, n: usize) -> usize {
 }
 
 fn fill_tile(
-    cfa: &[f32],
+    cfa: Cfa,
     width: usize,
     height: usize,
     y0: usize,
@@ -239,12 +306,12 @@ fn fill_tile(
 ) {
     let tw = width + 2 * pad;
     for (r, trow) in tile.chunks_exact_mut(tw).take(th).enumerate() {
+        // Mirroring keeps the row's parity, so the source row's levels are the right ones.
         let sy = mirror(y0 as isize + r as isize - pad as isize, height);
-        let src = &cfa[sy * width..(sy + 1) * width];
-        trow[pad..pad + width].copy_from_slice(src);
+        cfa.row_into(sy, width, &mut trow[pad..pad + width]);
         for k in 0..pad {
-            trow[k] = src[mirror(k as isize - pad as isize, width)];
-            trow[pad + width + k] = src[mirror((width + k) as isize, width)];
+            trow[k] = trow[pad + mirror(k as isize - pad as isize, width)];
+            trow[pad + width + k] = trow[pad + mirror((width + k) as isize, width)];
         }
     }
 }
