@@ -1,7 +1,7 @@
 //! The jobs behind the command line, as library functions so that tests, examples and the CLI
 //! run the same code: develop one file, replay a recording, pick the calibration.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Mutex};
 
@@ -67,32 +67,47 @@ pub fn load_input(path: &Path, cfg: &mut Config) -> Result<RawFrame> {
     })
 }
 
+/// The calibration file to undistort with: the config's, else the recording's (None when
+/// undistortion is off).
+pub fn calibration_path<'a>(cfg: &'a Config, recording: Option<&'a Path>) -> Option<&'a Path> {
+    if !cfg.isp.undistort.enabled {
+        return None;
+    }
+    cfg.isp.undistort.calibration.as_deref().or(recording)
+}
+
 /// The calibration to undistort with: the config's, else the recording's.
 pub fn calibration_for(cfg: &Config, recording: Option<&Path>) -> Result<Option<CameraInfo>> {
-    if !cfg.isp.undistort.enabled {
-        return Ok(None);
-    }
-    let path = cfg.isp.undistort.calibration.as_deref().or(recording);
-    match path {
-        Some(p) => Ok(Some(CameraInfo::load(p)?)),
-        None => Ok(None),
-    }
+    calibration_path(cfg, recording)
+        .map(CameraInfo::load)
+        .transpose()
+}
+
+/// A replay ready to run: the source, the plan for its frames, and where they came from.
+pub struct PreparedReplay {
+    pub source: ReplaySource,
+    pub plan: Arc<IspPlan>,
+    /// The recording's camera name.
+    pub camera: String,
+    /// The calibration file the plan rectifies with, if any.
+    pub calibration: Option<PathBuf>,
 }
 
 /// A replay source for `path` and the ISP plan for its frames, as `cfg` says: the recording
 /// opened, its frames preloaded when they fit, the calibration chosen, the plan sized from the
-/// first frame that decodes. Returns the camera name too.
-pub fn prepare_replay(
-    cfg: &Config,
-    path: &Path,
-    frames: Option<u64>,
-) -> Result<(ReplaySource, Arc<IspPlan>, String)> {
+/// first frame that decodes.
+pub fn prepare_replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<PreparedReplay> {
     let recording = match cfg.source.rate {
         Some(r) if !path.join("recording.toml").exists() => Recording::open_with_rate(path, r),
         _ => Recording::open(path),
     }?;
     let name = recording.camera.clone();
-    let calibration = calibration_for(cfg, recording.calibration.as_deref())?;
+    let calibration_file =
+        calibration_path(cfg, recording.calibration.as_deref()).map(Path::to_owned);
+    let calibration = calibration_file
+        .as_deref()
+        .map(CameraInfo::load)
+        .transpose()?;
     let mut source = ReplaySource::new(
         recording,
         cfg.source.pacing,
@@ -113,12 +128,23 @@ pub fn prepare_replay(
         calibration,
         cfg.graph.threads,
     )?);
-    Ok((source, plan, name))
+    Ok(PreparedReplay {
+        source,
+        // Undistortion may still be off (a calibration for another size is refused above).
+        calibration: calibration_file.filter(|_| plan.rectification.is_some()),
+        plan,
+        camera: name,
+    })
 }
 
 /// Runs a replay of `path` with `cfg`, at most `frames` frames.
 pub fn replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<ReplayOutcome> {
-    let (source, plan, name) = prepare_replay(cfg, path, frames)?;
+    let PreparedReplay {
+        source,
+        plan,
+        camera: name,
+        ..
+    } = prepare_replay(cfg, path, frames)?;
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }
@@ -150,6 +176,7 @@ pub fn replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<ReplayOu
     let opts = GraphOptions {
         queue_depth: cfg.graph.queue_depth,
         on_bad_frame: cfg.source.on_bad_frame,
+        ..GraphOptions::default()
     };
     let stop = Arc::new(AtomicBool::new(false));
     let report = pipeline::run(plan, Box::new(source), sink, &opts, stop)?;

@@ -54,6 +54,7 @@ fn run(
         &GraphOptions {
             queue_depth: 2,
             on_bad_frame: on_bad,
+            ..GraphOptions::default()
         },
         Arc::new(AtomicBool::new(false)),
     )

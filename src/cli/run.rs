@@ -1,6 +1,8 @@
 //! `pinhole run`: the daemon. Runs the configured pipeline and publishes every frame and the
 //! camera model over iceoryx2 until SIGINT or SIGTERM, then stops cleanly: queued frames are
-//! finished, services are removed.
+//! finished, services are removed. The calibration file is followed while running
+//! (`graph::recalibrate`): a changed calibration is rectified with from the next frame and its
+//! camera_info republished; SIGHUP makes it look at once.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -9,8 +11,8 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 
 use pinhole::config::Config;
-use pinhole::graph::pipeline::{self, GraphOptions};
-use pinhole::isp::plan::IspPlan;
+use pinhole::graph::pipeline::{self, GraphOptions, RectificationSlot};
+use pinhole::graph::recalibrate::{CalibrationWatch, POLL_INTERVAL};
 use pinhole::share::{CameraInfoMsg, PublishOptions, Publisher};
 
 #[derive(clap::Args)]
@@ -46,7 +48,8 @@ pub fn run(a: Args) -> Result<()> {
             a.config.display()
         )
     })?;
-    let (source, plan, _) = pinhole::app::prepare_replay(&cfg, &path, a.frames)?;
+    let prepared = pinhole::app::prepare_replay(&cfg, &path, a.frames)?;
+    let plan = prepared.plan;
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }
@@ -56,6 +59,32 @@ pub fn run(a: Args) -> Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing the SIGINT/SIGTERM handler")?;
     }
+    let hup = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&hup))
+        .context("installing the SIGHUP handler")?;
+
+    // Follow the calibration file: a new calibration is rectified with and republished
+    // without restarting (subscribers stay connected).
+    let slot = Arc::new(RectificationSlot::default());
+    let watch_stop = Arc::new(AtomicBool::new(false));
+    let watcher = match &prepared.calibration {
+        Some(file) => {
+            let watch = CalibrationWatch::new(file, Arc::clone(&plan), Arc::clone(&slot))?;
+            eprintln!(
+                "pinhole: following {} (checked every {} s and on SIGHUP)",
+                file.display(),
+                POLL_INTERVAL.as_secs()
+            );
+            Some(
+                watch
+                    .spawn(Arc::clone(&watch_stop), hup, |line| {
+                        eprintln!("pinhole: {line}")
+                    })
+                    .context("starting the calibration watcher")?,
+            )
+        }
+        None => None,
+    };
 
     let camera = cfg.publish.camera.clone();
     let (w, h) = plan.output_size();
@@ -64,7 +93,10 @@ pub fn run(a: Args) -> Result<()> {
         history: cfg.publish.history,
         ..PublishOptions::default()
     };
-    let info_msg = camera_info_msg(&plan, w, h);
+    let info_msg = match &plan.rectification {
+        Some(r) => CameraInfoMsg::rectified(r),
+        None => CameraInfoMsg::uncalibrated(w, h),
+    };
     let cam = camera.clone();
     let sink: pipeline::SinkFactory = Box::new(move || {
         let p = Publisher::new(&cam, &opts)?;
@@ -77,14 +109,21 @@ pub fn run(a: Args) -> Result<()> {
     });
     let report = pipeline::run(
         plan,
-        Box::new(source),
+        Box::new(prepared.source),
         sink,
         &GraphOptions {
             queue_depth: cfg.graph.queue_depth,
             on_bad_frame: cfg.source.on_bad_frame,
+            recalibration: Some(slot),
         },
         Arc::clone(&stop),
-    )?;
+    );
+    // The graph has ended (by signal, frame limit or error): the watcher ends with it.
+    watch_stop.store(true, Ordering::Relaxed);
+    if let Some(w) = watcher {
+        let _ = w.join();
+    }
+    let report = report?;
     super::replay::print_report(&camera, &report);
     for w in &report.warnings {
         eprintln!("pinhole: skipped: {w}");
@@ -96,46 +135,4 @@ pub fn run(a: Args) -> Result<()> {
         eprintln!("pinhole: stopped by signal");
     }
     Ok(())
-}
-
-/// The ROS CameraInfo that goes with the published pixels, with ROS's meaning: K and D are the
-/// calibrated (distorted) camera, R the rectification rotation, P the camera matrix of the
-/// rectified image — the one that holds for the pixels we publish (the frame header repeats it).
-/// Without a calibration the frames are not rectified and K, P are zero (ROS's "uncalibrated").
-fn camera_info_msg(plan: &IspPlan, w: usize, h: usize) -> CameraInfoMsg {
-    match &plan.rectification {
-        Some(r) => {
-            let m = &r.camera_info.model;
-            let k = m.intrinsics.matrix();
-            let n = r.new_intrinsics;
-            let rr = r.camera_info.rectification;
-            CameraInfoMsg {
-                width: w as u32,
-                height: h as u32,
-                distortion_model: m.distortion.ros_name().into(),
-                d: m.distortion.coefficients(),
-                k: [
-                    k[0][0], k[0][1], k[0][2], k[1][0], k[1][1], k[1][2], k[2][0], k[2][1], k[2][2],
-                ],
-                r: [
-                    rr[0][0], rr[0][1], rr[0][2], rr[1][0], rr[1][1], rr[1][2], rr[2][0], rr[2][1],
-                    rr[2][2],
-                ],
-                p: [
-                    n.fx, n.skew, n.cx, 0.0, 0.0, n.fy, n.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-                ],
-                calibration_id: r.calibration_id,
-            }
-        }
-        None => CameraInfoMsg {
-            width: w as u32,
-            height: h as u32,
-            distortion_model: String::new(),
-            d: Vec::new(),
-            k: [0.0; 9],
-            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            p: [0.0; 12],
-            calibration_id: 0,
-        },
-    }
 }

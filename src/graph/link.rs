@@ -87,6 +87,13 @@ impl<T> Link<T> {
     /// Receives, waiting while the queue is empty. None once the producer has closed and the
     /// queue is drained, or when `stop` is set and nothing is queued.
     pub fn recv(&self, stop: &AtomicBool) -> Option<T> {
+        self.recv_idle(stop, &mut || {})
+    }
+
+    /// `recv` that calls `idle` each time it wakes with nothing to take (every `PARK` at
+    /// most), so the waiting thread can do housekeeping while frames are slow to come.
+    pub fn recv_idle(&self, stop: &AtomicBool, idle: &mut dyn FnMut()) -> Option<T> {
+        let mut first = true;
         loop {
             if let Some(m) = self.queue.pop() {
                 Self::wake(&self.producer);
@@ -99,6 +106,10 @@ impl<T> Link<T> {
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
+            if !first {
+                idle();
+            }
+            first = false;
             std::thread::park_timeout(PARK);
         }
     }
@@ -158,6 +169,24 @@ mod tests {
         assert_eq!(link.recv(&stop), Some(2));
         assert_eq!(link.recv(&stop), Some(3));
         assert_eq!(link.recv(&stop), None);
+    }
+
+    #[test]
+    fn waiting_receiver_idles_until_a_message_comes() {
+        let link = Arc::new(Link::new(1));
+        let stop = AtomicBool::new(false);
+        link.register_consumer();
+        let l2 = Arc::clone(&link);
+        let sender = std::thread::spawn(move || {
+            l2.register_producer();
+            std::thread::sleep(Duration::from_millis(200));
+            assert!(l2.send(7u32, &AtomicBool::new(false)));
+        });
+        let mut idles = 0;
+        assert_eq!(link.recv_idle(&stop, &mut || idles += 1), Some(7));
+        sender.join().unwrap();
+        // 200 ms of waiting, waking every 2 ms at most: idled, and more than once.
+        assert!(idles >= 2, "idled {idles} times");
     }
 
     #[test]

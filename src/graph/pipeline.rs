@@ -10,13 +10,13 @@
 //! sink gets the pixels without a copy. Intermediate buffers come from pools made at start-up.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use crate::config::OnBadFrame;
 use crate::error::{Error, Result};
 use crate::frame::RawFrame;
-use crate::isp::plan::{DevelopScratch, FrameParams, IspPlan};
+use crate::isp::plan::{DevelopScratch, FrameParams, IspPlan, Rectification};
 
 use super::bands::{BandPool, BandRunner};
 use super::link::{CloseOnDrop, Link};
@@ -49,6 +49,9 @@ pub type SinkFactory = Box<dyn FnOnce() -> Result<Box<dyn FrameSink>> + Send>;
 pub struct GraphOptions {
     pub queue_depth: usize,
     pub on_bad_frame: OnBadFrame,
+    /// Where a new calibration can be handed to the running graph (the daemon watches its
+    /// calibration file). Only a graph that undistorts takes one.
+    pub recalibration: Option<Arc<RectificationSlot>>,
 }
 
 impl Default for GraphOptions {
@@ -56,7 +59,35 @@ impl Default for GraphOptions {
         Self {
             queue_depth: 2,
             on_bad_frame: OnBadFrame::Skip,
+            recalibration: None,
         }
+    }
+}
+
+/// A mailbox for a new rectification: whoever notices a calibration change `offer`s one, and
+/// the undistort stage takes it between two frames, so no frame mixes two calibrations and the
+/// frame loop never waits on it (a `try_lock`; a busy slot is looked at again next frame).
+#[derive(Default)]
+pub struct RectificationSlot {
+    next: Mutex<Option<Arc<Rectification>>>,
+}
+
+impl std::fmt::Debug for RectificationSlot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("RectificationSlot")
+    }
+}
+
+impl RectificationSlot {
+    /// Replaces any offer not yet taken.
+    pub fn offer(&self, rect: Arc<Rectification>) {
+        if let Ok(mut n) = self.next.lock() {
+            *n = Some(rect);
+        }
+    }
+
+    fn take(&self) -> Option<Arc<Rectification>> {
+        self.next.try_lock().ok().and_then(|mut n| n.take())
     }
 }
 
@@ -269,6 +300,7 @@ pub fn run(
             rgb_pool: rgb_pool.clone(),
             on_bad: opts.on_bad_frame,
             warnings: Arc::clone(&warnings),
+            recalibration: opts.recalibration.clone(),
         };
         let sink = if terminal { make_sink.take() } else { None };
         let name = match step {
@@ -328,6 +360,7 @@ struct StageCtx {
     rgb_pool: Pool<Vec<u8>>,
     on_bad: OnBadFrame,
     warnings: Arc<std::sync::Mutex<Vec<String>>>,
+    recalibration: Option<Arc<RectificationSlot>>,
 }
 
 fn stage_loop(
@@ -394,20 +427,30 @@ fn stage_loop(
     };
     let out_len = out_w * out_h * 3;
     let stopped = || ctx.stop.load(Ordering::Relaxed);
+    // The calibration this stage undistorts with; a new one may arrive between frames.
+    let mut rect = plan.rectification.clone();
 
     loop {
         // Receive.
         let (raw, rgb, mut info, queued) = match &input {
             StageInput::Raw(rx) => {
                 let q = rx.len();
-                match rx.recv(&ctx.stop) {
+                let received = match sink.as_mut() {
+                    Some(s) => rx.recv_idle(&ctx.stop, &mut || s.idle()),
+                    None => rx.recv(&ctx.stop),
+                };
+                match received {
                     Some(m) => (Some(m.frame), None, m.info, q),
                     None => break,
                 }
             }
             StageInput::Rgb(rx) => {
                 let q = rx.len();
-                match rx.recv(&ctx.stop) {
+                let received = match sink.as_mut() {
+                    Some(s) => rx.recv_idle(&ctx.stop, &mut || s.idle()),
+                    None => rx.recv(&ctx.stop),
+                };
+                match received {
                     Some(m) => {
                         let info = m.info.clone();
                         (None, Some(m), info, q)
@@ -443,8 +486,24 @@ fn stage_loop(
         info.width = out_w as u32;
         info.height = out_h as u32;
         info.stride = (out_w * 3) as u32;
-        if tx.is_none() {
-            if let Some(r) = &plan.rectification {
+        if step == Step::Undistort {
+            if let Some(new) = ctx
+                .recalibration
+                .as_deref()
+                .and_then(RectificationSlot::take)
+            {
+                if let Some(s) = sink.as_mut() {
+                    if let Err(e) = s.rectification_changed(&new) {
+                        if let Ok(mut w) = ctx.warnings.lock() {
+                            if w.len() < 16 {
+                                w.push(format!("new calibration: {e}"));
+                            }
+                        }
+                    }
+                }
+                rect = Some(new);
+            }
+            if let Some(r) = &rect {
                 info.calibration_id = r.calibration_id;
                 let k = r.new_intrinsics;
                 info.intrinsics = Some([k.fx, k.fy, k.cx, k.cy]);
@@ -490,7 +549,10 @@ fn stage_loop(
             }
             Step::Undistort => {
                 let m = rgb.as_ref().expect("undistort gets RGB");
-                plan.undistort(&ctx.runner, &m.buf, out);
+                match &rect {
+                    Some(r) => plan.remap(&ctx.runner, r, &m.buf, out),
+                    None => out.copy_from_slice(&m.buf),
+                }
             }
         }
         // Input buffers go back to their pool before we wait on the next stage.

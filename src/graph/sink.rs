@@ -4,6 +4,7 @@
 //! once, straight where subscribers read them.
 
 use crate::error::Result;
+use crate::isp::plan::Rectification;
 
 /// Pixel layouts a sink can be handed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -55,4 +56,14 @@ pub trait FrameSink {
     fn commit(&mut self, info: &FrameInfo) -> Result<()>;
     /// Gives the last loan back unsent (the frame failed).
     fn discard(&mut self);
+    /// The frames from the next one on are rectified with `rect` (the calibration changed
+    /// while running); a publisher republishes its camera model here.
+    fn rectification_changed(&mut self, rect: &Rectification) -> Result<()> {
+        let _ = rect;
+        Ok(())
+    }
+    /// Called every few milliseconds while the last stage waits for a frame, so a sink can
+    /// do its housekeeping (a publisher hands camera_info to subscribers that just joined)
+    /// even when frames are slow to come.
+    fn idle(&mut self) {}
 }

@@ -413,6 +413,59 @@ impl crate::graph::sink::FrameSink for Publisher {
     fn discard(&mut self) {
         self.discard_frame();
     }
+
+    fn rectification_changed(&mut self, rect: &crate::isp::plan::Rectification) -> Result<()> {
+        self.publish_camera_info(&CameraInfoMsg::rectified(rect))
+    }
+
+    fn idle(&mut self) {
+        self.service_connections();
+        self.cleanup_dead_subscribers(monotonic_ns());
+    }
+}
+
+#[cfg(feature = "daemon")]
+impl CameraInfoMsg {
+    /// The ROS CameraInfo that goes with pixels rectified by `rect`, with ROS's meaning: K and
+    /// D are the calibrated (distorted) camera, R the rectification rotation, P the camera
+    /// matrix of the rectified image, the one that holds for the published pixels (the frame
+    /// header repeats its fx, fy, cx, cy).
+    pub fn rectified(rect: &crate::isp::plan::Rectification) -> Self {
+        let m = &rect.camera_info.model;
+        let k = m.intrinsics.matrix();
+        let n = rect.new_intrinsics;
+        let r = rect.camera_info.rectification;
+        Self {
+            width: rect.width as u32,
+            height: rect.height as u32,
+            distortion_model: m.distortion.ros_name().into(),
+            d: m.distortion.coefficients(),
+            k: [
+                k[0][0], k[0][1], k[0][2], k[1][0], k[1][1], k[1][2], k[2][0], k[2][1], k[2][2],
+            ],
+            r: [
+                r[0][0], r[0][1], r[0][2], r[1][0], r[1][1], r[1][2], r[2][0], r[2][1], r[2][2],
+            ],
+            p: [
+                n.fx, n.skew, n.cx, 0.0, 0.0, n.fy, n.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ],
+            calibration_id: rect.calibration_id,
+        }
+    }
+
+    /// An uncalibrated camera (frames not rectified): K and P zero, as ROS has it.
+    pub fn uncalibrated(width: usize, height: usize) -> Self {
+        Self {
+            width: width as u32,
+            height: height as u32,
+            distortion_model: String::new(),
+            d: Vec::new(),
+            k: [0.0; 9],
+            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            p: [0.0; 12],
+            calibration_id: 0,
+        }
+    }
 }
 
 #[cfg(test)]

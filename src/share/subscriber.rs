@@ -25,6 +25,9 @@ use crate::error::{Error, Result};
 
 type FrameSample = Sample<Ipc, [u8], FrameHeader>;
 
+/// How long `connect` waits for the daemon's camera_info history.
+const CONNECT_INFO_WAIT: Duration = Duration::from_millis(250);
+
 /// A camera seen on this machine.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct CameraEntry {
@@ -277,7 +280,7 @@ impl Subscriber {
             ))
         })?;
 
-        let subscriber = Self {
+        let mut subscriber = Self {
             frames,
             info,
             listener,
@@ -292,6 +295,10 @@ impl Subscriber {
             dropped: 0,
         };
         subscriber.check_publisher()?;
+        // The daemon hands its camera_info history to new subscribers within milliseconds
+        // (it services connections on every frame and every few ms while idle); waiting for
+        // it here means `camera_info()` right after `connect` already has the model.
+        subscriber.wait_camera_info(CONNECT_INFO_WAIT)?;
         Ok(subscriber)
     }
 
@@ -315,8 +322,8 @@ impl Subscriber {
         Ok(self.camera_info.clone())
     }
 
-    /// Waits up to `timeout` for a camera model (a late joiner gets the daemon's current one
-    /// from the service history as soon as the daemon next publishes a frame).
+    /// Waits up to `timeout` for a camera model. `connect` already waited briefly, so this
+    /// matters only when the daemon was too busy to answer then.
     pub fn wait_camera_info(&mut self, timeout: Duration) -> Result<Option<CameraInfoMsg>> {
         let deadline = Instant::now() + timeout;
         loop {
