@@ -235,3 +235,58 @@ fn chessboard_lines_are_straight_after_undistortion() {
         );
     }
 }
+
+/// The kernels run through AVX2 copies where the CPU has them (`isp::simd`); the baseline
+/// copies must give the same bytes, or replay would differ between machines.
+#[test]
+fn baseline_and_wide_vector_kernels_give_the_same_bytes() {
+    let flag_sets: [&[&str]; 3] = [
+        &[],
+        &[
+            "--demosaic",
+            "bilinear",
+            "--white-balance",
+            "none",
+            "--color-matrix",
+            "none",
+            "--gamma",
+            "linear",
+        ],
+        &["--demosaic", "quality", "--white-balance", "grey-world"],
+    ];
+    let run = |simd: &str, recording: &str, flags: &[&str]| -> Vec<String> {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_pinhole"))
+            .env("PINHOLE_SIMD", simd)
+            .arg("replay")
+            .arg(rec(recording))
+            .args(["--pacing", "fast", "--hashes"])
+            .args(flags)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8_lossy(&out.stdout)
+            .lines()
+            .filter_map(|l| l.split("fnv1a64 ").nth(1).map(str::to_owned))
+            .collect()
+    };
+    for r in RECORDINGS {
+        for (i, flags) in flag_sets.iter().enumerate() {
+            let wide = run("auto", r, flags);
+            let base = run("baseline", r, flags);
+            assert!(!wide.is_empty());
+            assert_eq!(wide, base, "{r} with flags {flags:?}: SIMD paths differ");
+            if i == 0 {
+                let golden = GOLDEN
+                    .iter()
+                    .find(|(gr, gc, _)| *gr == r && *gc == "default")
+                    .unwrap()
+                    .2;
+                assert_eq!(wide, golden.to_vec(), "{r}: CLI replay differs from golden");
+            }
+        }
+    }
+}

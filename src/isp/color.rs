@@ -242,6 +242,11 @@ pub fn bradford(from: [f64; 2], to: [f64; 2]) -> [[f64; 3]; 3] {
 /// In-place 3x3 matrix times each RGB triple of `rgb` (length a multiple of 3; a trailing
 /// partial triple is left alone).
 pub fn apply_row(m: &[[f32; 3]; 3], rgb: &mut [f32]) {
+    crate::isp::simd::dispatch!(apply_row_impl(m, rgb))
+}
+
+#[inline(always)]
+fn apply_row_impl(m: &[[f32; 3]; 3], rgb: &mut [f32]) {
     for px in rgb.chunks_exact_mut(3) {
         let (r, g, b) = (px[0], px[1], px[2]);
         px[0] = m[0][0] * r + m[0][1] * g + m[0][2] * b;

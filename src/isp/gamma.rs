@@ -95,11 +95,19 @@ impl ToneLut {
             out.len(),
             "ToneLut::apply_row: input and output lengths differ"
         );
+        crate::isp::simd::dispatch!(self.apply_row_impl(linear_rgb, out))
+    }
+
+    #[inline(always)]
+    fn apply_row_impl(&self, linear_rgb: &[f32], out: &mut [u8]) {
         match self.curve {
             Curve::Linear => {
                 for (o, &x) in out.iter_mut().zip(linear_rgb) {
-                    // NaN stays NaN through clamp and the saturating cast turns it into 0.
-                    *o = (x.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+                    // `max` first: it returns 0 for NaN.
+                    #[allow(clippy::manual_clamp)]
+                    let v = x.max(0.0).min(1.0) * 255.0 + 0.5;
+                    // SAFETY: v is finite and in 0.5..=255.5; see the sRGB case.
+                    *o = unsafe { v.to_int_unchecked::<i32>() } as u8;
                 }
             }
             Curve::Srgb => {
@@ -107,8 +115,9 @@ impl ToneLut {
                     .try_into()
                     .expect("the sRGB table is built with LUT_STEPS + 1 entries");
                 // Two passes per block: the index arithmetic is a straight map that the
-                // compiler vectorises, the lookups a plain gather. Interleaved in one loop,
-                // neither is vectorised and the row costs about twice as much.
+                // compiler vectorises, the lookups a plain gather. Interleaved in one loop
+                // with a checked cast, nothing is vectorised: 19 ms per 1080p frame on one
+                // core against 8 ms this way (benches/kernels.rs, gamma_1080p).
                 const BLOCK: usize = 192;
                 let mut idx = [0u16; BLOCK];
                 for (xs, os) in linear_rgb.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
@@ -116,8 +125,10 @@ impl ToneLut {
                     for (i, &x) in idx.iter_mut().zip(xs) {
                         // `max` first: it returns 0 for NaN. The product is in 0..=LUT_STEPS.
                         #[allow(clippy::manual_clamp)]
-                        let v = x.max(0.0).min(1.0);
-                        *i = (v * LUT_STEPS as f32) as u16;
+                        let v = x.max(0.0).min(1.0) * LUT_STEPS as f32;
+                        // SAFETY: v is finite and in 0..=LUT_STEPS, which i32 holds; the
+                        // checked `as` cast's NaN and range fix-ups defeat vectorisation.
+                        *i = unsafe { v.to_int_unchecked::<i32>() } as u16;
                     }
                     for (o, &i) in os.iter_mut().zip(idx.iter()) {
                         // At most LUT_STEPS, so the lookup needs no bounds check.

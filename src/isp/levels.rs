@@ -42,6 +42,7 @@ impl Levels {
 
     /// Rows of a CFA or mono frame: `raw` and `out` hold the same rows, `width` samples each;
     /// `y0` is the frame row of the first one (it fixes the CFA phase).
+    #[inline(always)]
     pub fn apply_cfa_rows(&self, raw: &[u16], width: usize, y0: usize, out: &mut [f32]) {
         debug_assert_eq!(raw.len(), out.len());
         for (r, (src, dst)) in raw

@@ -11,5 +11,6 @@ pub mod denoise;
 pub mod gamma;
 pub mod levels;
 pub mod plan;
+pub mod simd;
 pub mod undistort;
 pub mod white_balance;

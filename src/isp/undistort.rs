@@ -148,6 +148,12 @@ pub fn remap_rows(map: &UndistortMap, src: &[u8], y0: usize, y1: usize, out: &mu
         (y1 - y0) * map.out_w * 3,
         "remap_rows: output length"
     );
+    crate::isp::simd::dispatch!(remap_impl(map, src, y0, y1, out))
+}
+
+#[inline(always)]
+#[allow(clippy::needless_range_loop)]
+fn remap_impl(map: &UndistortMap, src: &[u8], y0: usize, y1: usize, out: &mut [u8]) {
     let p0 = y0 * map.out_w;
     let p1 = y1 * map.out_w;
     let stride = map.src_w * 3;
@@ -162,11 +168,15 @@ pub fn remap_rows(map: &UndistortMap, src: &[u8], y0: usize, y1: usize, out: &mu
         let dy = stride - stride * (iv >> 31) as usize;
         let (fx, fy) = (fx as u32, fy as u32);
         let (wx0, wy0) = (SUBPIXEL_STEPS - fx, SUBPIXEL_STEPS - fy);
-        let top = &src[base..base + dx + 3];
-        let bot = &src[base + dy..base + dy + dx + 3];
+        debug_assert!(base + dy + dx + 3 <= src.len());
+        // SAFETY: `from_source_coords` stores only top-left pixels inside the source and sets
+        // LAST_COL / LAST_ROW exactly where the step right / down would leave it, so every
+        // index here is below `src_w * src_h * 3`, which is `src.len()` (asserted by the
+        // caller). The map's fields are private and never changed after construction.
+        let at = |k: usize| u32::from(unsafe { *src.get_unchecked(k) });
         for c in 0..3 {
-            let t = top[c] as u32 * wx0 + top[dx + c] as u32 * fx;
-            let b = bot[c] as u32 * wx0 + bot[dx + c] as u32 * fx;
+            let t = at(base + c) * wx0 + at(base + dx + c) * fx;
+            let b = at(base + dy + c) * wx0 + at(base + dy + dx + c) * fx;
             // 8 + 8 + 8 bits: at most 255 * 65536, well inside u32; round half up.
             o[c] = ((t * wy0 + b * fy + (1 << 15)) >> 16) as u8;
         }

@@ -9,6 +9,7 @@ use crate::frame::BayerPattern;
 /// Five tile rows centred on the output row, each starting two columns before the pair.
 type Win<'a> = [&'a [f32]; 5];
 
+#[inline(always)]
 pub(super) fn run<const MALVAR: bool>(
     tile: &[f32],
     tw: usize,

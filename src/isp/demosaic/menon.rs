@@ -59,6 +59,7 @@ impl Planes {
     }
 }
 
+#[inline(always)]
 pub(super) fn run<const REFINE: bool>(
     tile: &[f32],
     tw: usize,
@@ -246,7 +247,7 @@ pub(super) fn run<const REFINE: bool>(
 }
 
 /// Row `r` of a plane; the stage bounds above keep `r` in range.
-#[inline]
+#[inline(always)]
 fn row_at(plane: &[f32], r: isize, tw: usize) -> &[f32] {
     &plane[r as usize * tw..][..tw]
 }

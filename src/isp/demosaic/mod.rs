@@ -46,6 +46,7 @@ impl Cfa<'_> {
     }
 
     /// Row `y` of the image, normalised, into `out` (`width` values).
+    #[inline(always)]
     fn row_into(&self, y: usize, width: usize, out: &mut [f32]) {
         let span = y * width..(y + 1) * width;
         match self {
@@ -268,18 +269,19 @@ pub fn demosaic_rows_from(
     let tw = width + 2 * pad;
     let th = rows + 2 * pad;
     let tile = &mut scratch.tile[..tw * th];
-    fill_tile(cfa, width, height, y0, pad, th, tile);
+    let planes = &mut scratch.planes;
     // The tile starts `pad` rows and columns before (0, y0); `pad` is even, so the tile's
     // CFA phase is the image's shifted by y0 only.
     let pat = pattern.shifted(0, y0 & 1);
-    match method {
-        Method::Bilinear => linear::run::<false>(tile, tw, width, rows, pad, pat, out),
-        Method::Malvar => linear::run::<true>(tile, tw, width, rows, pad, pat, out),
-        Method::Menon => menon::run::<false>(tile, tw, width, rows, pat, out, &mut scratch.planes),
-        Method::MenonRefine => {
-            menon::run::<true>(tile, tw, width, rows, pat, out, &mut scratch.planes)
+    crate::isp::simd::dispatch!({
+        fill_tile(cfa, width, height, y0, pad, th, tile);
+        match method {
+            Method::Bilinear => linear::run::<false>(tile, tw, width, rows, pad, pat, out),
+            Method::Malvar => linear::run::<true>(tile, tw, width, rows, pad, pat, out),
+            Method::Menon => menon::run::<false>(tile, tw, width, rows, pat, out, planes),
+            Method::MenonRefine => menon::run::<true>(tile, tw, width, rows, pat, out, planes),
         }
-    }
+    })
 }
 
 /// Mirror index into `0..n` (n >= 2) without repeating the edge sample; periodic, so margins
@@ -295,6 +297,7 @@ fn mirror(i: isize, n: usize) -> usize {
     }
 }
 
+#[inline(always)]
 fn fill_tile(
     cfa: Cfa,
     width: usize,
