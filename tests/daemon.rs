@@ -70,14 +70,21 @@ fn expected_hashes() -> Vec<u64> {
 }
 
 fn expected_hashes_with(calibration: &Path) -> Vec<u64> {
+    expected_frames_with(calibration)
+        .iter()
+        .map(|f| fnv1a64(f))
+        .collect()
+}
+
+fn expected_frames_with(calibration: &Path) -> Vec<Vec<u8>> {
     let rec = root().join("recordings/synth-720p-rggb12");
     let mut cfg = Config::default();
     cfg.isp.undistort.calibration = Some(calibration.to_owned());
     (0..3)
         .map(|i| {
-            let f = pinhole::app::develop_file(&cfg, &rec.join(format!("frame_{i:03}.dng")), 2)
-                .unwrap();
-            fnv1a64(&f.data)
+            pinhole::app::develop_file(&cfg, &rec.join(format!("frame_{i:03}.dng")), 2)
+                .unwrap()
+                .data
         })
         .collect()
 }
@@ -281,4 +288,55 @@ fn late_subscriber_gets_camera_info_at_once_and_recalibration_is_republished() {
     );
     let err = stop_daemon(daemon);
     assert!(err.contains("keeping calibration"), "{err}");
+}
+
+#[test]
+fn encoded_stream_carries_the_same_frames_as_jpeg() {
+    use pinhole::share::{Codec, EncodedSubscriber};
+    let camera = format!("jpeg{}", std::process::id());
+    let dir = std::env::temp_dir().join(format!("pinhole-e2e-{camera}"));
+    std::fs::create_dir_all(&dir).unwrap();
+    let expected =
+        expected_frames_with(&root().join("recordings/synth-720p-rggb12/camera_info.yaml"));
+    let daemon = start_daemon_with(
+        &camera,
+        &dir,
+        10.0,
+        0,
+        "\n[output]\nencode = \"jpeg\"\njpeg_quality = 95\n",
+    );
+    let t0 = Instant::now();
+    let mut sub = loop {
+        match EncodedSubscriber::connect(&camera, Codec::Jpeg) {
+            Ok(s) => break s,
+            Err(e) if t0.elapsed() > Duration::from_secs(60) => panic!("no jpeg stream: {e}"),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    };
+    let mut raw = connect(&camera);
+    let info = raw.camera_info().unwrap().expect("camera_info");
+    for _ in 0..4 {
+        let f = sub
+            .next_frame(Duration::from_secs(10))
+            .unwrap()
+            .expect("encoded frames keep flowing");
+        let h = *f.header();
+        assert_eq!(h.format, pinhole::share::FORMAT_JPEG);
+        assert_eq!((h.width, h.height, h.stride), (1280, 720, 0));
+        assert_eq!(h.calibration_id, info.calibration_id);
+        assert_eq!(&f.bytes()[..2], &[0xff, 0xd8], "not a JPEG");
+        let img = image::load_from_memory_with_format(f.bytes(), image::ImageFormat::Jpeg)
+            .unwrap()
+            .into_rgb8();
+        assert_eq!(img.dimensions(), (1280, 720));
+        let want = &expected[(h.sequence % 3) as usize];
+        let psnr = pinhole::quality::denoise::psnr(img.as_raw(), want);
+        assert!(
+            psnr > 35.0,
+            "frame {}: JPEG q95 at {psnr:.2} dB",
+            h.sequence
+        );
+    }
+    let err = stop_daemon(daemon);
+    assert!(err.contains("frames encoded"), "{err}");
 }

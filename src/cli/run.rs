@@ -11,9 +11,11 @@ use std::sync::Arc;
 use anyhow::{Context, Result};
 
 use pinhole::config::Config;
+use pinhole::config::Encoding;
 use pinhole::graph::pipeline::{self, GraphOptions, RectificationSlot};
 use pinhole::graph::recalibrate::{CalibrationWatch, POLL_INTERVAL};
-use pinhole::share::{CameraInfoMsg, PublishOptions, Publisher};
+use pinhole::share::encoded::{spawn_encoder, EncoderOptions};
+use pinhole::share::{CameraInfoMsg, Codec, PublishOptions, Publisher};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -88,10 +90,43 @@ pub fn run(a: Args) -> Result<()> {
 
     let camera = cfg.publish.camera.clone();
     let (w, h) = plan.output_size();
-    let opts = PublishOptions {
+    let codec = match cfg.output.encode {
+        Encoding::None => None,
+        Encoding::Jpeg => Some(Codec::Jpeg),
+        Encoding::Png => Some(Codec::Png),
+    };
+    let mut opts = PublishOptions {
         max_frame_bytes: plan.output_len(),
         history: cfg.publish.history,
         ..PublishOptions::default()
+    };
+    // The encoder reads the frames as a subscriber of its own; keep the others' slots.
+    let encoder = match codec {
+        Some(codec) => {
+            opts.max_subscribers += 1;
+            eprintln!(
+                "pinhole: publishing pinhole/{}/{} (encoded from the frames stream)",
+                cfg.publish.camera,
+                codec.name()
+            );
+            Some(
+                spawn_encoder(
+                    EncoderOptions {
+                        camera: cfg.publish.camera.clone(),
+                        codec,
+                        jpeg_quality: cfg.output.jpeg_quality,
+                        // An encoded frame is smaller than the raw one but for pathological
+                        // PNGs; those few are skipped.
+                        max_bytes: plan.output_len(),
+                        max_subscribers: PublishOptions::default().max_subscribers,
+                    },
+                    Arc::clone(&watch_stop),
+                    |line| eprintln!("pinhole: {line}"),
+                )
+                .context("starting the encoder")?,
+            )
+        }
+        None => None,
     };
     let info_msg = match &plan.rectification {
         Some(r) => CameraInfoMsg::rectified(r),
@@ -122,6 +157,14 @@ pub fn run(a: Args) -> Result<()> {
     watch_stop.store(true, Ordering::Relaxed);
     if let Some(w) = watcher {
         let _ = w.join();
+    }
+    if let Some(e) = encoder {
+        if let Ok(r) = e.join() {
+            eprintln!(
+                "pinhole: encoder: {} frames encoded, {} skipped",
+                r.frames_encoded, r.frames_skipped
+            );
+        }
     }
     let report = report?;
     super::replay::print_report(&camera, &report);

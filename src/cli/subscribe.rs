@@ -1,4 +1,5 @@
-//! `pinhole subscribe`: receive a camera's frames, print per-frame latency and gaps, save PNGs.
+//! `pinhole subscribe`: receive a camera's frames (or its encoded stream), print per-frame
+//! latency and gaps, save PNGs (or the encoded files).
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -6,7 +7,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use pinhole::share::{list_cameras, Subscriber};
+use pinhole::share::{list_cameras, Codec, EncodedSubscriber, Subscriber};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -24,6 +25,62 @@ pub struct Args {
     /// Busy-poll instead of blocking on the frame event.
     #[arg(long)]
     pub poll: bool,
+    /// Receive the encoded stream (`jpeg` or `png`, published when the daemon's config sets
+    /// output.encode) instead of raw frames; --save writes the files as they are.
+    #[arg(long, value_name = "CODEC")]
+    pub encoded: Option<String>,
+}
+
+fn run_encoded(args: &Args, camera: &str, codec: &str, stop: &AtomicBool) -> anyhow::Result<()> {
+    let Some(codec) = Codec::parse(codec) else {
+        bail!("--encoded {codec}: use jpeg or png");
+    };
+    let timeout = Duration::from_secs_f64(args.timeout);
+    let mut sub = EncodedSubscriber::connect(camera, codec)?;
+    let slice = Duration::from_millis(100).min(timeout);
+    let mut idle = Duration::ZERO;
+    let (mut received, mut missed) = (0u64, 0u64);
+    let wanted = args.count.unwrap_or(u64::MAX);
+    while received < wanted && !stop.load(Ordering::Relaxed) {
+        let Some(frame) = sub.next_frame(slice)? else {
+            idle += slice;
+            if idle >= timeout {
+                bail!(
+                    "camera `{camera}`: no {} frame for {:.1} s",
+                    codec.name(),
+                    timeout.as_secs_f64()
+                );
+            }
+            continue;
+        };
+        idle = Duration::ZERO;
+        received += 1;
+        missed += frame.gap();
+        let h = *frame.header();
+        let latency_us =
+            pinhole::share::monotonic_ns().saturating_sub(h.capture_monotonic_ns) as f64 / 1e3;
+        let gap = if frame.gap() > 0 {
+            format!("  GAP: {} frames missed", frame.gap())
+        } else {
+            String::new()
+        };
+        println!(
+            "seq {:>6}  {}x{}  {} {} bytes  capture->receive {:>9.1} us{gap}",
+            h.sequence,
+            h.width,
+            h.height,
+            codec.name(),
+            frame.bytes().len(),
+            latency_us
+        );
+        if let Some(dir) = &args.save {
+            let path = dir.join(format!("{camera}_{:08}.{}", h.sequence, codec.extension()));
+            std::fs::write(&path, frame.bytes())
+                .with_context(|| format!("saving {}", path.display()))?;
+        }
+    }
+    println!("{received} {} frames, {missed} missed", codec.name());
+    Ok(())
 }
 
 /// The camera to use when none was named: the only one with a live publisher.
@@ -52,7 +109,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         bail!("--timeout {}: give seconds in (0, 86400]", args.timeout);
     }
     let timeout = Duration::from_secs_f64(args.timeout);
-    let camera = match args.camera {
+    let camera = match args.camera.clone() {
         Some(c) => c,
         None => pick_camera()?,
     };
@@ -64,6 +121,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handler")?;
     }
 
+    if let Some(codec) = &args.encoded {
+        return run_encoded(&args, &camera, codec, &stop);
+    }
     let mut sub = Subscriber::connect(&camera)?;
     match sub.wait_camera_info(Duration::from_millis(200))? {
         Some(info) => println!(

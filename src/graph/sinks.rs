@@ -114,20 +114,33 @@ impl FrameWriter {
 
 /// Encodes packed RGB8 as PNG (also for `Encoding::None`) or JPEG.
 pub fn encode(rgb: &[u8], width: u32, height: u32, enc: Encoding, quality: u8) -> Result<Vec<u8>> {
-    use image::ImageEncoder;
     let mut out = Vec::new();
+    encode_into(rgb, width, height, enc, quality, &mut out)?;
+    Ok(out)
+}
+
+/// [`encode`] into `out` (cleared first), so a long-running encoder reuses one buffer.
+pub fn encode_into(
+    rgb: &[u8],
+    width: u32,
+    height: u32,
+    enc: Encoding,
+    quality: u8,
+    out: &mut Vec<u8>,
+) -> Result<()> {
+    use image::ImageEncoder;
+    out.clear();
     let res = match enc {
-        Encoding::Jpeg => image::codecs::jpeg::JpegEncoder::new_with_quality(&mut out, quality)
+        Encoding::Jpeg => image::codecs::jpeg::JpegEncoder::new_with_quality(&mut *out, quality)
             .write_image(rgb, width, height, image::ExtendedColorType::Rgb8),
-        _ => image::codecs::png::PngEncoder::new(&mut out).write_image(
+        _ => image::codecs::png::PngEncoder::new(&mut *out).write_image(
             rgb,
             width,
             height,
             image::ExtendedColorType::Rgb8,
         ),
     };
-    res.map_err(|e| Error::Invalid(format!("encoding a {width}x{height} frame: {e}")))?;
-    Ok(out)
+    res.map_err(|e| Error::Invalid(format!("encoding a {width}x{height} frame: {e}")))
 }
 
 #[cfg(test)]

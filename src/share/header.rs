@@ -17,7 +17,13 @@ pub const LAYOUT_VERSION: u32 = 1;
 /// Pixel format code for 8-bit R, G, B interleaved (equals the daemon's `PixelFormat::Rgb8`).
 pub const FORMAT_RGB8: u32 = 1;
 
-/// Bytes per pixel of a format code, `None` for codes this library does not know.
+/// Format code of a JPEG-encoded frame (on `pinhole/<camera>/jpeg`).
+pub const FORMAT_JPEG: u32 = 2;
+/// Format code of a PNG-encoded frame (on `pinhole/<camera>/png`).
+pub const FORMAT_PNG: u32 = 3;
+
+/// Bytes per pixel of a format code, `None` for codes this library does not know (and for
+/// encoded formats, which have no fixed size per pixel).
 pub fn bytes_per_pixel(format: u32) -> Option<usize> {
     match format {
         FORMAT_RGB8 => Some(3),
@@ -108,6 +114,24 @@ impl FrameHeader {
     /// Bytes of pixel data this header describes (`stride * height`).
     pub fn frame_bytes(&self) -> usize {
         self.stride as usize * self.height as usize
+    }
+
+    /// Checks the header of an encoded frame (`FORMAT_JPEG`, `FORMAT_PNG`): the code, a
+    /// non-empty payload, stride 0 (rows do not exist in the payload).
+    pub fn validate_encoded(&self, format: u32, payload_len: usize) -> Result<()> {
+        if self.format != format {
+            return Err(Error::Share(format!(
+                "frame {}: format code {} on a stream of code {format}",
+                self.sequence, self.format
+            )));
+        }
+        if payload_len == 0 || self.stride != 0 || self.width == 0 || self.height == 0 {
+            return Err(Error::Share(format!(
+                "frame {}: encoded frame of {payload_len} bytes, {}x{} stride {}: malformed",
+                self.sequence, self.width, self.height, self.stride
+            )));
+        }
+        Ok(())
     }
 
     /// Checks that the header describes a frame of exactly `payload_len` packed bytes in a

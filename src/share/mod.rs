@@ -14,16 +14,21 @@
 //! - `pinhole/<camera>/camera_info` (publish-subscribe, history 1): `CameraInfoWire`, so a
 //!   subscriber that joins late gets the current model at once.
 //!
-//! Both publish-subscribe services carry the attribute `pinhole.layout_version`; a subscriber
+//! - `pinhole/<camera>/jpeg` or `/png` (publish-subscribe and event), when the daemon's config
+//!   sets `output.encode`: the same frames encoded, with the raw frame's header (`encoded`).
+//!
+//! The frames and camera_info services carry the attribute `pinhole.layout_version`; a subscriber
 //! refuses a service with another version before it maps anything.
 
+pub mod encoded;
 mod header;
 mod publisher;
 mod subscriber;
 
+pub use encoded::{Codec, EncodedFrame, EncodedSubscriber};
 pub use header::{
-    bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FORMAT_RGB8, LAYOUT_VERSION,
-    MAX_DISTORTION_COEFFS, MAX_MODEL_NAME,
+    bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FORMAT_JPEG, FORMAT_PNG,
+    FORMAT_RGB8, LAYOUT_VERSION, MAX_DISTORTION_COEFFS, MAX_MODEL_NAME,
 };
 pub use publisher::{
     PublishOptions, Publisher, PublisherStats, MAX_BORROWED_PER_SUBSCRIBER, MAX_FRAME_BYTES,
