@@ -582,3 +582,46 @@ fn killed_daemon_is_reported_gone() {
         .collect();
     assert!(leftover.is_empty(), "stale services: {leftover:?}");
 }
+
+/// A 12 MP RGB frame (36.5 MB) goes through the same zero-copy path as a small one.
+#[test]
+fn twelve_megapixel_frames() {
+    let (w, h) = (4056u32, 3040u32);
+    let len = (w * h * 3) as usize;
+    let cam = camera("12mp");
+    let mut p = Publisher::new(
+        &cam,
+        &PublishOptions {
+            subscriber_buffer: 1,
+            max_subscribers: 1,
+            ..PublishOptions::for_frame(w as usize, h as usize)
+        },
+    )
+    .unwrap();
+    let mut sub = Subscriber::connect(&cam).unwrap();
+    for seq in 0..3u64 {
+        let buf = p.loan_frame(len).unwrap();
+        for (i, b) in buf.iter_mut().enumerate().step_by(4099) {
+            *b = (i as u64 ^ seq) as u8;
+        }
+        buf[len - 1] = seq as u8;
+        let loan = shm_location(buf.as_ptr()).expect("loan in /dev/shm");
+        let mut hd = header(seq);
+        hd.width = w;
+        hd.height = h;
+        hd.stride = w * 3;
+        p.commit_frame(hd).unwrap();
+        let f = sub.next_frame(Duration::from_secs(10)).unwrap().unwrap();
+        assert_eq!((f.header().width, f.header().height), (w, h));
+        assert_eq!(f.pixels().len(), len);
+        assert_eq!(f.pixels()[len - 1], seq as u8);
+        assert_eq!(f.pixels()[4099 * 7], ((4099 * 7) as u64 ^ seq) as u8);
+        assert_eq!(
+            shm_location(f.pixels().as_ptr()),
+            Some(loan),
+            "not the same bytes"
+        );
+        assert_eq!(f.image().dimensions(), (w, h));
+    }
+    assert_eq!(p.stats().bytes_copied, 0);
+}
