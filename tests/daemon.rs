@@ -95,7 +95,7 @@ fn subscriber_gets_what_develop_gives() {
     let dir = std::env::temp_dir().join(format!("pinhole-e2e-{camera}"));
     std::fs::create_dir_all(&dir).unwrap();
     let expected = expected_hashes();
-    let mut daemon = start_daemon(&camera, &dir);
+    let daemon = start_daemon(&camera, &dir);
     let mut sub = connect(&camera);
 
     let info = sub
@@ -134,25 +134,7 @@ fn subscriber_gets_what_develop_gives() {
     }
 
     // SIGTERM ends it cleanly (exit 0).
-    let pid = daemon.0.id() as i32;
-    assert_eq!(unsafe { libc::kill(pid, libc::SIGTERM) }, 0);
-    let t0 = Instant::now();
-    let status = loop {
-        if let Some(s) = daemon.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "daemon did not stop on SIGTERM"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let mut err = String::new();
-    if let Some(mut e) = daemon.0.stderr.take() {
-        use std::io::Read;
-        let _ = e.read_to_string(&mut err);
-    }
-    assert!(status.success(), "daemon exit {status:?}: {err}");
+    let err = stop_daemon(daemon);
     assert!(err.contains("stopped by signal"), "{err}");
 }
 

@@ -169,31 +169,6 @@ pub struct Rendered {
     pub pose: Pose,
 }
 
-/// Inverse of the lens distortion by Newton's method with a numeric Jacobian.
-/// TODO(geometry): replace with `CameraModel::pixel_to_normalized` from the geometry branch.
-fn undistort_newton(d: &Distortion, xd: f64, yd: f64) -> [f64; 2] {
-    let (mut x, mut y) = (xd, yd);
-    let h = 1e-7;
-    for _ in 0..20 {
-        let [fx, fy] = d.distort(x, y);
-        let (ex, ey) = (fx - xd, fy - yd);
-        if ex * ex + ey * ey < 1e-24 {
-            break;
-        }
-        let [ax, ay] = d.distort(x + h, y);
-        let [bx, by] = d.distort(x, y + h);
-        let (j00, j10) = ((ax - fx) / h, (ay - fy) / h);
-        let (j01, j11) = ((bx - fx) / h, (by - fy) / h);
-        let det = j00 * j11 - j01 * j10;
-        if det.abs() < 1e-12 {
-            break;
-        }
-        x -= (j11 * ex - j01 * ey) / det;
-        y -= (-j10 * ex + j00 * ey) / det;
-    }
-    [x, y]
-}
-
 /// Renders frame `index` of a recording.
 pub fn render(params: &SynthParams, chart: &Chart, index: usize) -> Result<Rendered> {
     params.validate()?;
@@ -272,8 +247,10 @@ fn render_row(params: &SynthParams, chart: &Chart, pose: &Pose, y: usize, out: &
                 let u = x as f64 - 0.5 + (sx as f64 + 0.5) / ss as f64;
                 let yd = (v - k.cy) / k.fy;
                 let xd = (u - k.cx - k.skew * yd) / k.fx;
-                let [xn, yn] = undistort_newton(&params.camera.distortion, xd, yd);
-                let c = match pose.intersect([xn, yn, 1.0]) {
+                // A ray the lens model cannot invert (beyond its valid radius) sees nothing of
+                // the chart: it renders as the surround.
+                let ray = params.camera.distortion.undistort(xd, yd).ok();
+                let c = match ray.and_then(|[xn, yn]| pose.intersect([xn, yn, 1.0])) {
                     Some([cu, cv]) => chart.reflectance(cu, cv),
                     None => chart.surround,
                 };
@@ -340,7 +317,8 @@ pub fn write_recording(dir: &std::path::Path, params: &SynthParams) -> Result<()
         frames.push((name, ts));
         poses.push(r.pose);
     }
-    scene::write_camera_info(&dir.join("camera_info.yaml"), params)?;
+    crate::geometry::CameraInfo::new(params.camera_name.replace(' ', "_"), params.camera.clone())
+        .save_ros_yaml(&dir.join("camera_info.yaml"))?;
     scene::write_truth(&dir.join("truth.toml"), params, &chart, &poses)?;
     crate::recording::Recording::write_index(
         dir,
@@ -354,16 +332,6 @@ pub fn write_recording(dir: &std::path::Path, params: &SynthParams) -> Result<()
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn newton_inverts_distortion() {
-        let p = SynthParams::new(1280, 720);
-        for (x, y) in [(0.0, 0.0), (0.5, -0.3), (-0.6, 0.35), (0.1, 0.2)] {
-            let [xd, yd] = p.camera.distortion.distort(x, y);
-            let [xu, yu] = undistort_newton(&p.camera.distortion, xd, yd);
-            assert!((xu - x).abs() < 1e-9 && (yu - y).abs() < 1e-9, "{x},{y}");
-        }
-    }
 
     #[test]
     fn noise_free_white_hits_exposure_and_render_is_deterministic() {

@@ -8,10 +8,8 @@
 use super::color::{srgb_decode, srgb_encode, CHECKER};
 use super::prng::Rng;
 use super::SynthParams;
-use crate::geometry::Distortion;
 use crate::{Error, Result};
 use serde::Serialize;
-use std::fmt::Write as _;
 use std::path::Path;
 
 /// The Kodak image "kodim23" (Kodak Lossless True Color Image Suite, freely usable), downscaled
@@ -320,66 +318,6 @@ impl Pose {
         let lv = self.r[0][1] * p[0] + self.r[1][1] * p[1] + self.r[2][1] * p[2];
         Some([lu + self.half[0], lv + self.half[1]])
     }
-}
-
-fn fmt_list(v: &[f64]) -> String {
-    let parts: Vec<String> = v.iter().map(|x| format!("{x:.9}")).collect();
-    format!("[{}]", parts.join(", "))
-}
-
-/// Writes the ROS camera_calibration_parsers YAML layout.
-// TODO(geometry): use the geometry module's writer once merged.
-pub fn write_camera_info(path: &Path, p: &SynthParams) -> Result<()> {
-    let k = &p.camera.intrinsics;
-    let (model, d) = match p.camera.distortion {
-        Distortion::PlumbBob { k: kk, p: pp } => {
-            ("plumb_bob", vec![kk[0], kk[1], pp[0], pp[1], kk[2]])
-        }
-        Distortion::None => ("plumb_bob", vec![0.0; 5]),
-        _ => {
-            return Err(Error::Unsupported(
-                "synth writes plumb_bob camera_info only".into(),
-            ))
-        }
-    };
-    let mut s = String::new();
-    let name = p.camera_name.replace(' ', "_");
-    let _ = writeln!(s, "image_width: {}", p.camera.width);
-    let _ = writeln!(s, "image_height: {}", p.camera.height);
-    let _ = writeln!(s, "camera_name: {name}");
-    let mat = |s: &mut String, key: &str, rows: usize, cols: usize, data: &[f64]| {
-        let _ = writeln!(
-            s,
-            "{key}:\n  rows: {rows}\n  cols: {cols}\n  data: {}",
-            fmt_list(data)
-        );
-    };
-    mat(
-        &mut s,
-        "camera_matrix",
-        3,
-        3,
-        &[k.fx, k.skew, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0],
-    );
-    let _ = writeln!(s, "distortion_model: {model}");
-    mat(&mut s, "distortion_coefficients", 1, d.len(), &d);
-    mat(
-        &mut s,
-        "rectification_matrix",
-        3,
-        3,
-        &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-    );
-    mat(
-        &mut s,
-        "projection_matrix",
-        3,
-        4,
-        &[
-            k.fx, k.skew, k.cx, 0.0, 0.0, k.fy, k.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-        ],
-    );
-    std::fs::write(path, s).map_err(|e| Error::io(path, e))
 }
 
 #[derive(Serialize)]
