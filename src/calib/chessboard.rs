@@ -1070,8 +1070,9 @@ impl GridMap {
             v.dedup();
             v.len()
         };
-        // Perspective needs three lines each way to be observed rather than guessed.
-        if n >= 6 && distinct(0) >= 3 && distinct(1) >= 3 {
+        // Two lines of three corners each way already fix a homography: the lines across
+        // them meet at their vanishing point, which sets the spacing of the next line.
+        if n >= 6 && distinct(0).min(distinct(1)) >= 2 && distinct(0).max(distinct(1)) >= 3 {
             // u (h6 x + h7 y + 1) = h0 x + h1 y + h2, likewise v with h3 h4 h5.
             let mut a = [[0.0f64; 8]; 8];
             let mut b = [0.0f64; 8];
@@ -1300,5 +1301,202 @@ mod tests {
         );
         assert!(BoardSize::parse("9").is_err());
         assert!(BoardSize::parse("1x6").is_err());
+    }
+
+    /// The tilted view: a board turned 64 degrees away about its vertical axis, 8.4 square
+    /// sides from a camera with a 260 px focal length, rolled by 0.25 rad, in a 480x400 image.
+    /// Its near squares are 2.5 times the width of its far ones, which are foreshortened to a
+    /// third of their height.
+    const TILT: (f64, f64) = (0.9, 0.435_889_894_354_067_4);
+    const TILT_DISTANCE: f64 = 8.4;
+    const TILT_FOCAL: f64 = 260.0;
+    const TILT_CENTRE: [f64; 2] = [250.0, 200.0];
+
+    /// Where board square coordinates (u, v), squares spanning 0..=cols+1 by 0..=rows+1, land in
+    /// the tilted view.
+    fn tilted(cols: usize, rows: usize, u: f64, v: f64) -> [f64; 2] {
+        let (sin, cos) = TILT;
+        let x = u - (cols + 1) as f64 / 2.0;
+        let y = v - (rows + 1) as f64 / 2.0;
+        let (xc, yc, zc) = (x * cos, y, TILT_DISTANCE + x * sin);
+        let (px, py) = (TILT_FOCAL * xc / zc, TILT_FOCAL * yc / zc);
+        let (sr, cr) = 0.25f64.sin_cos();
+        [
+            TILT_CENTRE[0] + cr * px - sr * py,
+            TILT_CENTRE[1] + sr * px + cr * py,
+        ]
+    }
+
+    /// Inverse of `tilted`: image position to board square coordinates.
+    fn untilted(cols: usize, rows: usize, p: [f64; 2]) -> [f64; 2] {
+        let (sin, cos) = TILT;
+        let (sr, cr) = 0.25f64.sin_cos();
+        let (dx, dy) = (p[0] - TILT_CENTRE[0], p[1] - TILT_CENTRE[1]);
+        let (px, py) = (
+            (cr * dx + sr * dy) / TILT_FOCAL,
+            (-sr * dx + cr * dy) / TILT_FOCAL,
+        );
+        // px = x cos / (d + x sin), so x = d px / (cos - px sin); and y = py (d + x sin).
+        let x = TILT_DISTANCE * px / (cos - px * sin);
+        let y = py * (TILT_DISTANCE + x * sin);
+        [x + (cols + 1) as f64 / 2.0, y + (rows + 1) as f64 / 2.0]
+    }
+
+    fn render_tilted(cols: usize, rows: usize) -> Vec<u8> {
+        let (w, h) = (480, 400);
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0f64;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let q = [
+                            x as f64 + (sx as f64 + 0.5) / 4.0 - 0.5,
+                            y as f64 + (sy as f64 + 0.5) / 4.0 - 0.5,
+                        ];
+                        let [u, v] = untilted(cols, rows, q);
+                        let inside =
+                            u >= 0.0 && v >= 0.0 && u < (cols + 1) as f64 && v < (rows + 1) as f64;
+                        let dark = inside && (u.floor() as i64 + v.floor() as i64) % 2 == 0;
+                        acc += if dark { 35.0 } else { 190.0 };
+                    }
+                }
+                img[y * w + x] = (acc / 16.0).round() as u8;
+            }
+        }
+        img
+    }
+
+    /// Each detected corner's index on the true grid (nearest true corner), after checking that
+    /// it is within `tol` pixels; and that neighbours along a detected row are true neighbours.
+    fn match_grid(pts: &[[f64; 2]], truth: &[[f64; 2]], board: BoardSize, tol: f64) {
+        let nearest = |p: [f64; 2]| {
+            let d = |k: usize| (truth[k][0] - p[0]).hypot(truth[k][1] - p[1]);
+            let k = (0..truth.len())
+                .min_by(|&a, &b| d(a).total_cmp(&d(b)))
+                .unwrap();
+            assert!(
+                d(k) < tol,
+                "{p:?} is {} px from the nearest true corner",
+                d(k)
+            );
+            k
+        };
+        let idx: Vec<usize> = pts.iter().map(|&p| nearest(p)).collect();
+        let mut unique = idx.clone();
+        unique.sort_unstable();
+        unique.dedup();
+        assert_eq!(unique.len(), board.count());
+        let cols = board.cols;
+        for r in 0..board.rows {
+            for c in 0..cols {
+                let a = idx[r * cols + c];
+                let mut next = vec![];
+                if c + 1 < cols {
+                    next.push(idx[r * cols + c + 1]);
+                }
+                if r + 1 < board.rows {
+                    next.push(idx[(r + 1) * cols + c]);
+                }
+                for b in next {
+                    let (ac, ar, bc, br) = (a % cols, a / cols, b % cols, b / cols);
+                    assert_eq!(ac.abs_diff(bc) + ar.abs_diff(br), 1, "{a} and {b}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn finds_a_steeply_tilted_board() {
+        let board = BoardSize { cols: 7, rows: 5 };
+        let img = render_tilted(board.cols, board.rows);
+        let pts = ChessboardDetector::new()
+            .detect(&img, 480, 400, board)
+            .unwrap()
+            .expect("tilted board found");
+        let truth: Vec<[f64; 2]> = (0..board.count())
+            .map(|k| {
+                let (i, j) = (k % board.cols, k / board.cols);
+                tilted(board.cols, board.rows, (i + 1) as f64, (j + 1) as f64)
+            })
+            .collect();
+        // The cells really do shrink to less than half across the board, and the far ones are
+        // less than half as wide as they are tall.
+        let d = |a: usize, b: usize| (truth[a][0] - truth[b][0]).hypot(truth[a][1] - truth[b][1]);
+        let (near, far) = (d(0, 1), d(board.cols - 2, board.cols - 1));
+        let far_tall = d(board.cols - 1, 2 * board.cols - 1);
+        assert!(near > 2.0 * far, "{near} {far}");
+        assert!(far_tall > 2.0 * far, "{far} {far_tall}");
+        // Sub-pixel still, if not quite as close as head-on: the far cells' refinement windows are
+        // only a few pixels wide.
+        match_grid(&pts, &truth, board, 0.2);
+    }
+
+    #[test]
+    fn a_stray_corner_beyond_the_outline_is_cut_off() {
+        // A dark patch in the background, touching the outline where the next line of corners
+        // would be, makes an X-corner there with edges along the grid lines.
+        let (w, h) = (320, 240);
+        let (origin, sq) = ([60.3, 50.7], 25.0);
+        let board = BoardSize { cols: 7, rows: 5 };
+        let mut img = render(board.cols, board.rows, sq, origin, w, h);
+        let corner = [origin[0] + 7.0 * sq, origin[1] + 2.0 * sq];
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 + 0.5 - corner[0], y as f64 + 0.5 - corner[1]);
+                if (0.0..16.0).contains(&dx) && (-16.0..0.0).contains(&dy) {
+                    img[y * w + x] = 30;
+                }
+            }
+        }
+        // (The outer square left of the patch is dark and the one below that light, like the
+        // background below the patch, so the four quadrants alternate.)
+        let pts = ChessboardDetector::new()
+            .detect(&img, w, h, board)
+            .unwrap()
+            .expect("board found despite the stray corner");
+        let truth: Vec<[f64; 2]> = (0..board.count())
+            .map(|k| {
+                let (i, j) = (k % board.cols, k / board.cols);
+                [origin[0] + sq * i as f64, origin[1] + sq * j as f64]
+            })
+            .collect();
+        match_grid(&pts, &truth, board, 0.1);
+        // Asking for one more column still finds nothing: the stray corner is no column.
+        let wider = BoardSize { cols: 8, rows: 5 };
+        assert!(ChessboardDetector::new()
+            .detect(&img, w, h, wider)
+            .unwrap()
+            .is_none());
+    }
+
+    #[test]
+    fn no_board_in_flat_or_noisy_images_and_bad_sizes_refused() {
+        let (w, h) = (200, 150);
+        let board = BoardSize { cols: 5, rows: 4 };
+        let mut det = ChessboardDetector::new();
+        assert!(det
+            .detect(&vec![128; w * h], w, h, board)
+            .unwrap()
+            .is_none());
+        let mut s = 0x2545_f491_4f6c_dd1du64;
+        let noise: Vec<u8> = (0..w * h)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 56) as u8
+            })
+            .collect();
+        assert!(det.detect(&noise, w, h, board).unwrap().is_none());
+        for bad in [(0, 0), (1, 4), (5, 1), (65, 4)] {
+            let board = BoardSize {
+                cols: bad.0,
+                rows: bad.1,
+            };
+            assert!(det.detect(&noise, w, h, board).is_err(), "{bad:?}");
+        }
+        assert!(det.detect(&noise[1..], w, h, board).is_err());
+        assert!(det.detect(&noise[..15 * 15], 15, 15, board).is_err());
     }
 }
