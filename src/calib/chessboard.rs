@@ -539,7 +539,7 @@ impl ChessboardDetector {
         // Support (3x3 count, 5x5 count) with which each empty cell was last tried: a cell is
         // tried again only when more corners around it could change its prediction.
         let mut tried = vec![(u8::MAX, u8::MAX); grid.cells.len()];
-        let mut pairs: Vec<([f64; 2], [f64; 2])> = Vec::with_capacity(64);
+        let mut pairs: Vec<Pair> = Vec::with_capacity(64);
         let mut frontier: Vec<(u8, u8, isize, isize)> = Vec::new();
         loop {
             frontier.clear();
@@ -553,7 +553,7 @@ impl ChessboardDetector {
                     }
                 }
             }
-            frontier.sort_by(|a, b| (b.0, b.1).cmp(&(a.0, a.1)));
+            frontier.sort_by_key(|f| std::cmp::Reverse((f.0, f.1)));
             let mut added = false;
             for &(_, _, i, j) in &frontier {
                 // Earlier cells of this pass may have added support since the sort.
@@ -587,7 +587,7 @@ impl ChessboardDetector {
         used: &[bool],
         i: isize,
         j: isize,
-        pairs: &mut Vec<([f64; 2], [f64; 2])>,
+        pairs: &mut Vec<Pair>,
     ) -> Option<usize> {
         let mut map = None;
         for reach in [2isize, 3, grid.span * 2] {
@@ -687,7 +687,10 @@ impl ChessboardDetector {
                 else {
                     return false;
                 };
-                if !(step > 1.0) || (pred[0] - q[0]).hypot(pred[1] - q[1]) > 0.15 * step {
+                if step.is_nan()
+                    || step <= 1.0
+                    || (pred[0] - q[0]).hypot(pred[1] - q[1]) > 0.15 * step
+                {
                     return false;
                 }
             }
@@ -1007,6 +1010,9 @@ impl Grid {
     }
 }
 
+/// A grid position and the image position of the corner there.
+type Pair = ([f64; 2], [f64; 2]);
+
 /// A map from grid coordinates to image positions, fitted by least squares in normalised
 /// coordinates: projective with six or more corners, affine below that or when the projective
 /// fit is degenerate.
@@ -1020,12 +1026,12 @@ struct GridMap {
 }
 
 impl GridMap {
-    fn fit(pairs: &[([f64; 2], [f64; 2])]) -> Option<Self> {
+    fn fit(pairs: &[Pair]) -> Option<Self> {
         let n = pairs.len();
         if n < 3 {
             return None;
         }
-        let norm = |pick: &dyn Fn(&([f64; 2], [f64; 2])) -> [f64; 2]| {
+        let norm = |pick: &dyn Fn(&Pair) -> [f64; 2]| {
             let mut c = [0.0, 0.0];
             for p in pairs {
                 let q = pick(p);
@@ -1048,7 +1054,7 @@ impl GridMap {
         if gs == 0.0 || is == 0.0 {
             return None;
         }
-        let pts: Vec<([f64; 2], [f64; 2])> = pairs
+        let pts: Vec<Pair> = pairs
             .iter()
             .map(|(g, q)| {
                 (
@@ -1157,8 +1163,9 @@ fn solve<const N: usize>(mut a: [[f64; N]; N], mut b: [f64; N]) -> Option<[f64; 
         for row in col + 1..N {
             let f = a[row][col] / a[col][col];
             if f != 0.0 {
-                for k in col..N {
-                    a[row][k] -= f * a[col][k];
+                let pivot = a[col];
+                for (x, p) in a[row][col..].iter_mut().zip(&pivot[col..]) {
+                    *x -= f * p;
                 }
                 b[row] -= f * b[col];
             }
