@@ -21,9 +21,9 @@ fn left_images() -> Vec<PathBuf> {
     v
 }
 
-/// Known failing: the detector does not find the board in left05.jpg yet (see the report).
+/// All 13 views are found and calibrate to OpenCV's result (left_intrinsics.yml, fixed aspect
+/// ratio).
 #[test]
-#[ignore = "detector misses left05.jpg; run with --ignored"]
 fn opencv_left_images_match_opencv() {
     let board = BoardSize { cols: 9, rows: 6 };
     let paths = left_images();
@@ -61,13 +61,43 @@ fn opencv_left_images_match_opencv() {
         k.cy
     );
     assert!(cal.rms <= 0.40, "rms {}", cal.rms);
-    // left02 has a visibly worse fit in OpenCV's own result (1.18 px against ~0.2 px).
+    // left02 has a visibly worse fit in OpenCV's own result (1.18 px against ~0.2 px): the
+    // outer squares along that board's bottom edge are cut short, and OpenCV's corners next to
+    // them are pulled toward the short squares, up to 6 px from ours (its 23x23 refinement
+    // window reaches their far edges; widening ours does the same to them). Ours stay on the
+    // X-junctions, so left02 is still the worst view but not an outlier, and every view fits at
+    // least as well as in OpenCV's result.
     let worst = (0..views.len())
         .max_by(|&a, &b| cal.per_view_rms[a].total_cmp(&cal.per_view_rms[b]))
         .unwrap();
     assert!(views[worst].name.ends_with("left02.jpg"));
-    assert!(cal.outliers[worst]);
-    assert_eq!(cal.outliers.iter().filter(|o| **o).count(), 1);
+    // per_view_reprojection_errors in left_intrinsics.yml, left01 ..= left14.
+    let opencv_per_view = [
+        0.192965463,
+        1.18204820,
+        0.173180386,
+        0.193417311,
+        0.159574091,
+        0.179683909,
+        0.230989486,
+        0.241952404,
+        0.296267658,
+        0.167184874,
+        0.202002615,
+        0.381039530,
+        0.174401343,
+    ];
+    for (v, (ours, theirs)) in views
+        .iter()
+        .zip(cal.per_view_rms.iter().zip(opencv_per_view))
+    {
+        assert!(
+            *ours <= theirs,
+            "{}: {ours} px against OpenCV's {theirs}",
+            v.name
+        );
+    }
+    assert!(cal.outliers.iter().all(|o| !o), "{:?}", cal.outliers);
 }
 
 /// A small deterministic normal generator (xorshift + Box-Muller).
