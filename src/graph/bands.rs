@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::thread::JoinHandle;
 
-use crossbeam::channel::{bounded, Receiver, Sender};
+use crossbeam::channel::{bounded, Receiver, Sender, TryRecvError};
 
 /// Most bands one call may split into.
 pub const MAX_BANDS: usize = 64;
@@ -66,6 +66,8 @@ pub struct BandPool {
     jobs: Sender<Job>,
     job_rx: Receiver<Job>,
     workers: Vec<JoinHandle<()>>,
+    /// The workers' handles, to wake them when jobs are queued.
+    wake: Vec<std::thread::Thread>,
     shared: Arc<Shared>,
     threads: usize,
 }
@@ -85,23 +87,35 @@ impl BandPool {
                 let shared = Arc::clone(&shared);
                 std::thread::Builder::new()
                     .name(format!("pinhole-band-{i}"))
-                    .spawn(move || {
-                        while let Ok(job) = rx.recv() {
-                            if shared.stop.load(Ordering::Relaxed) {
+                    .spawn(move || loop {
+                        // Only non-blocking receives: a channel's first blocking receive on a
+                        // thread allocates its waker, and a worker that first runs out of work
+                        // late (a loaded machine) would do that in the steady state. Waiting
+                        // is parking, woken by `run_bands`.
+                        match rx.try_recv() {
+                            Ok(job) if shared.stop.load(Ordering::Relaxed) => {
                                 // Still signal, so a caller never waits forever.
                                 job.finish(false);
-                                continue;
                             }
-                            job.execute();
+                            Ok(job) => job.execute(),
+                            Err(TryRecvError::Disconnected) => break,
+                            Err(TryRecvError::Empty) => {
+                                if shared.stop.load(Ordering::Relaxed) {
+                                    break;
+                                }
+                                std::thread::park_timeout(std::time::Duration::from_millis(2));
+                            }
                         }
                     })
                     .expect("spawning a band worker")
             })
-            .collect();
+            .collect::<Vec<_>>();
+        let wake = workers.iter().map(|w| w.thread().clone()).collect();
         Self {
             jobs,
             job_rx,
             workers,
+            wake,
             shared,
             threads,
         }
@@ -126,6 +140,9 @@ impl Drop for BandPool {
         let (dead, _) = bounded(1);
         let jobs = std::mem::replace(&mut self.jobs, dead);
         drop(jobs);
+        for t in &self.wake {
+            t.unpark();
+        }
         for w in self.workers.drain(..) {
             let _ = w.join();
         }
@@ -230,6 +247,9 @@ impl BandRunner {
             if let Err(e) = self.pool.jobs.try_send(job) {
                 e.into_inner().execute();
             }
+        }
+        for t in &self.pool.wake {
+            t.unpark();
         }
         let mut ok = unsafe { run(ctx_ptr, 0) };
         // Help with queued bands (ours or another stage's) while waiting, then park until the

@@ -313,7 +313,8 @@ pub fn run(
         }));
     }
 
-    let mut stages = Vec::new();
+    // Sized up front: the source thread ends (and is joined) while later stages still run.
+    let mut stages = Vec::with_capacity(handles.len());
     for h in handles {
         match h.join() {
             Ok(s) => stages.push(s),
