@@ -317,7 +317,7 @@ pub fn write_recording(dir: &std::path::Path, params: &SynthParams) -> Result<()
         frames.push((name, ts));
         poses.push(r.pose);
     }
-    crate::geometry::CameraInfo::new(params.camera_name.replace(' ', "_"), params.camera.clone())
+    crate::geometry::CameraInfo::new(params.camera_name.replace(" ", "_"), params.camera)
         .save_ros_yaml(&dir.join("camera_info.yaml"))?;
     scene::write_truth(&dir.join("truth.toml"), params, &chart, &poses)?;
     crate::recording::Recording::write_index(
