@@ -1,8 +1,10 @@
 //! Speed of the geometry hot paths: undistorting every pixel centre (the same points
 //! tools/geometry_reference.py gives OpenCV's undistortPoints), building the rectify map,
-//! detecting a chessboard, and calibrating OpenCV's 13 left views.
+//! detecting a chessboard, and calibrating OpenCV's 13 left views; then the round-trip accuracy
+//! of the undistorted points and, in the same run, OpenCV's numbers for the same points and
+//! views (tools/geometry_reference.py, when python3 has OpenCV).
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::{criterion_group, Criterion, Throughput};
 use pinhole::calib::{self, BoardSize, CalibrationOptions, ChessboardDetector, View};
 use pinhole::geometry::{
     new_camera_matrix, undistort_rectify_map, CameraModel, Distortion, Intrinsics,
@@ -129,5 +131,56 @@ fn chessboard(c: &mut Criterion) {
     g.finish();
 }
 
+/// Round trip of every pixel centre (undistort, then distort and project again), the
+/// accuracy the same points get from OpenCV's undistortPoints in `tools/geometry_reference.py`.
+fn accuracy() {
+    println!("undistort every pixel centre, round trip through the forward model (pinhole):");
+    for (name, m) in models() {
+        let px: Vec<[f64; 2]> = (0..m.height)
+            .flat_map(|y| (0..m.width).map(move |x| [x as f64, y as f64]))
+            .collect();
+        let mut out = vec![[0.0; 2]; px.len()];
+        let refused = m.undistort_pixels(&px, &mut out).unwrap();
+        let (mut max, mut sum) = (0.0f64, 0.0);
+        for (p, n) in px.iter().zip(&out) {
+            if n[0].is_nan() {
+                continue; // beyond the model's invertible radius: reported, not guessed
+            }
+            let b = m.normalized_to_pixel(n[0], n[1]);
+            let e = (b[0] - p[0]).hypot(b[1] - p[1]);
+            max = max.max(e);
+            sum += e;
+        }
+        println!(
+            "  {name:24} max {max:.3e} px  mean {:.3e} px  ({refused} of {} points refused as \
+             not invertible)",
+            sum / (px.len() - refused) as f64,
+            px.len()
+        );
+    }
+}
+
+/// The OpenCV side, in the same run when python3 with OpenCV is at hand.
+fn peer() {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tools/geometry_reference.py");
+    match std::process::Command::new("python3").arg(&script).output() {
+        Ok(o) if o.status.success() => print!("{}", String::from_utf8_lossy(&o.stdout)),
+        Ok(o) => println!(
+            "peer (OpenCV) not run: {}",
+            String::from_utf8_lossy(&o.stderr)
+                .lines()
+                .last()
+                .unwrap_or("")
+        ),
+        Err(e) => println!("peer (OpenCV) not run: {e}"),
+    }
+}
+
 criterion_group!(benches, undistort, rectify, chessboard);
-criterion_main!(benches);
+
+fn main() {
+    benches();
+    Criterion::default().configure_from_args().final_summary();
+    accuracy();
+    peer();
+}
