@@ -222,6 +222,20 @@ mod sse2 {
         t
     };
 
+    /// Lane weights for a vertical fraction `fy`: (256 - fy) on the four top lanes, fy on the
+    /// four bottom ones.
+    static WY: [[u16; 8]; 256] = {
+        let mut t = [[0u16; 8]; 256];
+        let mut f = 0;
+        while f < 256 {
+            let w0 = 256 - f as u16;
+            let w1 = f as u16;
+            t[f] = [w0, w0, w0, w0, w1, w1, w1, w1];
+            f += 1;
+        }
+        t
+    };
+
     /// # Safety
     /// `base + dy + 8 <= src.len()`.
     #[inline(always)]
@@ -238,11 +252,14 @@ mod sse2 {
         let bw = _mm_mullo_epi16(bot, wx);
         let t = _mm_add_epi16(tw, _mm_srli_si128::<6>(tw));
         let b = _mm_add_epi16(bw, _mm_srli_si128::<6>(bw));
-        let fy = u16::from(fy);
-        let wy0 = _mm_set1_epi16((256 - fy) as i16);
-        let wy1 = _mm_set1_epi16(fy as i16);
-        let t32 = _mm_unpacklo_epi16(_mm_mullo_epi16(t, wy0), _mm_mulhi_epu16(t, wy0));
-        let b32 = _mm_unpacklo_epi16(_mm_mullo_epi16(b, wy1), _mm_mulhi_epu16(b, wy1));
+        // Top sums in lanes 0..4, bottom sums in 4..8, each times its vertical weight; the
+        // 32-bit products are rebuilt from their low and high 16-bit halves.
+        let tb = _mm_unpacklo_epi64(t, b);
+        let wy = _mm_loadu_si128(WY[usize::from(fy)].as_ptr().cast());
+        let lo = _mm_mullo_epi16(tb, wy);
+        let hi = _mm_mulhi_epu16(tb, wy);
+        let t32 = _mm_unpacklo_epi16(lo, hi);
+        let b32 = _mm_unpackhi_epi16(lo, hi);
         let v = _mm_srli_epi32::<16>(_mm_add_epi32(
             _mm_add_epi32(t32, b32),
             _mm_set1_epi32(1 << 15),

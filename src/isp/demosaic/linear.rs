@@ -41,15 +41,87 @@ fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
 ) {
     let pairs = width / 2;
     let (body, tail) = out.split_at_mut(pairs * 6);
-    for (i, o) in body.chunks_exact_mut(6).enumerate() {
-        let c = pad + 2 * i;
-        let px = pair::<MALVAR, GREEN_FIRST, A>(rows5, c);
-        o.copy_from_slice(&px);
+    // Blocks of columns: every filter is first evaluated at every column of the block in
+    // straight unit-stride loops (which vectorise; half of each result is not needed), then
+    // the pairs pick what their two sites need. The expressions are those of `green_site`
+    // and `colour_site`, term for term, so the values are bit-identical to `pair`.
+    let [u2, u1, m, d1, d2] = *rows5;
+    let mut done = 0;
+    for block in body.chunks_mut(BLOCK * 3) {
+        let n = block.len() / 3;
+        let x0 = pad + done;
+        let mut f = Filters::default();
+        for k in 0..n {
+            let x = x0 + k;
+            let ctr = m[x];
+            let we = m[x - 1] + m[x + 1];
+            let ns = u1[x] + d1[x];
+            let diag = u1[x - 1] + u1[x + 1] + d1[x - 1] + d1[x + 1];
+            let cross = m[x - 1] + m[x + 1] + u1[x] + d1[x];
+            f.ctr[k] = ctr;
+            if MALVAR {
+                let wwee = m[x - 2] + m[x + 2];
+                let nnss = u2[x] + d2[x];
+                let far = m[x - 2] + m[x + 2] + u2[x] + d2[x];
+                let common = 5.0 * ctr - diag;
+                f.ga[k] = (common + 4.0 * we - wwee + 0.5 * nnss) * 0.125;
+                f.gb[k] = (common + 4.0 * ns - nnss + 0.5 * wwee) * 0.125;
+                f.cg[k] = (4.0 * ctr + 2.0 * cross - far) * 0.125;
+                f.cb[k] = (6.0 * ctr + 2.0 * diag - 1.5 * far) * 0.125;
+            } else {
+                f.ga[k] = 0.5 * we;
+                f.gb[k] = 0.5 * ns;
+                f.cg[k] = 0.25 * cross;
+                f.cb[k] = 0.25 * diag;
+            }
+        }
+        let b = 2 - A;
+        let (gi, ai) = if GREEN_FIRST { (0, 3) } else { (3, 0) };
+        for (i, o) in block.chunks_exact_mut(6).enumerate() {
+            let (g, a) = if GREEN_FIRST {
+                (2 * i, 2 * i + 1)
+            } else {
+                (2 * i + 1, 2 * i)
+            };
+            o[gi + A] = f.ga[g];
+            o[gi + 1] = f.ctr[g];
+            o[gi + b] = f.gb[g];
+            o[ai + A] = f.ctr[a];
+            o[ai + 1] = f.cg[a];
+            o[ai + b] = f.cb[a];
+        }
+        done += n;
     }
     if !tail.is_empty() {
         // Odd width: the pad leaves room for a whole pair past the last pixel.
         let px = pair::<MALVAR, GREEN_FIRST, A>(rows5, pad + 2 * pairs);
         tail.copy_from_slice(&px[..3]);
+    }
+}
+
+/// Columns per block of [`row`] (even, so blocks hold whole pairs).
+const BLOCK: usize = 64;
+
+/// Every filter of a block, at every column.
+struct Filters {
+    ctr: [f32; BLOCK],
+    /// Green site: the row's colour, the column's colour.
+    ga: [f32; BLOCK],
+    gb: [f32; BLOCK],
+    /// Colour site: green, the opposite colour.
+    cg: [f32; BLOCK],
+    cb: [f32; BLOCK],
+}
+
+impl Default for Filters {
+    fn default() -> Self {
+        Self {
+            ctr: [0.0; BLOCK],
+            ga: [0.0; BLOCK],
+            gb: [0.0; BLOCK],
+            cg: [0.0; BLOCK],
+            cb: [0.0; BLOCK],
+        }
     }
 }
 
