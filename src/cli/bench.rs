@@ -4,7 +4,9 @@
 //!
 //! Two numbers: `median_ms` is one frame through every stage in turn, each stage split into
 //! bands over `--threads` (the latency, and what the peer measures); `fps` is the throughput of
-//! the pipelined graph, where stages of consecutive frames overlap.
+//! the pipelined graph, where stages of consecutive frames overlap. `--rounds` alternates
+//! pinhole's frames with a run of the peer, so a host whose speed drifts (a shared VM's second
+//! core comes and goes) slows both alike; each round's ratio is printed.
 
 use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
@@ -41,6 +43,10 @@ pub struct Args {
     /// it exists); `none` to skip.
     #[arg(long)]
     pub peer: Option<String>,
+    /// Rounds of (pinhole's frames, then the peer's): alternating them lets both see the same
+    /// machine when its speed drifts (shared hosts do); medians are over all rounds.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: usize,
     /// One JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -92,35 +98,59 @@ pub fn run(a: Args) -> Result<()> {
     if plan.rectification.is_some() {
         per_stage.push(("undistort", vec![]));
     }
-    for i in 0..=a.frames {
-        let t0 = Instant::now();
-        plan.develop(
-            &runner,
-            &frame,
-            &params,
-            &mut plane,
-            &mut rgb,
-            &mut dev_scratch,
+    let rounds = a.rounds.clamp(1, 100);
+    let mut round_ms: Vec<(f64, Option<f64>)> = Vec::new();
+    let mut peer = None;
+    for _round in 0..rounds {
+        let first = totals.len();
+        for i in 0..=a.frames {
+            let t0 = Instant::now();
+            plan.develop(
+                &runner,
+                &frame,
+                &params,
+                &mut plane,
+                &mut rgb,
+                &mut dev_scratch,
+            );
+            let t1 = Instant::now();
+            let mut src = &rgb;
+            let mut marks = vec![t1 - t0];
+            if let Some(sigma) = params.sigma {
+                plan.denoise(&runner, &rgb, sigma, &mut rgb2, &mut den_scratch);
+                src = &rgb2;
+                marks.push(t1.elapsed());
+            }
+            let t2 = Instant::now();
+            if plan.rectification.is_some() {
+                plan.undistort(&runner, src, &mut out);
+                marks.push(t2.elapsed());
+            }
+            if i == 0 {
+                continue; // warm-up: page faults, caches
+            }
+            totals.push(t0.elapsed().as_secs_f64() * 1e3);
+            for (slot, d) in per_stage.iter_mut().zip(marks) {
+                slot.1.push(d.as_secs_f64() * 1e3);
+            }
+        }
+        let ours = median(&mut totals[first..].to_vec());
+        let p = run_peer(
+            a.peer.as_deref(),
+            w,
+            h,
+            threads,
+            a.frames,
+            &cfg,
+            a.input.is_some(),
         );
-        let t1 = Instant::now();
-        let mut src = &rgb;
-        let mut marks = vec![t1 - t0];
-        if let Some(sigma) = params.sigma {
-            plan.denoise(&runner, &rgb, sigma, &mut rgb2, &mut den_scratch);
-            src = &rgb2;
-            marks.push(t1.elapsed());
-        }
-        let t2 = Instant::now();
-        if plan.rectification.is_some() {
-            plan.undistort(&runner, src, &mut out);
-            marks.push(t2.elapsed());
-        }
-        if i == 0 {
-            continue; // warm-up: page faults, caches
-        }
-        totals.push(t0.elapsed().as_secs_f64() * 1e3);
-        for (slot, d) in per_stage.iter_mut().zip(marks) {
-            slot.1.push(d.as_secs_f64() * 1e3);
+        let peer_ms = p
+            .as_ref()
+            .and_then(|p| p.get("median_ms"))
+            .and_then(|v| v.as_f64());
+        round_ms.push((ours, peer_ms));
+        if p.is_some() {
+            peer = p;
         }
     }
     drop(runner);
@@ -140,15 +170,6 @@ pub fn run(a: Args) -> Result<()> {
         Arc::new(AtomicBool::new(false)),
     )?;
 
-    let peer = run_peer(
-        a.peer.as_deref(),
-        w,
-        h,
-        threads,
-        a.frames,
-        &cfg,
-        a.input.is_some(),
-    );
     let stages: Vec<serde_json::Value> = per_stage
         .iter_mut()
         .map(|(n, v)| serde_json::json!({"stage": n, "median_ms": round3(median(v))}))
@@ -168,11 +189,22 @@ pub fn run(a: Args) -> Result<()> {
         "stages": stages,
         "pipelined": report.to_json(),
     });
-    if let Some(p) = &peer {
+    result["rounds"] = serde_json::json!(round_ms
+        .iter()
+        .map(|(o, p)| serde_json::json!({
+            "pinhole_ms": round3(*o),
+            "peer_ms": p.map(round3),
+            "speedup": p.map(|p| round3(p / o)),
+        }))
+        .collect::<Vec<_>>());
+    let mut peer_all: Vec<f64> = round_ms.iter().filter_map(|r| r.1).collect();
+    if let Some(p) = &mut peer {
+        let pm = median(&mut peer_all);
+        // The peer's median over all rounds (the last round's own JSON is kept beside it).
+        p["median_ms"] = serde_json::json!(round3(pm));
+        p["fps"] = serde_json::json!(round3(1000.0 / pm));
         result["peer"] = p.clone();
-        if let Some(pm) = p.get("median_ms").and_then(|v| v.as_f64()) {
-            result["speedup_vs_peer"] = serde_json::json!(round3(pm / median_ms));
-        }
+        result["speedup_vs_peer"] = serde_json::json!(round3(pm / median_ms));
     }
     if a.json {
         println!("{result}");
@@ -189,9 +221,19 @@ pub fn run(a: Args) -> Result<()> {
     for (n, v) in &mut per_stage {
         println!("  {:<10} {:>8.3} ms", n, median(v));
     }
+    for (i, (o, p)) in round_ms.iter().enumerate() {
+        match p {
+            Some(p) => println!(
+                "  round {}: pinhole {o:.3} ms, peer {p:.3} ms ({:.2}x)",
+                i + 1,
+                p / o
+            ),
+            None => println!("  round {}: pinhole {o:.3} ms", i + 1),
+        }
+    }
     match &peer {
         Some(p) => println!(
-            "peer {}: median {} ms/frame -> pinhole is {}x the peer's speed",
+            "peer {}: median {} ms/frame over the rounds -> pinhole is {}x the peer's speed",
             p.get("peer").and_then(|v| v.as_str()).unwrap_or("?"),
             p.get("median_ms")
                 .map(|v| v.to_string())
