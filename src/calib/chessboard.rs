@@ -1229,7 +1229,37 @@ fn orient(ordered: &[usize], board: BoardSize, pos: impl Fn(usize) -> [f64; 2]) 
 mod tests {
     use super::*;
 
-    /// A fronto-parallel synthetic board with anti-aliased edges.
+    /// A synthetic board, anti-aliased by 4x4 supersampling: `to_board` maps an image position
+    /// to board square coordinates (the outer squares start at 0), `shades` are dark and light.
+    fn render_board(
+        (cols, rows): (usize, usize),
+        (w, h): (usize, usize),
+        shades: (f64, f64),
+        to_board: impl Fn([f64; 2]) -> [f64; 2],
+    ) -> Vec<u8> {
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let mut acc = 0.0f64;
+                for sy in 0..4 {
+                    for sx in 0..4 {
+                        let [u, v] = to_board([
+                            x as f64 + (sx as f64 + 0.5) / 4.0 - 0.5,
+                            y as f64 + (sy as f64 + 0.5) / 4.0 - 0.5,
+                        ]);
+                        let inside =
+                            u >= 0.0 && v >= 0.0 && u < (cols + 1) as f64 && v < (rows + 1) as f64;
+                        let dark = inside && (u.floor() as i64 + v.floor() as i64) % 2 == 0;
+                        acc += if dark { shades.0 } else { shades.1 };
+                    }
+                }
+                img[y * w + x] = (acc / 16.0).round() as u8;
+            }
+        }
+        img
+    }
+
+    /// A fronto-parallel board.
     fn render(
         cols: usize,
         rows: usize,
@@ -1238,26 +1268,12 @@ mod tests {
         w: usize,
         h: usize,
     ) -> Vec<u8> {
-        let mut img = vec![200u8; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = 0.0f64;
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let u =
-                            (x as f64 + (sx as f64 + 0.5) / 4.0 - 0.5 - origin[0]) / square + 1.0;
-                        let v =
-                            (y as f64 + (sy as f64 + 0.5) / 4.0 - 0.5 - origin[1]) / square + 1.0;
-                        let inside =
-                            u >= 0.0 && v >= 0.0 && u < (cols + 1) as f64 && v < (rows + 1) as f64;
-                        let dark = inside && (u.floor() as i64 + v.floor() as i64) % 2 == 0;
-                        acc += if dark { 30.0 } else { 200.0 };
-                    }
-                }
-                img[y * w + x] = (acc / 16.0).round() as u8;
-            }
-        }
-        img
+        render_board((cols, rows), (w, h), (30.0, 200.0), |q| {
+            [
+                (q[0] - origin[0]) / square + 1.0,
+                (q[1] - origin[1]) / square + 1.0,
+            ]
+        })
     }
 
     #[test]
@@ -1350,28 +1366,9 @@ mod tests {
     }
 
     fn render_tilted(cols: usize, rows: usize) -> Vec<u8> {
-        let (w, h) = (480, 400);
-        let mut img = vec![0u8; w * h];
-        for y in 0..h {
-            for x in 0..w {
-                let mut acc = 0.0f64;
-                for sy in 0..4 {
-                    for sx in 0..4 {
-                        let q = [
-                            x as f64 + (sx as f64 + 0.5) / 4.0 - 0.5,
-                            y as f64 + (sy as f64 + 0.5) / 4.0 - 0.5,
-                        ];
-                        let [u, v] = untilted(cols, rows, q);
-                        let inside =
-                            u >= 0.0 && v >= 0.0 && u < (cols + 1) as f64 && v < (rows + 1) as f64;
-                        let dark = inside && (u.floor() as i64 + v.floor() as i64) % 2 == 0;
-                        acc += if dark { 35.0 } else { 190.0 };
-                    }
-                }
-                img[y * w + x] = (acc / 16.0).round() as u8;
-            }
-        }
-        img
+        render_board((cols, rows), (480, 400), (35.0, 190.0), |q| {
+            untilted(cols, rows, q)
+        })
     }
 
     /// Each detected corner's index on the true grid (nearest true corner), after checking that
