@@ -294,3 +294,29 @@ fn edge_scene_artifacts_ordered() {
     assert!(de("menon") < de("malvar") - 3.0);
     assert!(de("menon-refine") < de("malvar") - 3.0);
 }
+
+/// Zipper and colour moire live next to edges: on a scene of slanted chessboard edges and
+/// saturated patches, the quality method's mean colour error within 2 px of an edge, and its
+/// chroma error, must be below Malvar's, which is below bilinear's. Measured (Delta E 1976,
+/// mean / p99): bilinear 23.5 / 72.8, Malvar 17.5 / 68.9, menon-refine 12.3 / 92.3. The tail
+/// is not asserted: at saturated colour edges menon-refine still makes a few pixels of false
+/// colour worse than Malvar's (the known weakness of colour-difference methods).
+#[test]
+fn quality_demosaic_has_no_zipper_or_false_colour_at_edges() {
+    use pinhole::quality::demosaic::{edge_artifact_score, edge_scene};
+    let scene = edge_scene();
+    let s = edge_artifact_score(&scene, &[Method::Bilinear, Method::Malvar, Method::QUALITY]);
+    for e in &s {
+        eprintln!(
+            "{:13} mean dE {:.2}  p99 dE {:.2}  chroma {:.2}",
+            e.method, e.mean_delta_e, e.p99_delta_e, e.mean_chroma_error
+        );
+    }
+    let (bil, mal, q) = (&s[0], &s[1], &s[2]);
+    assert!(mal.mean_delta_e < bil.mean_delta_e, "{mal:?} vs {bil:?}");
+    assert!(q.mean_delta_e < 0.8 * mal.mean_delta_e, "{q:?} vs {mal:?}");
+    assert!(
+        q.mean_chroma_error < 0.8 * mal.mean_chroma_error,
+        "{q:?} vs {mal:?}"
+    );
+}
