@@ -10,7 +10,7 @@
 //! sink gets the pixels without a copy. Intermediate buffers come from pools made at start-up.
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::config::OnBadFrame;
@@ -65,11 +65,18 @@ impl Default for GraphOptions {
 }
 
 /// A mailbox for a new rectification: whoever notices a calibration change `offer`s one, and
-/// the undistort stage takes it between two frames, so no frame mixes two calibrations and the
-/// frame loop never waits on it (a `try_lock`; a busy slot is looked at again next frame).
-#[derive(Default)]
+/// the undistort stage takes it between two frames, so no frame mixes two calibrations. A
+/// one-slot lock-free queue: the frame loop's look is one atomic pop, never a lock.
 pub struct RectificationSlot {
-    next: Mutex<Option<Arc<Rectification>>>,
+    next: crossbeam::queue::ArrayQueue<Arc<Rectification>>,
+}
+
+impl Default for RectificationSlot {
+    fn default() -> Self {
+        Self {
+            next: crossbeam::queue::ArrayQueue::new(1),
+        }
+    }
 }
 
 impl std::fmt::Debug for RectificationSlot {
@@ -81,13 +88,11 @@ impl std::fmt::Debug for RectificationSlot {
 impl RectificationSlot {
     /// Replaces any offer not yet taken.
     pub fn offer(&self, rect: Arc<Rectification>) {
-        if let Ok(mut n) = self.next.lock() {
-            *n = Some(rect);
-        }
+        self.next.force_push(rect);
     }
 
     fn take(&self) -> Option<Arc<Rectification>> {
-        self.next.try_lock().ok().and_then(|mut n| n.take())
+        self.next.pop()
     }
 }
 
