@@ -130,8 +130,8 @@ pub fn prepare_replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<
     )?);
     Ok(PreparedReplay {
         source,
-        // Undistortion may still be off (a calibration for another size is refused above).
-        calibration: calibration_file.filter(|_| plan.rectification.is_some()),
+        // Set only when undistorting; `IspPlan::new` refuses a calibration it cannot use.
+        calibration: calibration_file,
         plan,
         camera: name,
     })
