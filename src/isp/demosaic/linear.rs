@@ -47,10 +47,11 @@ fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
     // and `colour_site`, term for term, so the values are bit-identical to `pair`.
     let [u2, u1, m, d1, d2] = *rows5;
     let mut done = 0;
+    // Made once per row: each block writes the first `n` columns before it reads them.
+    let mut f = Filters::default();
     for block in body.chunks_mut(BLOCK * 3) {
         let n = block.len() / 3;
         let x0 = pad + done;
-        let mut f = Filters::default();
         for k in 0..n {
             let x = x0 + k;
             let ctr = m[x];
