@@ -19,7 +19,7 @@ use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use super::header::{FrameHeader, FORMAT_JPEG, FORMAT_PNG, LAYOUT_VERSION};
+use super::header::{sequence_gap, FrameHeader, FORMAT_JPEG, FORMAT_PNG, LAYOUT_VERSION};
 use super::{create_node, service_name, validate_camera_name, Ipc};
 use crate::error::{Error, Result};
 
@@ -129,24 +129,25 @@ impl EncodedSubscriber {
                     codec.name()
                 )),
             })?;
-        let port = service.subscriber_builder().create().map_err(|e| {
+        let fail = |what: &str, e: &dyn std::fmt::Debug| {
             Error::Share(format!(
-                "camera `{camera}`: cannot subscribe to the {} stream: {e:?}",
+                "camera `{camera}`: cannot {what} the {} stream: {e:?}",
                 codec.name()
             ))
-        })?;
-        let ev = node.service_builder(&name).event().open().map_err(|e| {
-            Error::Share(format!(
-                "camera `{camera}`: cannot open the {} event service: {e:?}",
-                codec.name()
-            ))
-        })?;
-        let listener = ev.listener_builder().create().map_err(|e| {
-            Error::Share(format!(
-                "camera `{camera}`: cannot listen on the {} stream: {e:?}",
-                codec.name()
-            ))
-        })?;
+        };
+        let port = service
+            .subscriber_builder()
+            .create()
+            .map_err(|e| fail("subscribe to", &e))?;
+        let ev = node
+            .service_builder(&name)
+            .event()
+            .open()
+            .map_err(|e| fail("open the event service of", &e))?;
+        let listener = ev
+            .listener_builder()
+            .create()
+            .map_err(|e| fail("listen on", &e))?;
         Ok(Self {
             port,
             listener,
@@ -181,11 +182,7 @@ impl EncodedSubscriber {
                     });
                 }
                 h.validate_encoded(self.codec.format(), sample.payload().len())?;
-                let gap = match self.last_sequence {
-                    Some(last) if h.sequence > last => h.sequence - last - 1,
-                    _ => 0,
-                };
-                self.last_sequence = Some(h.sequence);
+                let gap = sequence_gap(&mut self.last_sequence, h.sequence);
                 return Ok(Some(EncodedFrame {
                     sample,
                     gap,

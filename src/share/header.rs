@@ -165,6 +165,18 @@ impl FrameHeader {
     }
 }
 
+/// Frames missed between the previous sequence number a subscriber saw and `sequence`, and
+/// `sequence` remembered as the previous one. The first frame, or a source that restarted its
+/// count, is no gap.
+pub(crate) fn sequence_gap(last: &mut Option<u64>, sequence: u64) -> u64 {
+    let gap = match *last {
+        Some(prev) if sequence > prev => sequence - prev - 1,
+        _ => 0,
+    };
+    *last = Some(sequence);
+    gap
+}
+
 /// Longest distortion vector carried (OpenCV's rational + thin prism + tilted model has 14).
 pub const MAX_DISTORTION_COEFFS: usize = 16;
 /// Longest distortion model name, in bytes.

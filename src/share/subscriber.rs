@@ -16,7 +16,7 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as StaticPattern;
 use iceoryx2::service::static_config::StaticConfig;
 
-use super::header::{CameraInfoMsg, CameraInfoWire, FrameHeader, LAYOUT_VERSION};
+use super::header::{sequence_gap, CameraInfoMsg, CameraInfoWire, FrameHeader, LAYOUT_VERSION};
 use super::{
     attr_key, camera_info_service_name, create_node, frames_service_name, monotonic_ns,
     service_name, validate_camera_name, Ipc, CAMERA_ATTRIBUTE, VERSION_ATTRIBUTE,
@@ -397,12 +397,7 @@ impl Subscriber {
             return Err(self.version_mismatch(header.layout_version));
         }
         header.validate(sample.payload().len())?;
-        let gap = match self.last_sequence {
-            Some(last) if header.sequence > last => header.sequence - last - 1,
-            // First frame, or the source restarted its count.
-            _ => 0,
-        };
-        self.last_sequence = Some(header.sequence);
+        let gap = sequence_gap(&mut self.last_sequence, header.sequence);
         self.received += 1;
         self.dropped += gap;
         Ok(Some((sample, gap)))
