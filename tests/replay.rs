@@ -240,7 +240,7 @@ fn chessboard_lines_are_straight_after_undistortion() {
 /// copies must give the same bytes, or replay would differ between machines.
 #[test]
 fn baseline_and_wide_vector_kernels_give_the_same_bytes() {
-    let flag_sets: [&[&str]; 3] = [
+    let flag_sets: [&[&str]; 4] = [
         &[],
         &[
             "--demosaic",
@@ -253,6 +253,8 @@ fn baseline_and_wide_vector_kernels_give_the_same_bytes() {
             "linear",
         ],
         &["--demosaic", "quality", "--white-balance", "grey-world"],
+        // The denoiser's explicit-AVX2 lanes against their portable twin.
+        &["--denoise", "12"],
     ];
     let run = |simd: &str, recording: &str, flags: &[&str]| -> Vec<String> {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_pinhole"))

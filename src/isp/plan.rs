@@ -239,7 +239,7 @@ impl IspPlan {
     pub fn denoise_scratch(&self) -> DenoiseScratch {
         match &self.denoiser {
             Some(d) => d.scratch(),
-            None => DenoiseScratch::new(0),
+            None => DenoiseScratch::new(0, Default::default()),
         }
     }
 
