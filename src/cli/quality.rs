@@ -20,7 +20,9 @@ pub struct Args {
 
 #[derive(clap::Subcommand)]
 pub enum Report {
-    /// Demosaic CPSNR on Kodak24 (RGGB mosaic of the 8-bit images, 10 px crop, mean of 24).
+    /// Demosaic CPSNR on Kodak24 (RGGB mosaic of the 8-bit images, 10 px crop, mean of 24),
+    /// on the synthetic saturated-colour set (the McMaster stand-in), and colour error near
+    /// the edges of the synthetic edge scene.
     Demosaic {
         /// Directory of kodim01..24.png.
         #[arg(long, default_value = "../shared/data/kodak24")]
@@ -28,6 +30,9 @@ pub enum Report {
         /// Methods to score (default: all).
         #[arg(long, value_delimiter = ',')]
         methods: Vec<String>,
+        /// Which reports: any of `kodak`, `saturated`, `edges`.
+        #[arg(long, value_delimiter = ',', default_value = "kodak,saturated,edges")]
+        sets: Vec<String>,
     },
     /// Denoise PSNR on Kodak24 with seeded additive white Gaussian noise.
     Denoise {
@@ -46,7 +51,11 @@ pub enum Report {
 
 pub fn run(a: Args) -> Result<()> {
     match a.report {
-        Report::Demosaic { kodak, methods } => {
+        Report::Demosaic {
+            kodak,
+            methods,
+            sets,
+        } => {
             let methods: Vec<Method> = if methods.is_empty() {
                 Method::ALL.to_vec()
             } else {
@@ -58,12 +67,7 @@ pub fn run(a: Args) -> Result<()> {
                     })
                     .collect::<Result<_>>()?
             };
-            let r = pinhole::quality::demosaic::kodak_cpsnr(&kodak, &methods)?;
-            if a.json {
-                println!("{}", r.to_json());
-            } else {
-                print!("{}", r.table());
-            }
+            demosaic_reports(&kodak, &methods, &sets, a.json)?;
         }
         Report::Denoise {
             kodak,
@@ -87,6 +91,68 @@ pub fn run(a: Args) -> Result<()> {
                 print!("{}", r.table());
             }
         }
+    }
+    Ok(())
+}
+
+fn demosaic_reports(
+    kodak: &std::path::Path,
+    methods: &[Method],
+    sets: &[String],
+    json: bool,
+) -> Result<()> {
+    use pinhole::quality::demosaic as q;
+    for s in sets {
+        if !["kodak", "saturated", "edges"].contains(&s.as_str()) {
+            anyhow::bail!("--sets: `{s}` is not one of kodak, saturated, edges");
+        }
+    }
+    let want = |n: &str| sets.iter().any(|s| s == n);
+    let mut obj = serde_json::Map::new();
+    if want("kodak") {
+        let r = q::kodak_cpsnr(kodak, methods)?;
+        if json {
+            obj.insert("kodak".into(), r.to_json());
+        } else {
+            print!("{}", r.table());
+        }
+    }
+    if want("saturated") {
+        let r = q::score_set(
+            "saturated stand-in (synthetic)",
+            &q::saturated_set(),
+            methods,
+        );
+        if json {
+            obj.insert("saturated".into(), r.to_json());
+        } else {
+            println!();
+            print!("{}", r.table());
+            if let Some(mal) = r.mean(Method::Malvar) {
+                print!("{:<16}", "vs malvar");
+                for m in &r.methods {
+                    print!(" {:>+10.2}", m.mean_cpsnr - mal);
+                }
+                println!();
+            }
+        }
+    }
+    if want("edges") {
+        let scores = q::edge_artifact_score(&q::edge_scene(), methods);
+        if json {
+            obj.insert("edges".into(), serde_json::to_value(&scores)?);
+        } else {
+            println!("\nedge scene (chessboard + colour patches), within 2 px of edges:");
+            for s in &scores {
+                println!(
+                    "{:<14} mean dE76 {:6.2}  p99 {:6.2}  mean chroma err {:6.2}",
+                    s.method, s.mean_delta_e, s.p99_delta_e, s.mean_chroma_error
+                );
+            }
+        }
+    }
+    if json {
+        println!("{}", serde_json::Value::Object(obj));
     }
     Ok(())
 }
