@@ -72,6 +72,7 @@ fn smooth_image_psnr_bounds() {
         (Method::Malvar, 67.0),
         (Method::Menon, 64.5),
         (Method::MenonRefine, 64.3),
+        (Method::MenonAdaptive, 64.3),
     ];
     for (m, bound) in bounds {
         let cfa = mosaic_f(&rgb, w, h, BayerPattern::Rggb);
@@ -207,7 +208,7 @@ fn crops() -> Vec<Image> {
 #[test]
 fn kodak_crops_cpsnr_bounds() {
     // Measured on these 128x128 crops with the Kodak protocol: bilinear 26.42, malvar 32.98,
-    // menon 35.96, menon-refine 36.83 dB. Bounds are 0.05 dB below, so a change to a kernel's
+    // menon 35.96, menon-refine 36.83, menon-adaptive 36.44 dB. Bounds are 0.05 dB below, so a change to a kernel's
     // arithmetic shows up.
     let report = score_set("crops", &crops(), &Method::ALL);
     eprintln!("{}", report.table());
@@ -216,6 +217,7 @@ fn kodak_crops_cpsnr_bounds() {
     assert!(mean(Method::Malvar) > 32.93);
     assert!(mean(Method::Menon) > 35.91);
     assert!(mean(Method::MenonRefine) > 36.78);
+    assert!(mean(Method::MenonAdaptive) > ADAPTIVE_CROPS - 0.05);
 }
 
 #[test]
@@ -319,4 +321,88 @@ fn quality_demosaic_has_no_zipper_or_false_colour_at_edges() {
         q.mean_chroma_error < 0.8 * mal.mean_chroma_error,
         "{q:?} vs {mal:?}"
     );
+}
+
+/// The synthetic saturated set is where colour-difference methods lose to Malvar; the
+/// adaptive method must stay within 0.3 dB of Malvar there (measured: Malvar 22.72, menon-refine
+/// 20.09, menon-adaptive 23.16 dB; per image it still loses on sat-gratings and gains on the
+/// other three), and the plain Menon methods are reported, not bounded.
+#[test]
+fn adaptive_not_below_malvar_on_saturated_set() {
+    let report = score_set(
+        "saturated",
+        &saturated_set(),
+        &[Method::Malvar, Method::MenonAdaptive],
+    );
+    eprintln!("{}", report.table());
+    let mal = report.mean(Method::Malvar).unwrap();
+    let ad = report.mean(Method::MenonAdaptive).unwrap();
+    assert!(ad >= mal - 0.3, "menon-adaptive {ad:.2} vs malvar {mal:.2}");
+}
+
+/// Measured mean CPSNR of menon-adaptive on the committed Kodak crops.
+const ADAPTIVE_CROPS: f64 = 36.44;
+
+/// Edge colour error: the adaptive method's mean and its p99 tail (isolated false-colour
+/// pixels beside saturated colour edges) must both be at or below Malvar's. Measured (Delta E
+/// 1976, mean / p99): Malvar 17.51 / 68.94, menon-refine 12.25 / 92.25, menon-adaptive
+/// 11.91 / 57.90.
+#[test]
+fn adaptive_edge_tail_not_worse_than_malvar() {
+    let s = edge_artifact_score(&edge_scene(), &[Method::Malvar, Method::MenonAdaptive]);
+    let (mal, ad) = (&s[0], &s[1]);
+    eprintln!("{mal:?}\n{ad:?}");
+    assert!(ad.p99_delta_e <= mal.p99_delta_e, "{ad:?} vs {mal:?}");
+    assert!(
+        ad.mean_delta_e < 0.8 * mal.mean_delta_e,
+        "{ad:?} vs {mal:?}"
+    );
+    assert!(ad.mean_chroma_error < 0.8 * mal.mean_chroma_error);
+}
+
+/// A band split at every height gives the same bytes for the adaptive method on an image
+/// with saturated detail (the blend weights and edge-aware means read margins).
+#[test]
+fn adaptive_band_split_identical_on_saturated_detail() {
+    let img = &saturated_set()[2];
+    let (w, h) = (97usize, 61usize);
+    let mut rgb = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            for c in 0..3 {
+                rgb.push(img.rgb[(y * img.width + x) * 3 + c] as f32 / 255.0);
+            }
+        }
+    }
+    let m = Method::MenonAdaptive;
+    for p in BayerPattern::ALL {
+        let cfa = mosaic_f(&rgb, w, h, p);
+        let mut whole = vec![0.0f32; w * h * 3];
+        demosaic_rows(
+            m,
+            &cfa,
+            w,
+            h,
+            p,
+            0,
+            h,
+            &mut whole,
+            &mut Scratch::new(m, w, h),
+        );
+        for band in [1usize, 5, 13, 32] {
+            let mut s = Scratch::new(m, w, band);
+            let mut banded = vec![0.0f32; w * h * 3];
+            for (i, chunk) in banded.chunks_mut(band * w * 3).enumerate() {
+                let y0 = i * band;
+                demosaic_rows(m, &cfa, w, h, p, y0, (y0 + band).min(h), chunk, &mut s);
+            }
+            assert!(
+                whole
+                    .iter()
+                    .zip(&banded)
+                    .all(|(a, b)| a.to_bits() == b.to_bits()),
+                "{p} band {band}"
+            );
+        }
+    }
 }

@@ -9,6 +9,12 @@
 //! as green plus a bilinearly interpolated colour difference, along the chosen direction at
 //! the red/blue sites.
 //!
+//! With `ADAPT` (`Method::MenonAdaptive`) two things change. The two-neighbour means of K
+//! (red/blue at green sites, and delta) weight each neighbour by the inverse square of its
+//! green's distance from the site's green ([`side`]). And the decision stage also sums the
+//! CFA's own same-colour gradients with the classifier's stencil: where the chosen colour
+//! difference varies as much as the colours themselves, the site blends towards bilinear.
+//!
 //! Stages are whole-plane passes over the band's padded tile; each pass covers only the rows
 //! and columns later passes read, and is written over every pixel (green sites included) so
 //! the loops stay contiguous and branch-free. The values it computes at the wrong sites are
@@ -40,6 +46,12 @@ pub(super) struct Planes {
     flag: Vec<f32>,
     /// The chosen colour difference: c - G at red/blue sites, 0 at green sites.
     k: Vec<f32>,
+    /// Adaptive only: |c(x) - c(x+2)| of the CFA itself (same colour), horizontally.
+    rh: Vec<f32>,
+    /// Adaptive only: |c(y) - c(y+2)|.
+    rv: Vec<f32>,
+    /// Adaptive only: at red/blue sites, how far the output leans to Malvar (0 = Menon).
+    wgt: Vec<f32>,
 }
 
 impl Planes {
@@ -51,6 +63,9 @@ impl Planes {
             &mut self.dv,
             &mut self.k,
             &mut self.flag,
+            &mut self.rh,
+            &mut self.rv,
+            &mut self.wgt,
         ] {
             if p.len() < len {
                 p.resize(len, 0.0);
@@ -60,7 +75,7 @@ impl Planes {
 }
 
 #[inline(always)]
-pub(super) fn run<const REFINE: bool>(
+pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
     tile: &[f32],
     tw: usize,
     width: usize,
@@ -78,7 +93,11 @@ pub(super) fn run<const REFINE: bool>(
         dv,
         flag,
         k,
+        rh,
+        rv,
+        wgt,
     } = planes;
+    let (rh, rv, wgt) = (&mut rh[..n], &mut rv[..n], &mut wgt[..n]);
     let (ch, cv, dh, dv, flag, k) = (
         &mut ch[..n],
         &mut cv[..n],
@@ -134,35 +153,57 @@ pub(super) fn run<const REFINE: bool>(
         }
     }
 
+    // 2b. Adaptive: the same gradients of the CFA samples themselves (each colour against
+    //     itself), the yardstick for how smooth the colour differences are.
+    if ADAPT {
+        for r in p - 4 - e..r_end + 4 + e {
+            let t = &tile[r * tw..][..tw];
+            let o = &mut rh[r * tw..][..tw];
+            for x in 2..c_end - 4 {
+                o[x] = (t[x] - t[x + 2]).abs();
+            }
+        }
+        for r in p - 4 - e..r_end + 2 + e {
+            let a = &tile[r * tw..][..tw];
+            let b = &tile[(r + 2) * tw..][..tw];
+            let o = &mut rv[r * tw..][..tw];
+            for x in 2..c_end - 2 {
+                o[x] = (a[x] - b[x]).abs();
+            }
+        }
+    }
+
     // 3. Decision: weighted sums of the gradients over the 5x5 window (the paper's
-    //    classifier), pick the direction with the smaller total.
+    //    classifier), pick the direction with the smaller total. Adaptive: the same sums over
+    //    the CFA's own gradients say how much smoother than the colours the chosen colour
+    //    difference is; where it is not, the site leans towards bilinear.
     for r in p - 2 - e..r_end + 2 + e {
-        let h = |dr: isize| &dh[((r as isize + dr) as usize) * tw..][..tw];
-        let v = |dr: isize| &dv[((r as isize + dr) as usize) * tw..][..tw];
-        let (h_2, h_1, h0, h1, h2) = (h(-2), h(-1), h(0), h(1), h(2));
-        let (v_2, v_1, v0) = (v(-2), v(-1), v(0));
+        let (h, v) = (rows_from::<5>(dh, r, tw), rows_from::<3>(dv, r, tw));
+        let (qh, qv) = if ADAPT {
+            (rows_from::<5>(rh, r, tw), rows_from::<3>(rv, r, tw))
+        } else {
+            (h, v)
+        };
         let chr = &ch[r * tw..][..tw];
         let cvr = &cv[r * tw..][..tw];
         let kr = &mut k[r * tw..][..tw];
         let fr = &mut flag[r * tw..][..tw];
+        let wr = &mut wgt[r * tw..][..tw];
         for x in 4..c_end - 4 {
-            let sh = 3.0 * (h0[x] + h0[x - 2])
-                + h_1[x - 1]
-                + h1[x - 1]
-                + h_2[x]
-                + h_2[x - 2]
-                + h2[x]
-                + h2[x - 2];
-            let sv = 3.0 * (v0[x] + v_2[x])
-                + v_1[x - 1]
-                + v_1[x + 1]
-                + v0[x - 2]
-                + v_2[x - 2]
-                + v0[x + 2]
-                + v_2[x + 2];
+            let sh = sum_h(&h, x);
+            let sv = sum_v(&v, x);
             let horizontal = sv >= sh;
             kr[x] = if horizontal { chr[x] } else { cvr[x] };
             fr[x] = if horizontal { 1.0 } else { 0.0 };
+            if ADAPT {
+                // Both sums, then a select: keeps the loop free of branches.
+                let (qsh, qsv) = (sum_h(&qh, x), sum_v(&qv, x));
+                let s = if horizontal { sh } else { sv };
+                let q = if horizontal { qsh } else { qsv };
+                let rho = s / (s + q + RHO_EPS);
+                let w = ((rho - RHO_LO) * (1.0 / (RHO_HI - RHO_LO))).clamp(0.0, 1.0);
+                wr[x] = w * w * (3.0 - 2.0 * w);
+            }
         }
     }
     // 4. At green sites, delta = (vertical mean of K) - (horizontal mean of K): the difference
@@ -174,8 +215,14 @@ pub(super) fn run<const REFINE: bool>(
             &k[(r + 1) * tw..][..tw],
         );
         let del = &mut dh[r * tw..][..tw];
-        for x in 5..c_end - 5 {
-            del[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+        if ADAPT {
+            let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
+            let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
+            edge_aware_delta(t(0), t(1), t(2), u, m, d, 5, &mut del[..c_end - 5], hm, vm);
+        } else {
+            for x in 5..c_end - 5 {
+                del[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+            }
         }
     }
 
@@ -210,8 +257,14 @@ pub(super) fn run<const REFINE: bool>(
                 &k2[(r + 1) * tw..][..tw],
             );
             let out = &mut del2[r * tw..][..tw];
-            for x in 7..c_end - 7 {
-                out[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+            if ADAPT {
+                let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
+                let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
+                edge_aware_delta(t(0), t(1), t(2), u, m, d, 7, &mut out[..c_end - 7], hm, vm);
+            } else {
+                for x in 7..c_end - 7 {
+                    out[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+                }
             }
         }
     }
@@ -224,7 +277,14 @@ pub(super) fn run<const REFINE: bool>(
         let r = j + p;
         let ri = r as isize;
         let src = OutRows {
+            hm: row_at(rh, ri, tw),
+            vm: row_at(rv, ri, tw),
+            tu: row_at(tile, ri - 1, tw),
+            td: row_at(tile, ri + 1, tw),
             t: &tile[r * tw..][..tw],
+            wu: row_at(wgt, ri - 1, tw),
+            w0: row_at(wgt, ri, tw),
+            wd: row_at(wgt, ri + 1, tw),
             du: row_at(dh, ri - 1, tw),
             d0: row_at(dh, ri, tw),
             dd: row_at(dh, ri + 1, tw),
@@ -238,11 +298,92 @@ pub(super) fn run<const REFINE: bool>(
         };
         let kind: RowKind = row_kind(pat, r & 1);
         match (kind.green_first, kind.a == crate::frame::RED) {
-            (true, true) => out_row::<REFINE, true, 0>(&src, width, orow),
-            (true, false) => out_row::<REFINE, true, 2>(&src, width, orow),
-            (false, true) => out_row::<REFINE, false, 0>(&src, width, orow),
-            (false, false) => out_row::<REFINE, false, 2>(&src, width, orow),
+            (true, true) => out_row::<REFINE, ADAPT, true, 0>(&src, width, orow),
+            (true, false) => out_row::<REFINE, ADAPT, true, 2>(&src, width, orow),
+            (false, true) => out_row::<REFINE, ADAPT, false, 0>(&src, width, orow),
+            (false, false) => out_row::<REFINE, ADAPT, false, 2>(&src, width, orow),
         }
+    }
+}
+
+/// Adaptive: `rho` (colour-difference gradient over itself plus the CFA's gradient, along
+/// the chosen direction) at which the blend towards bilinear starts and where it is complete,
+/// and the floor that keeps flat areas at Menon. Tuned on Kodak24 against the saturated set.
+const RHO_LO: f32 = 0.35;
+const RHO_HI: f32 = 0.65;
+const RHO_EPS: f32 = 0.1;
+/// Adaptive: floor of the green differences in [`side`] (on the 0..1 scale), so that in
+/// smooth areas the two neighbours count about equally.
+const SIDE_EPS: f32 = 0.1;
+
+/// `N` rows of a plane starting two rows above `r`.
+#[inline(always)]
+fn rows_from<const N: usize>(plane: &[f32], r: usize, tw: usize) -> [&[f32]; N] {
+    std::array::from_fn(|i| &plane[(r + i - 2) * tw..][..tw])
+}
+
+/// The classifier's horizontal sum around `x` over rows r-2..=r+2 of a gradient plane.
+#[inline(always)]
+fn sum_h(h: &[&[f32]; 5], x: usize) -> f32 {
+    3.0 * (h[2][x] + h[2][x - 2])
+        + h[1][x - 1]
+        + h[3][x - 1]
+        + h[0][x]
+        + h[0][x - 2]
+        + h[4][x]
+        + h[4][x - 2]
+}
+
+/// The classifier's vertical sum around `x` over rows r-2..=r of a gradient plane.
+#[inline(always)]
+fn sum_v(v: &[&[f32]; 3], x: usize) -> f32 {
+    3.0 * (v[2][x] + v[0][x])
+        + v[1][x - 1]
+        + v[1][x + 1]
+        + v[2][x - 2]
+        + v[0][x - 2]
+        + v[2][x + 2]
+        + v[0][x + 2]
+}
+
+/// Weight of the first of two neighbours (greens `g1`, `g2`) for a site whose green is
+/// `g0`: inverse-square in the green difference, so across a colour edge the neighbour on
+/// the site's own side wins; equal differences give one half.
+#[inline(always)]
+fn side(g0: f32, g1: f32, g2: f32) -> f32 {
+    let (d1, d2) = ((g0 - g1).abs() + SIDE_EPS, (g0 - g2).abs() + SIDE_EPS);
+    let (e1, e2) = (d2 * d2, d1 * d1);
+    e1 / (e1 + e2)
+}
+
+/// Delta at green sites (vertical minus horizontal mean of K), each mean weighted by
+/// [`side`]. `t*` are the tile rows above, at and below; `u, m, d` the K rows. Writes
+/// columns `x0..` of `out`, and the two means into `hm`, `vm` (the colours a green site
+/// takes from its row and its column); values at red/blue sites are not read.
+#[inline(always)]
+fn edge_aware_delta(
+    tu: &[f32],
+    tm: &[f32],
+    td: &[f32],
+    u: &[f32],
+    m: &[f32],
+    d: &[f32],
+    x0: usize,
+    out: &mut [f32],
+    hm: &mut [f32],
+    vm: &mut [f32],
+) {
+    let n = out.len();
+    for x in x0..n {
+        let g = tm[x];
+        let (kl, kr) = (m[x - 1], m[x + 1]);
+        let wl = side(g, tm[x - 1] - kl, tm[x + 1] - kr);
+        let (ku, kd) = (u[x], d[x]);
+        let wu = side(g, tu[x] - ku, td[x] - kd);
+        let (h, v) = (kr + wl * (kl - kr), kd + wu * (ku - kd));
+        hm[x] = h;
+        vm[x] = v;
+        out[x] = v - h;
     }
 }
 
@@ -253,7 +394,16 @@ fn row_at(plane: &[f32], r: isize, tw: usize) -> &[f32] {
 }
 
 struct OutRows<'a> {
+    /// Adaptive: the edge-aware row and column means of K at green sites.
+    hm: &'a [f32],
+    vm: &'a [f32],
+    /// Tile rows above and below.
+    tu: &'a [f32],
+    td: &'a [f32],
     t: &'a [f32],
+    wu: &'a [f32],
+    w0: &'a [f32],
+    wd: &'a [f32],
     ku: &'a [f32],
     k0: &'a [f32],
     kd: &'a [f32],
@@ -267,7 +417,7 @@ struct OutRows<'a> {
 }
 
 #[inline(always)]
-fn out_row<const REFINE: bool, const GREEN_FIRST: bool, const A: usize>(
+fn out_row<const REFINE: bool, const ADAPT: bool, const GREEN_FIRST: bool, const A: usize>(
     rows: &OutRows,
     width: usize,
     out: &mut [f32],
@@ -275,17 +425,17 @@ fn out_row<const REFINE: bool, const GREEN_FIRST: bool, const A: usize>(
     let pairs = width / 2;
     let (body, tail) = out.split_at_mut(pairs * 6);
     for (i, o) in body.chunks_exact_mut(6).enumerate() {
-        let px = out_pair::<REFINE, GREEN_FIRST, A>(rows, PAD + 2 * i);
+        let px = out_pair::<REFINE, ADAPT, GREEN_FIRST, A>(rows, PAD + 2 * i);
         o.copy_from_slice(&px);
     }
     if !tail.is_empty() {
-        let px = out_pair::<REFINE, GREEN_FIRST, A>(rows, PAD + 2 * pairs);
+        let px = out_pair::<REFINE, ADAPT, GREEN_FIRST, A>(rows, PAD + 2 * pairs);
         tail.copy_from_slice(&px[..3]);
     }
 }
 
 #[inline(always)]
-fn out_pair<const REFINE: bool, const GREEN_FIRST: bool, const A: usize>(
+fn out_pair<const REFINE: bool, const ADAPT: bool, const GREEN_FIRST: bool, const A: usize>(
     rows: &OutRows,
     c: usize,
 ) -> [f32; 6] {
@@ -297,24 +447,74 @@ fn out_pair<const REFINE: bool, const GREEN_FIRST: bool, const A: usize>(
     // Green site: the row colour from its row neighbours' differences, the other from the
     // column's.
     let g = rows.t[gx];
-    px[gi + A] = g + 0.5 * (rows.k0[gx - 1] + rows.k0[gx + 1]);
-    px[gi + 1] = g;
-    px[gi + b] = g + 0.5 * (rows.ku[gx] + rows.kd[gx]);
-
-    // Colour site: green from the chosen difference, the opposite colour from delta along the
-    // chosen direction (delta changes sign between rows: a-rows hold b - a, b-rows a - b).
     let a = rows.t[ax];
-    let horiz = 0.5 * (rows.d0[ax - 1] + rows.d0[ax + 1]);
-    let vert = -0.5 * (rows.du[ax] + rows.dd[ax]);
-    px[ai + A] = a;
-    px[ai + 1] = a - rows.k0[ax];
     let horizontal = rows.flag[ax] > 0.5;
-    let mut diff = if horizontal { horiz } else { vert };
-    if REFINE {
-        let h2 = rows.d20[ax - 1] + rows.d20[ax + 1];
-        let v2 = -(rows.d2u[ax] + rows.d2d[ax]);
-        diff = (diff + if horizontal { h2 } else { v2 }) * (1.0 / 3.0);
+    if ADAPT {
+        // Edge-aware: each neighbour's colour difference counts by how close its green is
+        // to this site's, so a colour edge beside the site does not bleed across it.
+        px[gi + A] = g + rows.hm[gx];
+        px[gi + b] = g + rows.vm[gx];
+        px[gi + 1] = g;
+
+        let ga = a - rows.k0[ax];
+        px[ai + A] = a;
+        px[ai + 1] = ga;
+        let diff = if horizontal {
+            let w = side(ga, rows.t[ax - 1], rows.t[ax + 1]);
+            let (l, r) = (rows.d0[ax - 1], rows.d0[ax + 1]);
+            let mut d = r + w * (l - r);
+            if REFINE {
+                let (l2, r2) = (rows.d20[ax - 1], rows.d20[ax + 1]);
+                d = (d + 2.0 * (r2 + w * (l2 - r2))) * (1.0 / 3.0);
+            }
+            d
+        } else {
+            let w = side(ga, rows.tu[ax], rows.td[ax]);
+            let (u, dn) = (rows.du[ax], rows.dd[ax]);
+            let mut d = -(dn + w * (u - dn));
+            if REFINE {
+                let (u2, d2) = (rows.d2u[ax], rows.d2d[ax]);
+                d = (d - 2.0 * (d2 + w * (u2 - d2))) * (1.0 / 3.0);
+            }
+            d
+        };
+        px[ai + b] = a + diff;
+    } else {
+        px[gi + A] = g + 0.5 * (rows.k0[gx - 1] + rows.k0[gx + 1]);
+        px[gi + 1] = g;
+        px[gi + b] = g + 0.5 * (rows.ku[gx] + rows.kd[gx]);
+
+        // Colour site: green from the chosen difference, the opposite colour from delta along
+        // the chosen direction (delta changes sign between rows: a-rows hold b - a, b-rows
+        // a - b).
+        let horiz = 0.5 * (rows.d0[ax - 1] + rows.d0[ax + 1]);
+        let vert = -0.5 * (rows.du[ax] + rows.dd[ax]);
+        px[ai + A] = a;
+        px[ai + 1] = a - rows.k0[ax];
+        let mut diff = if horizontal { horiz } else { vert };
+        if REFINE {
+            let h2 = rows.d20[ax - 1] + rows.d20[ax + 1];
+            let v2 = -(rows.d2u[ax] + rows.d2d[ax]);
+            diff = (diff + if horizontal { h2 } else { v2 }) * (1.0 / 3.0);
+        }
+        px[ai + b] = a + diff;
     }
-    px[ai + b] = a + diff;
+    if ADAPT {
+        // Bilinear at both sites, the fallback where the colours are locally uncorrelated.
+        let (u, m, d) = (rows.tu, rows.t, rows.td);
+        let mut bil = [0.0f32; 6];
+        bil[gi + A] = 0.5 * (m[gx - 1] + m[gx + 1]);
+        bil[gi + 1] = g;
+        bil[gi + b] = 0.5 * (u[gx] + d[gx]);
+        bil[ai + A] = a;
+        bil[ai + 1] = 0.25 * ((m[ax - 1] + m[ax + 1]) + (u[ax] + d[ax]));
+        bil[ai + b] = 0.25 * ((u[ax - 1] + u[ax + 1]) + (d[ax - 1] + d[ax + 1]));
+        let wa = rows.w0[ax];
+        let wg = 0.25 * ((rows.w0[gx - 1] + rows.w0[gx + 1]) + (rows.wu[gx] + rows.wd[gx]));
+        for i in 0..3 {
+            px[gi + i] += wg * (bil[gi + i] - px[gi + i]);
+            px[ai + i] += wa * (bil[ai + i] - px[ai + i]);
+        }
+    }
     px
 }

@@ -16,6 +16,15 @@
 //! estimate by comparing colour-difference gradients, which is also what suppresses zipper
 //! on edges. Its known weakness is shared by every colour-difference method: where channels
 //! are uncorrelated (saturated synthetic detail) it falls below Malvar and bilinear.
+//!
+//! `menon-adaptive` addresses that weakness: Menon with refining, where (a) every colour
+//! difference taken from two neighbours is weighted by how close each neighbour's green is to
+//! the site's, so a saturated colour edge beside a site does not bleed into it, and (b) each
+//! site leans towards bilinear where the chosen colour difference is not smoother than the
+//! CFA's own same-colour samples (the channels are locally uncorrelated, and the colour
+//! difference would add the other channel's detail rather than remove it). Measured: Kodak24
+//! 39.04 dB (menon-refine 39.27), the saturated stand-in 23.16 dB (Malvar 22.72, menon-refine
+//! 20.09), edge Delta E mean / p99 11.9 / 57.9 (Malvar 17.5 / 68.9, menon-refine 12.3 / 92.3).
 
 mod linear;
 mod menon;
@@ -69,14 +78,18 @@ pub enum Method {
     /// Menon 2007 with its refining step: green and the colour differences re-estimated once
     /// along the chosen direction.
     MenonRefine,
+    /// Menon 2007 with refining, leaning per pixel towards Malvar where the colour differences
+    /// are not smoother than the colours themselves (channels locally uncorrelated).
+    MenonAdaptive,
 }
 
 impl Method {
-    pub const ALL: [Method; 4] = [
+    pub const ALL: [Method; 5] = [
         Method::Bilinear,
         Method::Malvar,
         Method::Menon,
         Method::MenonRefine,
+        Method::MenonAdaptive,
     ];
 
     /// The best-quality method available (`quality` on the command line).
@@ -95,6 +108,8 @@ impl Method {
             Some(Method::Menon)
         } else if m("menon-refine") || m("ddfapd") {
             Some(Method::MenonRefine)
+        } else if m("menon-adaptive") {
+            Some(Method::MenonAdaptive)
         } else if m("quality") {
             Some(Method::QUALITY)
         } else {
@@ -108,6 +123,7 @@ impl Method {
             Method::Malvar => "malvar",
             Method::Menon => "menon",
             Method::MenonRefine => "menon-refine",
+            Method::MenonAdaptive => "menon-adaptive",
         }
     }
 
@@ -116,7 +132,7 @@ impl Method {
         match self {
             // 5x5 filters need 2; 4 lets the odd-width tail reuse the pixel-pair kernel.
             Method::Bilinear | Method::Malvar => 4,
-            Method::Menon | Method::MenonRefine => menon::PAD,
+            Method::Menon | Method::MenonRefine | Method::MenonAdaptive => menon::PAD,
         }
     }
 }
@@ -132,7 +148,7 @@ impl std::fmt::Display for Method {
 pub fn preferred_band_rows(method: Method) -> usize {
     match method {
         Method::Bilinear | Method::Malvar => 64,
-        Method::Menon | Method::MenonRefine => 32,
+        Method::Menon | Method::MenonRefine | Method::MenonAdaptive => 32,
     }
 }
 
@@ -160,7 +176,10 @@ impl Scratch {
         if self.tile.len() < len {
             self.tile.resize(len, 0.0);
         }
-        if matches!(method, Method::Menon | Method::MenonRefine) {
+        if matches!(
+            method,
+            Method::Menon | Method::MenonRefine | Method::MenonAdaptive
+        ) {
             self.planes.reserve(len);
         }
     }
@@ -278,8 +297,13 @@ pub fn demosaic_rows_from(
         match method {
             Method::Bilinear => linear::run::<false>(tile, tw, width, rows, pad, pat, out),
             Method::Malvar => linear::run::<true>(tile, tw, width, rows, pad, pat, out),
-            Method::Menon => menon::run::<false>(tile, tw, width, rows, pat, out, planes),
-            Method::MenonRefine => menon::run::<true>(tile, tw, width, rows, pat, out, planes),
+            Method::Menon => menon::run::<false, false>(tile, tw, width, rows, pat, out, planes),
+            Method::MenonRefine => {
+                menon::run::<true, false>(tile, tw, width, rows, pat, out, planes)
+            }
+            Method::MenonAdaptive => {
+                menon::run::<true, true>(tile, tw, width, rows, pat, out, planes)
+            }
         }
     })
 }
