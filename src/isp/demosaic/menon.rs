@@ -218,7 +218,14 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
         if ADAPT {
             let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
             let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
-            edge_aware_delta(t(0), t(1), t(2), u, m, d, 5, &mut del[..c_end - 5], hm, vm);
+            edge_aware_delta(
+                [t(0), t(1), t(2)],
+                [u, m, d],
+                5,
+                &mut del[..c_end - 5],
+                hm,
+                vm,
+            );
         } else {
             for x in 5..c_end - 5 {
                 del[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
@@ -260,7 +267,14 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
             if ADAPT {
                 let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
                 let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
-                edge_aware_delta(t(0), t(1), t(2), u, m, d, 7, &mut out[..c_end - 7], hm, vm);
+                edge_aware_delta(
+                    [t(0), t(1), t(2)],
+                    [u, m, d],
+                    7,
+                    &mut out[..c_end - 7],
+                    hm,
+                    vm,
+                );
             } else {
                 for x in 7..c_end - 7 {
                     out[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
@@ -362,12 +376,8 @@ fn side(g0: f32, g1: f32, g2: f32) -> f32 {
 /// takes from its row and its column); values at red/blue sites are not read.
 #[inline(always)]
 fn edge_aware_delta(
-    tu: &[f32],
-    tm: &[f32],
-    td: &[f32],
-    u: &[f32],
-    m: &[f32],
-    d: &[f32],
+    [tu, tm, td]: [&[f32]; 3],
+    [u, m, d]: [&[f32]; 3],
     x0: usize,
     out: &mut [f32],
     hm: &mut [f32],
