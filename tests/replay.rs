@@ -67,7 +67,7 @@ const GOLDEN: &[(&str, &str, &[&str])] = &[
     (
         "synth-720p-rggb12",
         "quality",
-        &["fcdb5679fdde0843", "8cea9ef41f377ba9", "f4e21ee902721608"],
+        &["6c9fc0d894d16732", "cdd04c7eb4d1344d", "4531f26e84f0e297"],
     ),
     (
         "synth-1080p-bggr10",
@@ -82,7 +82,7 @@ const GOLDEN: &[(&str, &str, &[&str])] = &[
     (
         "synth-1080p-bggr10",
         "quality",
-        &["ea144899f59e4876", "80210429da9a4a2e"],
+        &["576159695167fb37", "44febdf3c6895522"],
     ),
     (
         "pidng-rggb10",
@@ -97,7 +97,7 @@ const GOLDEN: &[(&str, &str, &[&str])] = &[
     (
         "pidng-rggb10",
         "quality",
-        &["9ac0d5a81a29097b", "a5cc0d9a8b38b5dd"],
+        &["20bd9c0ec7cad211", "c0c0628de94cc94a"],
     ),
 ];
 

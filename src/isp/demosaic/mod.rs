@@ -10,7 +10,7 @@
 //! Because the tile is a window onto one virtual, infinitely mirrored image, a row comes out
 //! bit-identical whichever band computes it.
 //!
-//! Why Menon as the quality method: on the Kodak protocol it reaches 38.63 dB (39.27 with
+//! Why Menon as the base of the quality method (`quality` is `menon-adaptive`): on the Kodak protocol it reaches 38.63 dB (39.27 with
 //! refining) with only fixed 3- and 5-tap filters and one direction decision per pixel, so it
 //! stays within a real-time budget; its green is chosen from a horizontal or a vertical
 //! estimate by comparing colour-difference gradients, which is also what suppresses zipper
@@ -93,7 +93,7 @@ impl Method {
     ];
 
     /// The best-quality method available (`quality` on the command line).
-    pub const QUALITY: Method = Method::MenonRefine;
+    pub const QUALITY: Method = Method::MenonAdaptive;
 
     /// Accepts the names from [`Method::name`], `mhc` for Malvar, `ddfapd` for Menon with
     /// refining, and `quality`.
