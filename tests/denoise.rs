@@ -170,23 +170,56 @@ fn sigma_estimate_within_tolerance() {
 
 #[test]
 fn sigma_from_raw_sees_the_read_noise() {
-    use pinhole::isp::denoise::sigma_from_raw;
+    use pinhole::isp::noise::{sigma_from_raw, NoisePath, NoisePropagation};
+    use pinhole::isp::plan::IDENTITY;
     use pinhole::quality::colour::{mondrian, SynthSensor};
-    // Constant read noise of N DN on a 12-bit sensor with black 256: at mid-grey the linear
-    // sigma is N / 3839, times the sRGB slope there (1.196) in 8-bit units. Stated tolerance 20%.
+    // Constant read noise of N DN on a 12-bit sensor with black 256 is a variance of
+    // (N / 3839)^2 at every level and site; through white-balance gains g and nothing else it
+    // is 255 N / 3839 sqrt(mean g^2) in 8-bit units. Stated tolerance 20%.
+    let gains = [1.8f32, 1.0, 1.4];
+    let rms_gain = ((gains.iter().map(|g| g * g).sum::<f32>()) / 3.0).sqrt();
+    let id = NoisePropagation::identity();
     for dn in [12.0f32, 30.0] {
         let s = SynthSensor {
             read_noise_dn: dn,
             ..SynthSensor::default()
         };
         let f = s.render(512, 384, 5003.0, 0.8, 9, mondrian(9, 512, 384));
-        let want = 255.0 * dn / 3839.0 * 1.196;
-        let got = sigma_from_raw(&f, [1.8, 1.0, 1.4], true);
+        let path = |srgb_gamma| NoisePath {
+            wb_gains: gains,
+            ccm: &IDENTITY,
+            propagation: &id,
+            srgb_gamma,
+            demosaiced: false,
+        };
+        let want = 255.0 * dn / 3839.0 * rms_gain;
+        let lin = sigma_from_raw(&f, &path(false));
         assert!(
-            (got - want).abs() <= 0.2 * want,
-            "{dn} DN: want {want:.2}, got {got:.2}"
+            (lin - want).abs() <= 0.2 * want,
+            "{dn} DN: want {want:.2}, got {lin:.2}"
         );
-        let lin = sigma_from_raw(&f, [1.8, 1.0, 1.4], false);
-        assert!((lin * 1.196 - got).abs() < 0.01 * got, "{lin} {got}");
+        // The sRGB curve is steeper than 1 below 0.38 in linear, where most of this scene is
+        // (measured ratio 1.24), and nowhere steeper than 12.92.
+        let srgb = sigma_from_raw(&f, &path(true));
+        assert!(
+            (1.1 * lin..3.0 * lin).contains(&srgb),
+            "{dn} DN: sRGB {srgb:.2}, linear {lin:.2}"
+        );
     }
+}
+
+#[test]
+fn bilinear_noise_propagation_matches_its_closed_form() {
+    use pinhole::frame::BayerPattern;
+    use pinhole::isp::demosaic::Method;
+    use pinhole::isp::noise::NoisePropagation;
+    // Bilinear R at R sites is the sample, at the two kinds of neighbours the mean of 2 or 4
+    // samples: variance (1 + 2 * 1/2 + 1/4) / 4 = 0.5625 of the input. Green: (1 + 1/4) / 2.
+    let p = NoisePropagation::measure(Method::Bilinear, BayerPattern::Rggb);
+    let (r, g, b) = (p.covariance(0), p.covariance(1), p.covariance(2));
+    for (got, want) in [(r[0][0], 0.5625), (g[1][1], 0.625), (b[2][2], 0.5625)] {
+        assert!((got - want).abs() < 0.08 * want, "{got} vs {want}");
+    }
+    // Bilinear keeps channels apart: noise on R sites never reaches G or B.
+    assert!(r[1][1].abs() < 1e-6 && r[2][2].abs() < 1e-6);
 }

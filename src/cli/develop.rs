@@ -43,6 +43,14 @@ pub fn run(a: Args) -> Result<()> {
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }
+    if cfg.isp.denoise == pinhole::config::Denoise::Auto {
+        if let Some(sigma) = plan.frame_params(&frame)?.sigma {
+            eprintln!(
+                "pinhole: denoise auto: sigma {sigma:.1} (8-bit output units, from the noise in \
+                 the input data)"
+            );
+        }
+    }
     let pool = Arc::new(BandPool::new(a.threads));
     let rgb = plan.develop_frame(&pool.runner(), &frame)?;
     let enc = match a.output.extension().and_then(|e| e.to_str()) {

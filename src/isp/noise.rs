@@ -119,22 +119,145 @@ pub fn estimate_sigma(src: &[u8], width: usize, height: usize) -> f32 {
 
 /// Brightness bins for the RAW noise model (noise grows with signal: shot noise).
 const RAW_BINS: usize = 8;
-/// Scene mid-grey in linear, white-normalised units: where `sigma_from_raw` reports the noise.
-const MID_GREY: f32 = 0.18;
 
-/// The noise the sensor data shows, in 8-bit output units around mid-grey, for `--denoise auto`
-/// on RAW input.
+/// Demosaiced noise is low-pass (interpolated sites average their neighbours), and a patch
+/// denoiser that assumes white noise needs a larger sigma than the pixel standard deviation to
+/// remove it. Measured on synth recordings at gains 1 and 4 against the noise-free chain output
+/// (`tools/raw_denoise_reference.py`): the best fixed sigma is 1.5x the output noise's
+/// standard deviation at both. A constant of the method, not tuned per image.
+const DEMOSAIC_CORRELATION: f32 = 1.5;
+
+/// How the linear stages between the sensor and the tone curve carry noise: for unit white
+/// noise on the CFA sites of one colour, the covariance of the demosaiced R, G, B. Measured once
+/// per stream by demosaicing a seeded noise mosaic with the stream's method and pattern (so it
+/// holds for any method, adaptive ones included, without a formula per method).
+#[derive(Clone, Debug)]
+pub struct NoisePropagation {
+    /// `cov[j][r][c]`: noise on colour-`j` sites, output channels `r`, `c`.
+    cov: [[[f32; 3]; 3]; 3],
+}
+
+impl NoisePropagation {
+    /// No demosaic: each output channel carries its own input's noise (RGB and mono input).
+    pub fn identity() -> Self {
+        let mut cov = [[[0f32; 3]; 3]; 3];
+        for (j, c) in cov.iter_mut().enumerate() {
+            c[j][j] = 1.0;
+        }
+        Self { cov }
+    }
+
+    /// Measures `method` on a 64x64 `pattern` mosaic (allocates; call at stream start).
+    pub fn measure(
+        method: crate::isp::demosaic::Method,
+        pattern: crate::frame::BayerPattern,
+    ) -> Self {
+        use crate::isp::demosaic::{demosaic_rows, Scratch};
+        const N: usize = 64;
+        const MARGIN: usize = 8;
+        // Small noise on a mid-level flat field keeps adaptive methods in their linear regime.
+        const SIGMA: f32 = 0.01;
+        let mut cov = [[[0f32; 3]; 3]; 3];
+        let mut rng = crate::quality::denoise::NoiseRng::new(0x5eed);
+        let mut plane = vec![0.5f32; N * N];
+        let mut out = vec![0f32; 3 * N * N];
+        let mut scratch = Scratch::new(method, N, N);
+        for (j, cj) in cov.iter_mut().enumerate() {
+            for y in 0..N {
+                for x in 0..N {
+                    let noise = if pattern.color_at(x, y) == j {
+                        SIGMA * rng.normal() as f32
+                    } else {
+                        0.0
+                    };
+                    plane[y * N + x] = 0.5 + noise;
+                }
+            }
+            demosaic_rows(method, &plane, N, N, pattern, 0, N, &mut out, &mut scratch);
+            let mut sum = [[0f64; 3]; 3];
+            let mut n = 0f64;
+            for y in MARGIN..N - MARGIN {
+                for x in MARGIN..N - MARGIN {
+                    let px = &out[3 * (y * N + x)..3 * (y * N + x) + 3];
+                    for r in 0..3 {
+                        for c in 0..3 {
+                            sum[r][c] += ((px[r] - 0.5) * (px[c] - 0.5)) as f64;
+                        }
+                    }
+                    n += 1.0;
+                }
+            }
+            for r in 0..3 {
+                for c in 0..3 {
+                    cj[r][c] = (sum[r][c] / n) as f32 / (SIGMA * SIGMA);
+                }
+            }
+        }
+        Self { cov }
+    }
+
+    /// The demosaiced R, G, B covariance for unit noise on the sites of CFA colour `site`.
+    pub fn covariance(&self, site: usize) -> [[f32; 3]; 3] {
+        self.cov[site.min(2)]
+    }
+
+    /// Mean over output channels of the linear output noise variance, for CFA-colour variances
+    /// `var` (after white balance) and the colour matrix `ccm`.
+    fn output_variance(&self, var: [f32; 3], ccm: &[[f32; 3]; 3]) -> f32 {
+        let mut total = 0.0;
+        for (j, cj) in self.cov.iter().enumerate() {
+            // Row i of ccm * cov_j * ccm^T, diagonal.
+            for m in ccm {
+                let mut d = 0.0;
+                for r in 0..3 {
+                    for c in 0..3 {
+                        d += m[r] * cj[r][c] * m[c];
+                    }
+                }
+                total += var[j] * d;
+            }
+        }
+        total / 3.0
+    }
+}
+
+/// The linear stages a frame's noise passes on its way to the 8-bit output.
+#[derive(Clone, Debug)]
+pub struct NoisePath<'a> {
+    pub wb_gains: [f32; 3],
+    pub ccm: &'a [[f32; 3]; 3],
+    pub propagation: &'a NoisePropagation,
+    pub srgb_gamma: bool,
+    /// Whether a demosaic correlated the noise (CFA input).
+    pub demosaiced: bool,
+}
+
+/// d(tone curve)/d(linear) at `y`.
+fn tone_slope(y: f32, srgb: bool) -> f32 {
+    if !srgb {
+        1.0
+    } else if y <= 0.003_130_8 {
+        12.92
+    } else {
+        1.055 / 2.4 * y.powf(1.0 / 2.4 - 1.0)
+    }
+}
+
+/// The noise the sensor data shows, carried to the 8-bit output, for `--denoise auto` on RAW
+/// input.
 ///
 /// Measures one green phase of the CFA (same-colour sites two pixels apart, the densest and
 /// usually the least amplified channel): per 16x16 block of that sub-image an Immerkaer
 /// estimate and the mean level, black-subtracted and white-normalised. Blocks are binned by
 /// level; the low quantile per bin (texture-free blocks) feeds a least-squares fit of the
-/// Poisson-Gaussian model variance = a * level + b, evaluated at mid-grey (0.18) after the green
-/// white-balance gain, then scaled to 8 bits through the slope of the tone curve there (sRGB when
-/// `srgb_gamma`, else linear). The colour matrix and demosaic change this by a factor the
-/// caller may apply; it is left out because it depends on their settings. LinearRgb frames use
-/// their G channel; Mono frames their only one. Returns 0 when nothing can be measured.
-pub fn sigma_from_raw(frame: &RawFrame, wb_gains: [f32; 3], srgb_gamma: bool) -> f32 {
+/// Poisson-Gaussian model variance = a * level + b (one sensor, so one model for every colour
+/// in DN). That model is then carried through the chain for a neutral surface at each bin's
+/// level: white-balance gains, the demosaic's measured noise covariance ([`NoisePropagation`]),
+/// the colour matrix, and the slope of the tone curve there; the result is the RMS over the
+/// frame's blocks (what a PSNR over the frame sees), times the demosaic correlation factor.
+/// LinearRgb frames use their G channel; Mono frames their only one. Returns 0 when nothing can
+/// be measured.
+pub fn sigma_from_raw(frame: &RawFrame, path: &NoisePath) -> f32 {
     use crate::frame::{SampleLayout, GREEN};
     let (w, h) = (frame.width, frame.height);
     let spp = frame.layout.samples_per_pixel();
@@ -170,6 +293,9 @@ pub fn sigma_from_raw(frame: &RawFrame, wb_gains: [f32; 3], srgb_gamma: bool) ->
         .max(1.0) as usize;
     let mut bins = [[0f32; EST_MAX_BLOCKS]; RAW_BINS];
     let mut counts = [0usize; RAW_BINS];
+    // Every unclipped block's level, dark ones too: where the output noise is weighed.
+    let mut levels = [0f32; EST_MAX_BLOCKS];
+    let mut n_levels = 0;
     let mut total = 0;
     'grid: for by in (0..by_n).step_by(skip) {
         for bx in (0..bx_n).step_by(skip) {
@@ -188,7 +314,12 @@ pub fn sigma_from_raw(frame: &RawFrame, wb_gains: [f32; 3], srgb_gamma: bool) ->
             }
             mean /= (EST_BLOCK * EST_BLOCK) as f32;
             // Clipped blocks hide noise; blocks at the black floor are half clipped too.
-            if peak >= 0.98 || mean < 0.005 {
+            if peak >= 0.98 {
+                continue;
+            }
+            levels[n_levels] = mean.max(0.0);
+            n_levels += 1;
+            if mean < 0.005 {
                 continue;
             }
             let (s, n) = immerkaer_block(at, x0, y0, EST_BLOCK, EST_BLOCK);
@@ -220,20 +351,38 @@ pub fn sigma_from_raw(frame: &RawFrame, wb_gains: [f32; 3], srgb_gamma: bool) ->
     if used == 0 {
         return 0.0;
     }
-    let level = MID_GREY / wb_gains[GREEN].max(1e-3);
-    let var = if used >= 2 && (sw_ * sxx - sx * sx).abs() > 1e-12 {
+    let (a, b) = if used >= 2 && (sw_ * sxx - sx * sx).abs() > 1e-12 {
         let a = ((sw_ * sxy - sx * sy) / (sw_ * sxx - sx * sx)).max(0.0);
         let b = (sy - a * sx) / sw_;
-        (a * level as f64 + b).max(0.0)
+        if b >= 0.0 {
+            (a, b)
+        } else {
+            // A negative read-noise variance is the fit's error, and it would make the dark
+            // end (where the tone curve amplifies most) noiseless: fit through the origin.
+            (sxy / sxx, 0.0)
+        }
     } else {
-        sy / sw_
+        (0.0, sy / sw_)
     };
-    let sigma_lin = var.sqrt() as f32 * wb_gains[GREEN];
-    let slope = if srgb_gamma {
-        // d/dL (1.055 L^(1/2.4) - 0.055) at mid-grey.
-        1.055 / 2.4 * MID_GREY.powf(1.0 / 2.4 - 1.0)
+    let raw_var = |level: f32| (a * level as f64 + b).max(0.0) as f32;
+    let g = path.wb_gains;
+    let (mut num, mut den) = (0f64, 0f64);
+    for &level in &levels[..n_levels] {
+        // A neutral surface whose green reads this level is at `y` after white balance, and
+        // there in every channel (the colour matrix keeps neutral neutral).
+        let y = (level * g[GREEN]).clamp(1e-4, 1.0);
+        let var = [0, 1, 2].map(|j| g[j] * g[j] * raw_var(y / g[j].max(1e-3)));
+        let slope = 255.0 * tone_slope(y, path.srgb_gamma);
+        num += (slope * slope * path.propagation.output_variance(var, path.ccm)) as f64;
+        den += 1.0;
+    }
+    if den == 0.0 {
+        return 0.0;
+    }
+    let factor = if path.demosaiced {
+        DEMOSAIC_CORRELATION
     } else {
         1.0
     };
-    (255.0 * sigma_lin * slope).clamp(0.0, 255.0)
+    ((num / den).sqrt() as f32 * factor).clamp(0.0, 255.0)
 }

@@ -59,6 +59,7 @@ pub struct IspPlan {
     pub demosaic: Method,
     tone: ToneLut,
     denoiser: Option<Denoiser>,
+    noise_propagation: Option<super::noise::NoisePropagation>,
     /// Shared so that a running graph can swap in a new calibration (`rectification_for`)
     /// without rebuilding the plan.
     pub rectification: Option<Arc<Rectification>>,
@@ -96,6 +97,11 @@ impl IspPlan {
             Denoise::Off => None,
             _ => Some(Denoiser::new(first.width, first.height, bands)),
         };
+        // How the demosaic carries sensor noise, for `auto`: measured once per stream.
+        let noise_propagation = (config.denoise == Denoise::Auto).then(|| match first.layout {
+            SampleLayout::Cfa(p) => super::noise::NoisePropagation::measure(demosaic, p),
+            _ => super::noise::NoisePropagation::identity(),
+        });
         let mut notes = Vec::new();
         let rectification = match (config.undistort.enabled, calibration) {
             (true, Some(info)) => Some(Arc::new(Self::rectify(
@@ -124,6 +130,7 @@ impl IspPlan {
             demosaic,
             tone,
             denoiser,
+            noise_propagation,
             rectification,
             bands: bands.clamp(1, crate::graph::bands::MAX_BANDS),
             notes,
@@ -203,14 +210,20 @@ impl IspPlan {
             (ColorCorrection::Camera, _) if frame.meta.color_matrices.is_empty() => IDENTITY,
             (ColorCorrection::Camera, _) => color::camera_to_srgb(&frame.meta, gains)?,
         };
-        let sigma = match self.config.denoise {
-            Denoise::Off => None,
-            Denoise::Sigma(s) => Some(s),
-            Denoise::Auto => Some(super::denoise::sigma_from_raw(
+        let sigma = match (&self.config.denoise, &self.noise_propagation) {
+            (Denoise::Off, _) => None,
+            (Denoise::Sigma(s), _) => Some(*s),
+            (Denoise::Auto, Some(propagation)) => Some(super::noise::sigma_from_raw(
                 frame,
-                gains,
-                self.config.gamma == Gamma::Srgb,
+                &super::noise::NoisePath {
+                    wb_gains: gains,
+                    ccm: &ccm,
+                    propagation,
+                    srgb_gamma: self.config.gamma == Gamma::Srgb,
+                    demosaiced: matches!(frame.layout, SampleLayout::Cfa(_)),
+                },
             )),
+            (Denoise::Auto, None) => unreachable!("auto denoise measures its propagation at start"),
         };
         Ok(FrameParams {
             gains,
