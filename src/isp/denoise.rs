@@ -156,13 +156,29 @@ impl Columns {
         let phase_len = (regular.div_ceil(LANES) * LANES + LANES)
             .max(width.div_ceil(step) + LANES)
             .next_multiple_of(LANES);
-        Self {
+        let c = Self {
             step,
             phase_len,
             row_len: step * phase_len,
             regular,
             flush,
+        };
+        // The kernel's unchecked loads rely on this; it holds by the padding above.
+        assert!(c.read_end() <= c.row_len, "denoise column layout: {c:?}");
+        c
+    }
+
+    /// One past the last float any lane group of a grid row reads or writes.
+    fn read_end(&self) -> usize {
+        let last_group = self.regular.div_ceil(LANES).saturating_sub(1) * LANES;
+        let mut end = 0;
+        for b in 0..PATCH {
+            end = end.max((b % self.step) * self.phase_len + last_group + b / self.step + LANES);
+            if let Some(px) = self.flush {
+                end = end.max(self.at(px + b) + LANES);
+            }
         }
+        end
     }
 
     #[inline(always)]
@@ -247,15 +263,18 @@ fn idct8<L: Lanes>(y: &[L; 8]) -> [L; 8] {
 fn vertical_dct<L: Lanes>(plane: &[f32], row0: usize, row_len: usize, col: &mut [f32]) {
     let plane = &plane[row0 * row_len..(row0 + PATCH) * row_len];
     let col = &mut col[..PATCH * row_len];
+    assert!(row_len.is_multiple_of(LANES));
     for i in (0..row_len).step_by(LANES) {
         let mut x = [L::splat(0.0); 8];
         for (n, v) in x.iter_mut().enumerate() {
-            *v = L::load(plane, n * row_len + i);
+            // SAFETY: n < PATCH and i + LANES <= row_len, within the slices' PATCH rows.
+            *v = unsafe { L::load_unchecked(plane, n * row_len + i) };
         }
         // Indexing, not `into_iter`: the array iterator's moves are not optimised away.
         let t = dct8(&x);
         for (k, v) in t.iter().enumerate() {
-            v.store(col, k * row_len + i);
+            // SAFETY: as above.
+            unsafe { v.store_unchecked(col, k * row_len + i) };
         }
     }
 }
@@ -266,12 +285,16 @@ const BLOCK: usize = PATCH * PATCH * LANES;
 /// Horizontal DCT of eight patches from the vertical coefficients into `blk`: lane `i` of
 /// `offs[b] + i` is column `b` of patch `i`. Coefficient `t[k][l]` (vertical frequency `k`,
 /// horizontal `l`) lands at `(8k + l) * LANES`.
+///
+/// # Safety
+/// `col` holds `PATCH` rows of `row_len` and every `offs[b] + LANES <= row_len`.
 #[inline(always)]
-fn group_dct<L: Lanes>(col: &[f32], row_len: usize, offs: &[usize; 8], blk: &mut [f32]) {
+unsafe fn group_dct<L: Lanes>(col: &[f32], row_len: usize, offs: &[usize; 8], blk: &mut [f32]) {
     for k in 0..PATCH {
         let mut x = [L::splat(0.0); 8];
         for (v, &o) in x.iter_mut().zip(offs) {
-            *v = L::load(col, k * row_len + o);
+            // SAFETY: the caller's contract.
+            *v = unsafe { L::load_unchecked(col, k * row_len + o) };
         }
         let t = dct8(&x);
         for (l, v) in t.iter().enumerate() {
@@ -283,8 +306,11 @@ fn group_dct<L: Lanes>(col: &[f32], row_len: usize, offs: &[usize; 8], blk: &mut
 /// Inverse of [`group_dct`] (in place through `blk`) and aggregation: rows `rows` of the eight
 /// patch estimates, weighted by `w` (per lane) times the window, are added to `acc`/`wsum`,
 /// whose row 0 is patch row `rows.start`.
+///
+/// # Safety
+/// `acc` and `wsum` hold `rows.len()` rows of `row_len` and every `offs[j] + LANES <= row_len`.
 #[inline(always)]
-fn group_idct_aggregate<L: Lanes>(
+unsafe fn group_idct_aggregate<L: Lanes>(
     blk: &mut [f32],
     w: L,
     offs: &[usize; 8],
@@ -313,8 +339,13 @@ fn group_idct_aggregate<L: Lanes>(
         for (r, n) in rows.clone().enumerate() {
             let wk = wj.scale(KAISER[n]);
             let o = r * row_len + oj;
-            L::load(acc, o).add(wk.mul(y[n])).store(acc, o);
-            L::load(wsum, o).add(wk).store(wsum, o);
+            // SAFETY: the caller's contract (r < rows.len()).
+            unsafe {
+                L::load_unchecked(acc, o)
+                    .add(wk.mul(y[n]))
+                    .store_unchecked(acc, o);
+                L::load_unchecked(wsum, o).add(wk).store_unchecked(wsum, o);
+            }
         }
     }
 }
@@ -391,6 +422,11 @@ fn grid_row<L: Lanes>(
 ) {
     let (step, rl) = (cols.step, cols.row_len);
     let (blk, blk_pilot) = blk.split_at_mut(BLOCK);
+    // The ranges the unchecked loads below rely on, checked once per grid row (offsets are
+    // below `cols.read_end() <= rl`, checked when `cols` was made).
+    assert!(col_noisy.len() >= PATCH * rl && acc.len() >= rows.len() * rl);
+    assert!(wsum.len() >= rows.len() * rl);
+    assert!(matches!(pass, Pass::Hard(_)) || col_pilot.len() >= PATCH * rl);
     let groups = cols.regular.div_ceil(LANES) + usize::from(cols.flush.is_some());
     // Column b of the patch at grid column 0; divisions by a run-time step stay out of the loop.
     let mut first = [0usize; 8];
@@ -414,15 +450,16 @@ fn grid_row<L: Lanes>(
             }
             1
         };
-        group_dct::<L>(col_noisy, rl, &offs, blk);
+        // SAFETY (the three calls): lengths asserted above, offsets below `cols.read_end()`.
+        unsafe { group_dct::<L>(col_noisy, rl, &offs, blk) };
         let w: L = match pass {
             Pass::Hard(thr) => hard_threshold(blk, thr, valid),
             Pass::Wiener(var) => {
-                group_dct::<L>(col_pilot, rl, &offs, blk_pilot);
+                unsafe { group_dct::<L>(col_pilot, rl, &offs, blk_pilot) };
                 wiener(blk, blk_pilot, var, valid)
             }
         };
-        group_idct_aggregate(blk, w, &offs, rows.clone(), rl, acc, wsum);
+        unsafe { group_idct_aggregate(blk, w, &offs, rows.clone(), rl, acc, wsum) };
     }
 }
 

@@ -16,6 +16,17 @@ pub trait Lanes: Copy {
     /// Lanes `s[o..o + 8]`; panics if out of range (kernels index within checked buffers).
     fn load(s: &[f32], o: usize) -> Self;
     fn store(self, s: &mut [f32], o: usize);
+    /// [`Lanes::load`] without the range check, for inner loops whose caller checked the
+    /// whole range once (a check per load cost the denoiser a quarter of its time).
+    ///
+    /// # Safety
+    /// `o + LANES <= s.len()`.
+    unsafe fn load_unchecked(s: &[f32], o: usize) -> Self;
+    /// [`Lanes::store`] without the range check.
+    ///
+    /// # Safety
+    /// `o + LANES <= s.len()`.
+    unsafe fn store_unchecked(self, s: &mut [f32], o: usize);
     fn from_array(a: [f32; LANES]) -> Self;
     fn to_array(self) -> [f32; LANES];
     fn add(self, b: Self) -> Self;
@@ -51,6 +62,18 @@ impl Lanes for Portable {
     #[inline(always)]
     fn store(self, s: &mut [f32], o: usize) {
         s[o..o + LANES].copy_from_slice(&self.0);
+    }
+    #[inline(always)]
+    unsafe fn load_unchecked(s: &[f32], o: usize) -> Self {
+        debug_assert!(o + LANES <= s.len());
+        // SAFETY: the caller guarantees the range; `[f32; LANES]` has f32 alignment.
+        Self(unsafe { std::ptr::read_unaligned(s.as_ptr().add(o) as *const [f32; LANES]) })
+    }
+    #[inline(always)]
+    unsafe fn store_unchecked(self, s: &mut [f32], o: usize) {
+        debug_assert!(o + LANES <= s.len());
+        // SAFETY: as above.
+        unsafe { std::ptr::write_unaligned(s.as_mut_ptr().add(o) as *mut [f32; LANES], self.0) }
     }
     #[inline(always)]
     fn from_array(a: [f32; LANES]) -> Self {
@@ -119,7 +142,7 @@ mod avx2 {
 
     // SAFETY (every `unsafe` below): these methods are only reached from functions compiled with
     // `#[target_feature(enable = "avx2")]` that run after the CPU was checked, and the unaligned
-    // loads and stores are bounds-checked first.
+    // loads and stores are bounds-checked first (the `_unchecked` ones by their callers).
     impl Lanes for Avx2 {
         #[inline(always)]
         fn splat(v: f32) -> Self {
@@ -134,6 +157,16 @@ mod avx2 {
         fn store(self, s: &mut [f32], o: usize) {
             let s = &mut s[o..o + LANES];
             unsafe { _mm256_storeu_ps(s.as_mut_ptr(), self.0) }
+        }
+        #[inline(always)]
+        unsafe fn load_unchecked(s: &[f32], o: usize) -> Self {
+            debug_assert!(o + LANES <= s.len());
+            Self(unsafe { _mm256_loadu_ps(s.as_ptr().add(o)) })
+        }
+        #[inline(always)]
+        unsafe fn store_unchecked(self, s: &mut [f32], o: usize) {
+            debug_assert!(o + LANES <= s.len());
+            unsafe { _mm256_storeu_ps(s.as_mut_ptr().add(o), self.0) }
         }
         #[inline(always)]
         fn from_array(a: [f32; LANES]) -> Self {
@@ -201,6 +234,8 @@ mod tests {
             x.and(x.abs_ge(y)).to_array(),
             x.scale(0.3).to_array(),
             L::load(&buf, 3).to_array(),
+            // SAFETY: 3 + LANES <= 2 * LANES.
+            unsafe { L::load_unchecked(&buf, 3) }.to_array(),
         ]
     }
 
