@@ -177,32 +177,33 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
     //    classifier), pick the direction with the smaller total. Adaptive: the same sums over
     //    the CFA's own gradients say how much smoother than the colours the chosen colour
     //    difference is; where it is not, the site leans towards bilinear.
+    let (x0, n) = (4, c_end - 8);
     for r in p - 2 - e..r_end + 2 + e {
-        let (h, v) = (rows_from::<5>(dh, r, tw), rows_from::<3>(dv, r, tw));
+        let (h, v) = (taps_h(dh, tw, r, x0, n), taps_v(dv, tw, r, x0, n));
         let (qh, qv) = if ADAPT {
-            (rows_from::<5>(rh, r, tw), rows_from::<3>(rv, r, tw))
+            (taps_h(rh, tw, r, x0, n), taps_v(rv, tw, r, x0, n))
         } else {
             (h, v)
         };
-        let chr = &ch[r * tw..][..tw];
-        let cvr = &cv[r * tw..][..tw];
-        let kr = &mut k[r * tw..][..tw];
-        let fr = &mut flag[r * tw..][..tw];
-        let wr = &mut wgt[r * tw..][..tw];
-        for x in 4..c_end - 4 {
-            let sh = sum_h(&h, x);
-            let sv = sum_v(&v, x);
+        let chr = win(ch, tw, r, x0, 0, n);
+        let cvr = win(cv, tw, r, x0, 0, n);
+        let kr = &mut k[r * tw + x0..][..n];
+        let fr = &mut flag[r * tw + x0..][..n];
+        let wr = &mut wgt[r * tw + x0..][..n];
+        for i in 0..n {
+            let sh = sum_taps(&h, i);
+            let sv = sum_taps(&v, i);
             let horizontal = sv >= sh;
-            kr[x] = if horizontal { chr[x] } else { cvr[x] };
-            fr[x] = if horizontal { 1.0 } else { 0.0 };
+            kr[i] = if horizontal { chr[i] } else { cvr[i] };
+            fr[i] = if horizontal { 1.0 } else { 0.0 };
             if ADAPT {
                 // Both sums, then a select: keeps the loop free of branches.
-                let (qsh, qsv) = (sum_h(&qh, x), sum_v(&qv, x));
+                let (qsh, qsv) = (sum_taps(&qh, i), sum_taps(&qv, i));
                 let s = if horizontal { sh } else { sv };
                 let q = if horizontal { qsh } else { qsv };
                 let rho = s / (s + q + RHO_EPS);
                 let w = ((rho - RHO_LO) * (1.0 / (RHO_HI - RHO_LO))).clamp(0.0, 1.0);
-                wr[x] = w * w * (3.0 - 2.0 * w);
+                wr[i] = w * w * (3.0 - 2.0 * w);
             }
         }
     }
@@ -330,34 +331,50 @@ const RHO_EPS: f32 = 0.1;
 /// smooth areas the two neighbours count about equally.
 const SIDE_EPS: f32 = 0.1;
 
-/// `N` rows of a plane starting two rows above `r`.
+/// `n` values of row `r` of a plane from column `x0 + dx`. Loops index these windows from 0,
+/// so every access is provably in bounds and the loop vectorises.
 #[inline(always)]
-fn rows_from<const N: usize>(plane: &[f32], r: usize, tw: usize) -> [&[f32]; N] {
-    std::array::from_fn(|i| &plane[(r + i - 2) * tw..][..tw])
+fn win(plane: &[f32], tw: usize, r: usize, x0: usize, dx: isize, n: usize) -> &[f32] {
+    &plane[(r * tw + x0).wrapping_add_signed(dx)..][..n]
 }
 
-/// The classifier's horizontal sum around `x` over rows r-2..=r+2 of a gradient plane.
+/// The eight taps of the classifier's horizontal sum around row `r` (rows r-2..=r+2), as
+/// windows in [`sum_taps`]'s order.
 #[inline(always)]
-fn sum_h(h: &[&[f32]; 5], x: usize) -> f32 {
-    3.0 * (h[2][x] + h[2][x - 2])
-        + h[1][x - 1]
-        + h[3][x - 1]
-        + h[0][x]
-        + h[0][x - 2]
-        + h[4][x]
-        + h[4][x - 2]
+fn taps_h(pl: &[f32], tw: usize, r: usize, x0: usize, n: usize) -> [&[f32]; 8] {
+    [
+        win(pl, tw, r, x0, 0, n),
+        win(pl, tw, r, x0, -2, n),
+        win(pl, tw, r - 1, x0, -1, n),
+        win(pl, tw, r + 1, x0, -1, n),
+        win(pl, tw, r - 2, x0, 0, n),
+        win(pl, tw, r - 2, x0, -2, n),
+        win(pl, tw, r + 2, x0, 0, n),
+        win(pl, tw, r + 2, x0, -2, n),
+    ]
 }
 
-/// The classifier's vertical sum around `x` over rows r-2..=r of a gradient plane.
+/// The eight taps of the classifier's vertical sum (rows r-2..=r of a plane whose row y holds
+/// the gradient between y and y+2), in [`sum_taps`]'s order.
 #[inline(always)]
-fn sum_v(v: &[&[f32]; 3], x: usize) -> f32 {
-    3.0 * (v[2][x] + v[0][x])
-        + v[1][x - 1]
-        + v[1][x + 1]
-        + v[2][x - 2]
-        + v[0][x - 2]
-        + v[2][x + 2]
-        + v[0][x + 2]
+fn taps_v(pl: &[f32], tw: usize, r: usize, x0: usize, n: usize) -> [&[f32]; 8] {
+    [
+        win(pl, tw, r, x0, 0, n),
+        win(pl, tw, r - 2, x0, 0, n),
+        win(pl, tw, r - 1, x0, -1, n),
+        win(pl, tw, r - 1, x0, 1, n),
+        win(pl, tw, r, x0, -2, n),
+        win(pl, tw, r - 2, x0, -2, n),
+        win(pl, tw, r, x0, 2, n),
+        win(pl, tw, r - 2, x0, 2, n),
+    ]
+}
+
+/// The classifier's sum at window index `i`: the first two taps weigh 3, the rest 1 (taps
+/// from [`taps_h`] or [`taps_v`]).
+#[inline(always)]
+fn sum_taps(t: &[&[f32]; 8], i: usize) -> f32 {
+    3.0 * (t[0][i] + t[1][i]) + t[2][i] + t[3][i] + t[4][i] + t[5][i] + t[6][i] + t[7][i]
 }
 
 /// Weight of the first of two neighbours (greens `g1`, `g2`) for a site whose green is
