@@ -240,21 +240,23 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
     if REFINE {
         let k2 = &mut *ch;
         for r in p - 2..r_end + 2 {
-            let (u2, m, d2) = (
-                &k[(r - 2) * tw..][..tw],
-                &k[r * tw..][..tw],
-                &k[(r + 2) * tw..][..tw],
+            let (x0, n) = (6, c_end - 12);
+            let (u2, d2) = (win(k, tw, r - 2, x0, 0, n), win(k, tw, r + 2, x0, 0, n));
+            let (l2, m, r2) = (
+                win(k, tw, r, x0, -2, n),
+                win(k, tw, r, x0, 0, n),
+                win(k, tw, r, x0, 2, n),
             );
-            let fr = &flag[r * tw..][..tw];
-            let out = &mut k2[r * tw..][..tw];
-            for x in 6..c_end - 6 {
-                let side = if fr[x] > 0.5 {
-                    m[x - 2] + m[x + 2]
+            let fr = win(flag, tw, r, x0, 0, n);
+            let out = &mut k2[r * tw + x0..][..n];
+            for i in 0..n {
+                let side = if fr[i] > 0.5 {
+                    l2[i] + r2[i]
                 } else {
-                    u2[x] + d2[x]
+                    u2[i] + d2[i]
                 };
                 // Neighbour differences are themselves means of K: (K + K(+-2)) / 2.
-                out[x] = (2.0 * m[x] + 0.5 * side) * (1.0 / 3.0);
+                out[i] = (2.0 * m[i] + 0.5 * side) * (1.0 / 3.0);
             }
         }
         let del2 = &mut *cv;
@@ -312,11 +314,16 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
             d2d: row_at(d2, ri + 1, tw),
         };
         let kind: RowKind = row_kind(pat, r & 1);
-        match (kind.green_first, kind.a == crate::frame::RED) {
-            (true, true) => out_row::<REFINE, ADAPT, true, 0>(&src, width, orow),
-            (true, false) => out_row::<REFINE, ADAPT, true, 2>(&src, width, orow),
-            (false, true) => out_row::<REFINE, ADAPT, false, 0>(&src, width, orow),
-            (false, false) => out_row::<REFINE, ADAPT, false, 2>(&src, width, orow),
+        // Tile column parity of the row's green sites (PAD is even).
+        let green_parity = usize::from(!kind.green_first);
+        let (ba, rest) = dv.split_at_mut(width);
+        let (bg, rest) = rest.split_at_mut(width);
+        let bb = &mut rest[..width];
+        out_planes::<REFINE, ADAPT>(&src, width, green_parity, [ba, bg, bb]);
+        if kind.a == crate::frame::RED {
+            interleave::<0>([ba, bg, bb], orow);
+        } else {
+            interleave::<2>([ba, bg, bb], orow);
         }
     }
 }
@@ -443,105 +450,160 @@ struct OutRows<'a> {
     d2d: &'a [f32],
 }
 
+/// `n` values of a row from column `x0 + dx`.
 #[inline(always)]
-fn out_row<const REFINE: bool, const ADAPT: bool, const GREEN_FIRST: bool, const A: usize>(
+fn at(row: &[f32], x0: usize, dx: isize, n: usize) -> &[f32] {
+    &row[x0.wrapping_add_signed(dx)..][..n]
+}
+
+/// One output row as three planes: the row's own colour `a`, green, and the other colour `b`.
+/// Every column is computed both as a green site and as a colour site, and the one it is
+/// picked by its parity (`green_parity`): whole-row loops over contiguous columns vectorise,
+/// pixel pairs with interleaved output do not.
+#[inline(always)]
+fn out_planes<const REFINE: bool, const ADAPT: bool>(
     rows: &OutRows,
-    width: usize,
-    out: &mut [f32],
+    n: usize,
+    green_parity: usize,
+    [oa, og, ob]: [&mut [f32]; 3],
 ) {
-    let pairs = width / 2;
-    let (body, tail) = out.split_at_mut(pairs * 6);
-    for (i, o) in body.chunks_exact_mut(6).enumerate() {
-        let px = out_pair::<REFINE, ADAPT, GREEN_FIRST, A>(rows, PAD + 2 * i);
-        o.copy_from_slice(&px);
-    }
-    if !tail.is_empty() {
-        let px = out_pair::<REFINE, ADAPT, GREEN_FIRST, A>(rows, PAD + 2 * pairs);
-        tail.copy_from_slice(&px[..3]);
+    let (oa, og, ob) = (&mut oa[..n], &mut og[..n], &mut ob[..n]);
+    let x0 = PAD;
+    let (t, tl, tr) = (
+        at(rows.t, x0, 0, n),
+        at(rows.t, x0, -1, n),
+        at(rows.t, x0, 1, n),
+    );
+    let (tu, td) = (at(rows.tu, x0, 0, n), at(rows.td, x0, 0, n));
+    let (tul, tur, tdl, tdr) = (
+        at(rows.tu, x0, -1, n),
+        at(rows.tu, x0, 1, n),
+        at(rows.td, x0, -1, n),
+        at(rows.td, x0, 1, n),
+    );
+    let (hm, vm) = (at(rows.hm, x0, 0, n), at(rows.vm, x0, 0, n));
+    let (w0, wl, wr, wu, wd) = (
+        at(rows.w0, x0, 0, n),
+        at(rows.w0, x0, -1, n),
+        at(rows.w0, x0, 1, n),
+        at(rows.wu, x0, 0, n),
+        at(rows.wd, x0, 0, n),
+    );
+    let (k0, kl, kr, ku, kd) = (
+        at(rows.k0, x0, 0, n),
+        at(rows.k0, x0, -1, n),
+        at(rows.k0, x0, 1, n),
+        at(rows.ku, x0, 0, n),
+        at(rows.kd, x0, 0, n),
+    );
+    let (dl, dr, du, dd) = (
+        at(rows.d0, x0, -1, n),
+        at(rows.d0, x0, 1, n),
+        at(rows.du, x0, 0, n),
+        at(rows.dd, x0, 0, n),
+    );
+    let (d2l, d2r, d2u, d2d) = (
+        at(rows.d20, x0, -1, n),
+        at(rows.d20, x0, 1, n),
+        at(rows.d2u, x0, 0, n),
+        at(rows.d2d, x0, 0, n),
+    );
+    let flag = at(rows.flag, x0, 0, n);
+    for i in 0..n {
+        let green = (i & 1) == green_parity;
+        let v = t[i];
+        let horizontal = flag[i] > 0.5;
+        // As a green site: the row colour from its row neighbours' differences, the other
+        // from the column's.
+        let (ga, gb) = if ADAPT {
+            // Edge-aware: each neighbour's colour difference counts by how close its green
+            // is to this site's, so a colour edge beside the site does not bleed across it.
+            (v + hm[i], v + vm[i])
+        } else {
+            (v + 0.5 * (kl[i] + kr[i]), v + 0.5 * (ku[i] + kd[i]))
+        };
+        // As a colour site: green from the chosen difference, the opposite colour from delta
+        // along the chosen direction (delta changes sign between rows: a-rows hold b - a,
+        // b-rows a - b).
+        let cg = v - k0[i];
+        let diff = if ADAPT {
+            let (n1, n2) = if horizontal {
+                (tl[i], tr[i])
+            } else {
+                (tu[i], td[i])
+            };
+            let s = side(cg, n1, n2);
+            let (l, r) = if horizontal {
+                (dl[i], dr[i])
+            } else {
+                (du[i], dd[i])
+            };
+            let m = r + s * (l - r);
+            if REFINE {
+                let (l2, r2) = if horizontal {
+                    (d2l[i], d2r[i])
+                } else {
+                    (d2u[i], d2d[i])
+                };
+                let m2 = r2 + s * (l2 - r2);
+                let dh = (m + 2.0 * m2) * (1.0 / 3.0);
+                let dv = (-m - 2.0 * m2) * (1.0 / 3.0);
+                if horizontal {
+                    dh
+                } else {
+                    dv
+                }
+            } else if horizontal {
+                m
+            } else {
+                -m
+            }
+        } else {
+            let horiz = 0.5 * (dl[i] + dr[i]);
+            let vert = -0.5 * (du[i] + dd[i]);
+            let mut diff = if horizontal { horiz } else { vert };
+            if REFINE {
+                let h2 = d2l[i] + d2r[i];
+                let v2 = -(d2u[i] + d2d[i]);
+                diff = (diff + if horizontal { h2 } else { v2 }) * (1.0 / 3.0);
+            }
+            diff
+        };
+        let cb = v + diff;
+        let (pa, pg, pb) = if green { (ga, v, gb) } else { (v, cg, cb) };
+        if ADAPT {
+            // Bilinear at both sites, the fallback where the colours are locally
+            // uncorrelated.
+            let lr = tl[i] + tr[i];
+            let ud = tu[i] + td[i];
+            let (bilg_a, bilg_b) = (0.5 * lr, 0.5 * ud);
+            let bilc_g = 0.25 * (lr + ud);
+            let bilc_b = 0.25 * ((tul[i] + tur[i]) + (tdl[i] + tdr[i]));
+            let wg = 0.25 * ((wl[i] + wr[i]) + (wu[i] + wd[i]));
+            let (ba, bg, bb, wt) = if green {
+                (bilg_a, v, bilg_b, wg)
+            } else {
+                (v, bilc_g, bilc_b, w0[i])
+            };
+            oa[i] = pa + wt * (ba - pa);
+            og[i] = pg + wt * (bg - pg);
+            ob[i] = pb + wt * (bb - pb);
+        } else {
+            oa[i] = pa;
+            og[i] = pg;
+            ob[i] = pb;
+        }
     }
 }
 
+/// Planes `a`, green, `b` into interleaved RGB; `A` is `a`'s channel (0 red, 2 blue).
 #[inline(always)]
-fn out_pair<const REFINE: bool, const ADAPT: bool, const GREEN_FIRST: bool, const A: usize>(
-    rows: &OutRows,
-    c: usize,
-) -> [f32; 6] {
-    let (gx, ax) = if GREEN_FIRST { (c, c + 1) } else { (c + 1, c) };
-    let b = 2 - A;
-    let mut px = [0.0f32; 6];
-    let (gi, ai) = if GREEN_FIRST { (0, 3) } else { (3, 0) };
-
-    // Green site: the row colour from its row neighbours' differences, the other from the
-    // column's.
-    let g = rows.t[gx];
-    let a = rows.t[ax];
-    let horizontal = rows.flag[ax] > 0.5;
-    if ADAPT {
-        // Edge-aware: each neighbour's colour difference counts by how close its green is
-        // to this site's, so a colour edge beside the site does not bleed across it.
-        px[gi + A] = g + rows.hm[gx];
-        px[gi + b] = g + rows.vm[gx];
-        px[gi + 1] = g;
-
-        let ga = a - rows.k0[ax];
-        px[ai + A] = a;
-        px[ai + 1] = ga;
-        let diff = if horizontal {
-            let w = side(ga, rows.t[ax - 1], rows.t[ax + 1]);
-            let (l, r) = (rows.d0[ax - 1], rows.d0[ax + 1]);
-            let mut d = r + w * (l - r);
-            if REFINE {
-                let (l2, r2) = (rows.d20[ax - 1], rows.d20[ax + 1]);
-                d = (d + 2.0 * (r2 + w * (l2 - r2))) * (1.0 / 3.0);
-            }
-            d
-        } else {
-            let w = side(ga, rows.tu[ax], rows.td[ax]);
-            let (u, dn) = (rows.du[ax], rows.dd[ax]);
-            let mut d = -(dn + w * (u - dn));
-            if REFINE {
-                let (u2, d2) = (rows.d2u[ax], rows.d2d[ax]);
-                d = (d - 2.0 * (d2 + w * (u2 - d2))) * (1.0 / 3.0);
-            }
-            d
-        };
-        px[ai + b] = a + diff;
-    } else {
-        px[gi + A] = g + 0.5 * (rows.k0[gx - 1] + rows.k0[gx + 1]);
-        px[gi + 1] = g;
-        px[gi + b] = g + 0.5 * (rows.ku[gx] + rows.kd[gx]);
-
-        // Colour site: green from the chosen difference, the opposite colour from delta along
-        // the chosen direction (delta changes sign between rows: a-rows hold b - a, b-rows
-        // a - b).
-        let horiz = 0.5 * (rows.d0[ax - 1] + rows.d0[ax + 1]);
-        let vert = -0.5 * (rows.du[ax] + rows.dd[ax]);
-        px[ai + A] = a;
-        px[ai + 1] = a - rows.k0[ax];
-        let mut diff = if horizontal { horiz } else { vert };
-        if REFINE {
-            let h2 = rows.d20[ax - 1] + rows.d20[ax + 1];
-            let v2 = -(rows.d2u[ax] + rows.d2d[ax]);
-            diff = (diff + if horizontal { h2 } else { v2 }) * (1.0 / 3.0);
-        }
-        px[ai + b] = a + diff;
+fn interleave<const A: usize>([a, g, b]: [&mut [f32]; 3], out: &mut [f32]) {
+    let n = out.len() / 3;
+    let (a, g, b) = (&a[..n], &g[..n], &b[..n]);
+    for (j, o) in out.chunks_exact_mut(3).enumerate() {
+        o[A] = a[j];
+        o[1] = g[j];
+        o[2 - A] = b[j];
     }
-    if ADAPT {
-        // Bilinear at both sites, the fallback where the colours are locally uncorrelated.
-        let (u, m, d) = (rows.tu, rows.t, rows.td);
-        let mut bil = [0.0f32; 6];
-        bil[gi + A] = 0.5 * (m[gx - 1] + m[gx + 1]);
-        bil[gi + 1] = g;
-        bil[gi + b] = 0.5 * (u[gx] + d[gx]);
-        bil[ai + A] = a;
-        bil[ai + 1] = 0.25 * ((m[ax - 1] + m[ax + 1]) + (u[ax] + d[ax]));
-        bil[ai + b] = 0.25 * ((u[ax - 1] + u[ax + 1]) + (d[ax - 1] + d[ax + 1]));
-        let wa = rows.w0[ax];
-        let wg = 0.25 * ((rows.w0[gx - 1] + rows.w0[gx + 1]) + (rows.wu[gx] + rows.wd[gx]));
-        for i in 0..3 {
-            px[gi + i] += wg * (bil[gi + i] - px[gi + i]);
-            px[ai + i] += wa * (bil[ai + i] - px[ai + i]);
-        }
-    }
-    px
 }
