@@ -194,7 +194,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
             let sh = sum_taps(&h, i);
             let sv = sum_taps(&v, i);
             let horizontal = sv >= sh;
-            kr[i] = if horizontal { chr[i] } else { cvr[i] };
+            kr[i] = pick(horizontal, chr[i], cvr[i]);
             fr[i] = if horizontal { 1.0 } else { 0.0 };
             if ADAPT {
                 // Both sums, then a select: keeps the loop free of branches.
@@ -250,11 +250,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
             let fr = win(flag, tw, r, x0, 0, n);
             let out = &mut k2[r * tw + x0..][..n];
             for i in 0..n {
-                let side = if fr[i] > 0.5 {
-                    l2[i] + r2[i]
-                } else {
-                    u2[i] + d2[i]
-                };
+                let side = pick(fr[i] > 0.5, l2[i] + r2[i], u2[i] + d2[i]);
                 // Neighbour differences are themselves means of K: (K + K(+-2)) / 2.
                 out[i] = (2.0 * m[i] + 0.5 * side) * (1.0 / 3.0);
             }
@@ -382,6 +378,14 @@ fn taps_v(pl: &[f32], tw: usize, r: usize, x0: usize, n: usize) -> [&[f32]; 8] {
 #[inline(always)]
 fn sum_taps(t: &[&[f32]; 8], i: usize) -> f32 {
     3.0 * (t[0][i] + t[1][i]) + t[2][i] + t[3][i] + t[4][i] + t[5][i] + t[6][i] + t[7][i]
+}
+
+/// `if c { a } else { b }` as bit operations. Written as a select of two loads, LLVM turns
+/// it into a load from a selected address, which the vectoriser can only do lane by lane.
+#[inline(always)]
+fn pick(c: bool, a: f32, b: f32) -> f32 {
+    let m = u32::from(c).wrapping_neg();
+    f32::from_bits(b.to_bits() ^ ((a.to_bits() ^ b.to_bits()) & m))
 }
 
 /// Weight of the first of two neighbours (greens `g1`, `g2`) for a site whose green is
@@ -527,24 +531,21 @@ fn out_planes<const REFINE: bool, const ADAPT: bool>(
         // b-rows a - b).
         let cg = v - k0[i];
         let diff = if ADAPT {
-            let (n1, n2) = if horizontal {
-                (tl[i], tr[i])
-            } else {
-                (tu[i], td[i])
-            };
+            let (n1, n2) = (
+                pick(horizontal, tl[i], tu[i]),
+                pick(horizontal, tr[i], td[i]),
+            );
             let s = side(cg, n1, n2);
-            let (l, r) = if horizontal {
-                (dl[i], dr[i])
-            } else {
-                (du[i], dd[i])
-            };
+            let (l, r) = (
+                pick(horizontal, dl[i], du[i]),
+                pick(horizontal, dr[i], dd[i]),
+            );
             let m = r + s * (l - r);
             if REFINE {
-                let (l2, r2) = if horizontal {
-                    (d2l[i], d2r[i])
-                } else {
-                    (d2u[i], d2d[i])
-                };
+                let (l2, r2) = (
+                    pick(horizontal, d2l[i], d2u[i]),
+                    pick(horizontal, d2r[i], d2d[i]),
+                );
                 let m2 = r2 + s * (l2 - r2);
                 let dh = (m + 2.0 * m2) * (1.0 / 3.0);
                 let dv = (-m - 2.0 * m2) * (1.0 / 3.0);
