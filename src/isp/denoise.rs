@@ -170,6 +170,10 @@ impl Columns {
 
     /// One past the last float any lane group of a grid row reads or writes.
     fn read_end(&self) -> usize {
+        if self.regular == 0 {
+            // Narrower than a patch: no group runs.
+            return 0;
+        }
         let last_group = self.regular.div_ceil(LANES).saturating_sub(1) * LANES;
         let mut end = 0;
         for b in 0..PATCH {
@@ -907,6 +911,17 @@ mod tests {
             let want = i0(2.0 * (1.0 - r * r).sqrt()) / i0(2.0);
             assert!((w as f64 - want).abs() < 1e-6, "tap {n}: {w} vs {want}");
         }
+    }
+
+    #[test]
+    fn column_layouts_hold_every_read_for_any_width() {
+        for width in 0..300 {
+            for step in [1, 2, 4] {
+                let c = Columns::new(width, step);
+                assert!(c.read_end() <= c.row_len, "{width} {step}");
+            }
+        }
+        let _ = DenoiseScratch::new(0, DenoiseMode::Fast);
     }
 
     #[test]
