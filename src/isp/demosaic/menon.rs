@@ -209,30 +209,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
     }
     // 4. At green sites, delta = (vertical mean of K) - (horizontal mean of K): the difference
     //    between the two non-green colours there, which red/blue sites interpolate next.
-    for r in p - 1..r_end + 1 {
-        let (u, m, d) = (
-            &k[(r - 1) * tw..][..tw],
-            &k[r * tw..][..tw],
-            &k[(r + 1) * tw..][..tw],
-        );
-        let del = &mut dh[r * tw..][..tw];
-        if ADAPT {
-            let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
-            let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
-            edge_aware_delta(
-                [t(0), t(1), t(2)],
-                [u, m, d],
-                5,
-                &mut del[..c_end - 5],
-                hm,
-                vm,
-            );
-        } else {
-            for x in 5..c_end - 5 {
-                del[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
-            }
-        }
-    }
+    delta_rows::<ADAPT>(tile, k, tw, p - 1..r_end + 1, 5, c_end, dh, rh, rv);
 
     // 4b. Refining (the paper's section IV): green at red/blue sites again, from a 3-tap mean
     //     of the colour difference along the chosen direction, now that the neighbouring
@@ -255,31 +232,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
                 out[i] = (2.0 * m[i] + 0.5 * side) * (1.0 / 3.0);
             }
         }
-        let del2 = &mut *cv;
-        for r in p - 1..r_end + 1 {
-            let (u, m, d) = (
-                &k2[(r - 1) * tw..][..tw],
-                &k2[r * tw..][..tw],
-                &k2[(r + 1) * tw..][..tw],
-            );
-            let out = &mut del2[r * tw..][..tw];
-            if ADAPT {
-                let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
-                let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
-                edge_aware_delta(
-                    [t(0), t(1), t(2)],
-                    [u, m, d],
-                    7,
-                    &mut out[..c_end - 7],
-                    hm,
-                    vm,
-                );
-            } else {
-                for x in 7..c_end - 7 {
-                    out[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
-                }
-            }
-        }
+        delta_rows::<ADAPT>(tile, k2, tw, p - 1..r_end + 1, 7, c_end, cv, rh, rv);
     }
 
     // 5. Output. With refining, green and the colours at green sites use the refined K,
@@ -396,6 +349,48 @@ fn side(g0: f32, g1: f32, g2: f32) -> f32 {
     let (d1, d2) = ((g0 - g1).abs() + SIDE_EPS, (g0 - g2).abs() + SIDE_EPS);
     let (e1, e2) = (d2 * d2, d1 * d1);
     e1 / (e1 + e2)
+}
+
+/// Step 4 over tile rows `rows`: at green sites, delta = (vertical mean of K) - (horizontal
+/// mean of K) into `out`, from column `margin` to `c_end - margin`; edge-aware when `ADAPT`
+/// (which also leaves the row and column means in `rh`, `rv`).
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn delta_rows<const ADAPT: bool>(
+    tile: &[f32],
+    k: &[f32],
+    tw: usize,
+    rows: std::ops::Range<usize>,
+    margin: usize,
+    c_end: usize,
+    out: &mut [f32],
+    rh: &mut [f32],
+    rv: &mut [f32],
+) {
+    for r in rows {
+        let (u, m, d) = (
+            &k[(r - 1) * tw..][..tw],
+            &k[r * tw..][..tw],
+            &k[(r + 1) * tw..][..tw],
+        );
+        let del = &mut out[r * tw..][..tw];
+        if ADAPT {
+            let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
+            let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
+            edge_aware_delta(
+                [t(0), t(1), t(2)],
+                [u, m, d],
+                margin,
+                &mut del[..c_end - margin],
+                hm,
+                vm,
+            );
+        } else {
+            for x in margin..c_end - margin {
+                del[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+            }
+        }
+    }
 }
 
 /// Delta at green sites (vertical minus horizontal mean of K), each mean weighted by
