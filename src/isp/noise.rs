@@ -201,23 +201,22 @@ impl NoisePropagation {
         self.cov[site.min(2)]
     }
 
-    /// Mean over output channels of the linear output noise variance, for CFA-colour variances
-    /// `var` (after white balance) and the colour matrix `ccm`.
-    fn output_variance(&self, var: [f32; 3], ccm: &[[f32; 3]; 3]) -> f32 {
-        let mut total = 0.0;
-        for (j, cj) in self.cov.iter().enumerate() {
-            // Row i of ccm * cov_j * ccm^T, diagonal.
+    /// For each CFA colour, how much of its (white-balanced) variance reaches the output after
+    /// the colour matrix `ccm`, averaged over output channels: the diagonal of
+    /// ccm * cov_j * ccm^T, meaned. Linear in the variances, so it is computed once per frame.
+    fn output_weights(&self, ccm: &[[f32; 3]; 3]) -> [f32; 3] {
+        let mut w = [0f32; 3];
+        for (wj, cj) in w.iter_mut().zip(&self.cov) {
             for m in ccm {
-                let mut d = 0.0;
                 for r in 0..3 {
                     for c in 0..3 {
-                        d += m[r] * cj[r][c] * m[c];
+                        *wj += m[r] * cj[r][c] * m[c];
                     }
                 }
-                total += var[j] * d;
             }
+            *wj /= 3.0;
         }
-        total / 3.0
+        w
     }
 }
 
@@ -251,10 +250,11 @@ fn tone_slope(y: f32, srgb: bool) -> f32 {
 /// estimate and the mean level, black-subtracted and white-normalised. Blocks are binned by
 /// level; the low quantile per bin (texture-free blocks) feeds a least-squares fit of the
 /// Poisson-Gaussian model variance = a * level + b (one sensor, so one model for every colour
-/// in DN). That model is then carried through the chain for a neutral surface at each bin's
-/// level: white-balance gains, the demosaic's measured noise covariance ([`NoisePropagation`]),
-/// the colour matrix, and the slope of the tone curve there; the result is the RMS over the
-/// frame's blocks (what a PSNR over the frame sees), times the demosaic correlation factor.
+/// in DN). That model is then carried through the chain for a neutral surface at each
+/// measured block's level: white-balance gains, the demosaic's measured noise covariance
+/// ([`NoisePropagation`]), the colour matrix, and the slope of the tone curve there; the result
+/// is the RMS over the frame's blocks (what a PSNR over the frame sees), times the demosaic
+/// correlation factor.
 /// LinearRgb frames use their G channel; Mono frames their only one. Returns 0 when nothing can
 /// be measured.
 pub fn sigma_from_raw(frame: &RawFrame, path: &NoisePath) -> f32 {
@@ -366,6 +366,7 @@ pub fn sigma_from_raw(frame: &RawFrame, path: &NoisePath) -> f32 {
     };
     let raw_var = |level: f32| (a * level as f64 + b).max(0.0) as f32;
     let g = path.wb_gains;
+    let weights = path.propagation.output_weights(path.ccm);
     let (mut num, mut den) = (0f64, 0f64);
     for &level in &levels[..n_levels] {
         // A neutral surface whose green reads this level is at `y` after white balance, and
@@ -373,7 +374,8 @@ pub fn sigma_from_raw(frame: &RawFrame, path: &NoisePath) -> f32 {
         let y = (level * g[GREEN]).clamp(1e-4, 1.0);
         let var = [0, 1, 2].map(|j| g[j] * g[j] * raw_var(y / g[j].max(1e-3)));
         let slope = 255.0 * tone_slope(y, path.srgb_gamma);
-        num += (slope * slope * path.propagation.output_variance(var, path.ccm)) as f64;
+        let out_var: f32 = var.iter().zip(&weights).map(|(v, w)| v * w).sum();
+        num += (slope * slope * out_var) as f64;
         den += 1.0;
     }
     if den == 0.0 {
