@@ -137,40 +137,13 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
     }
 
     // 2. Gradients of the colour differences, two samples apart (same colour).
-    for r in p - 4 - e..r_end + 4 + e {
-        let chr = &ch[r * tw..][..tw];
-        let dhr = &mut dh[r * tw..][..tw];
-        for x in 2..c_end - 4 {
-            dhr[x] = (chr[x] - chr[x + 2]).abs();
-        }
-    }
-    for r in p - 4 - e..r_end + 2 + e {
-        let a = &cv[r * tw..][..tw];
-        let b = &cv[(r + 2) * tw..][..tw];
-        let dvr = &mut dv[r * tw..][..tw];
-        for x in 2..c_end - 2 {
-            dvr[x] = (a[x] - b[x]).abs();
-        }
-    }
+    let (rows_h, rows_v) = (p - 4 - e..r_end + 4 + e, p - 4 - e..r_end + 2 + e);
+    gradients(ch, cv, tw, c_end, rows_h.clone(), rows_v.clone(), dh, dv);
 
     // 2b. Adaptive: the same gradients of the CFA samples themselves (each colour against
     //     itself), the yardstick for how smooth the colour differences are.
     if ADAPT {
-        for r in p - 4 - e..r_end + 4 + e {
-            let t = &tile[r * tw..][..tw];
-            let o = &mut rh[r * tw..][..tw];
-            for x in 2..c_end - 4 {
-                o[x] = (t[x] - t[x + 2]).abs();
-            }
-        }
-        for r in p - 4 - e..r_end + 2 + e {
-            let a = &tile[r * tw..][..tw];
-            let b = &tile[(r + 2) * tw..][..tw];
-            let o = &mut rv[r * tw..][..tw];
-            for x in 2..c_end - 2 {
-                o[x] = (a[x] - b[x]).abs();
-            }
-        }
+        gradients(tile, tile, tw, c_end, rows_h, rows_v, rh, rv);
     }
 
     // 3. Decision: weighted sums of the gradients over the 5x5 window (the paper's
@@ -349,6 +322,37 @@ fn side(g0: f32, g1: f32, g2: f32) -> f32 {
     let (d1, d2) = ((g0 - g1).abs() + SIDE_EPS, (g0 - g2).abs() + SIDE_EPS);
     let (e1, e2) = (d2 * d2, d1 * d1);
     e1 / (e1 + e2)
+}
+
+/// |h(x) - h(x + 2)| over rows `rows_h` into `out_h` and |v(r) - v(r + 2)| over rows `rows_v`
+/// into `out_v`: gradients between same-colour samples, horizontally and vertically.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn gradients(
+    h: &[f32],
+    v: &[f32],
+    tw: usize,
+    c_end: usize,
+    rows_h: std::ops::Range<usize>,
+    rows_v: std::ops::Range<usize>,
+    out_h: &mut [f32],
+    out_v: &mut [f32],
+) {
+    for r in rows_h {
+        let a = &h[r * tw..][..tw];
+        let o = &mut out_h[r * tw..][..tw];
+        for x in 2..c_end - 4 {
+            o[x] = (a[x] - a[x + 2]).abs();
+        }
+    }
+    for r in rows_v {
+        let a = &v[r * tw..][..tw];
+        let b = &v[(r + 2) * tw..][..tw];
+        let o = &mut out_v[r * tw..][..tw];
+        for x in 2..c_end - 2 {
+            o[x] = (a[x] - b[x]).abs();
+        }
+    }
 }
 
 /// Step 4 over tile rows `rows`: at green sites, delta = (vertical mean of K) - (horizontal
