@@ -37,6 +37,7 @@
 //! bands, so banded output is bit-identical to a single band.
 
 use super::lanes::{Lanes, Portable, LANES};
+use super::opponent::{from_opponent, to_opponent, PhaseLayout};
 use crate::error::{Error, Result};
 
 pub use super::noise::{estimate_sigma, sigma_from_raw};
@@ -185,6 +186,14 @@ impl Columns {
         end
     }
 
+    fn layout(&self) -> PhaseLayout {
+        PhaseLayout {
+            step: self.step,
+            phase_len: self.phase_len,
+            row_len: self.row_len,
+        }
+    }
+
     #[inline(always)]
     fn at(&self, x: usize) -> usize {
         (x % self.step) * self.phase_len + x / self.step
@@ -286,118 +295,232 @@ fn vertical_dct<L: Lanes>(plane: &[f32], row0: usize, row_len: usize, col: &mut 
 /// Floats of one lane group's coefficients: 64 vectors, `t[k][l]` at `(8k + l) * LANES`.
 const BLOCK: usize = PATCH * PATCH * LANES;
 
-/// Horizontal DCT of eight patches from the vertical coefficients into `blk`: lane `i` of
-/// `offs[b] + i` is column `b` of patch `i`. Coefficient `t[k][l]` (vertical frequency `k`,
-/// horizontal `l`) lands at `(8k + l) * LANES`.
+/// Loads column `b` of eight patches (lane `i` of `offs[b] + i`) from vertical-coefficient row
+/// `k` of `col`.
 ///
 /// # Safety
 /// `col` holds `PATCH` rows of `row_len` and every `offs[b] + LANES <= row_len`.
 #[inline(always)]
-unsafe fn group_dct<L: Lanes>(col: &[f32], row_len: usize, offs: &[usize; 8], blk: &mut [f32]) {
-    for k in 0..PATCH {
-        let mut x = [L::splat(0.0); 8];
-        for (v, &o) in x.iter_mut().zip(offs) {
-            // SAFETY: the caller's contract.
-            *v = unsafe { L::load_unchecked(col, k * row_len + o) };
-        }
-        let t = dct8(&x);
-        for (l, v) in t.iter().enumerate() {
-            v.store(blk, (PATCH * k + l) * LANES);
-        }
+unsafe fn load_columns<L: Lanes>(
+    col: &[f32],
+    row_len: usize,
+    k: usize,
+    offs: &[usize; 8],
+) -> [L; 8] {
+    let mut x = [L::splat(0.0); 8];
+    for (v, &o) in x.iter_mut().zip(offs) {
+        // SAFETY: the caller's contract.
+        *v = unsafe { L::load_unchecked(col, k * row_len + o) };
     }
+    x
 }
 
-/// Inverse of [`group_dct`] (in place through `blk`) and aggregation: rows `rows` of the eight
-/// patch estimates, weighted by `w` (per lane) times the window, are added to `acc`/`wsum`,
-/// whose row 0 is patch row `rows.start`.
+/// Pass one on a lane group: the horizontal DCT of eight patches from the vertical
+/// coefficients, hard-thresholded as it is stored into `blk` (the DC coefficient, the patch
+/// mean, is always kept). Returns the count of retained coefficients per lane.
 ///
 /// # Safety
-/// `acc` and `wsum` hold `rows.len()` rows of `row_len` and every `offs[j] + LANES <= row_len`.
+/// As [`load_columns`].
 #[inline(always)]
-unsafe fn group_idct_aggregate<L: Lanes>(
-    blk: &mut [f32],
-    w: L,
-    offs: &[usize; 8],
-    rows: std::ops::Range<usize>,
+unsafe fn group_hard<L: Lanes>(
+    col: &[f32],
     row_len: usize,
-    acc: &mut [f32],
-    wsum: &mut [f32],
+    offs: &[usize; 8],
+    thr: f32,
+    blk: &mut [f32],
+) -> L {
+    let (thr, one) = (L::splat(thr), L::splat(1.0));
+    let mut kept = one;
+    for k in 0..PATCH {
+        // SAFETY: the caller's contract.
+        let t = dct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
+        for (l, &v) in t.iter().enumerate() {
+            if k == 0 && l == 0 {
+                v.store(blk, 0);
+                continue;
+            }
+            let keep = v.abs_ge(thr);
+            v.and(keep).store(blk, (PATCH * k + l) * LANES);
+            kept = kept.add(one.and(keep));
+        }
+    }
+    kept
+}
+
+/// Pass two on a lane group: the horizontal DCTs of the noisy and the pilot patches, each
+/// noisy coefficient stored into `blk` times its empirical Wiener gain P^2 / (P^2 + var).
+/// Returns the sum of squared gains per lane.
+///
+/// # Safety
+/// As [`load_columns`], for both `col_noisy` and `col_pilot`.
+#[inline(always)]
+unsafe fn group_wiener<L: Lanes>(
+    col_noisy: &[f32],
+    col_pilot: &[f32],
+    row_len: usize,
+    offs: &[usize; 8],
+    var: f32,
+    blk: &mut [f32],
+) -> L {
+    let var = L::splat(var);
+    let mut energy = L::splat(0.0);
+    for k in 0..PATCH {
+        // SAFETY: the caller's contract.
+        let p = dct8(&unsafe { load_columns::<L>(col_pilot, row_len, k, offs) });
+        let mut g = [L::splat(0.0); 8];
+        for l in 0..PATCH {
+            let p2 = p[l].mul(p[l]);
+            g[l] = p2.div(p2.add(var));
+            energy = energy.add(g[l].mul(g[l]));
+        }
+        // SAFETY: the caller's contract.
+        let t = dct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
+        for l in 0..PATCH {
+            t[l].mul(g[l]).store(blk, (PATCH * k + l) * LANES);
+        }
+    }
+    energy
+}
+
+/// The horizontal inverse of a lane group's shrunk coefficients, added into the grid row's
+/// vertical-frequency sums `colacc` with the per-lane patch weight times the window's column
+/// taps, `wb[b]`; `wrow` sums the weights per column.
+///
+/// Why stop at the vertical frequencies: every patch of a grid row covers the same eight rows,
+/// so the vertical inverse and the window's row taps are the same linear map for all of them
+/// and run once per grid row ([`vertical_inverse`]) instead of once per patch.
+/// Why `PATCH / step` separate sums: column `b` of the group lands at `offs[b]`, and columns
+/// `step` apart land one float apart. Adding both into one buffer makes each load overlap the
+/// store just before it by all but one float, which the CPU cannot forward from the store and
+/// waits for instead (it cost a sixth of the stage). Column `b` goes to sum `b / step`, where
+/// consecutive groups' ranges do not overlap.
+///
+/// # Safety
+/// `colacc` holds `PATCH / step` sums of `PATCH` rows of `row_len`, `wrow` `PATCH / step` rows,
+/// and every `offs[b] + LANES <= row_len`.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+unsafe fn group_inverse<L: Lanes>(
+    blk: &[f32],
+    wb: &[L; 8],
+    offs: &[usize; 8],
+    step: usize,
+    row_len: usize,
+    colacc: &mut [f32],
+    wrow: &mut [f32],
 ) {
+    let mut sum = [0usize; 8];
+    for (b, o) in sum.iter_mut().enumerate() {
+        *o = b / step;
+    }
     for k in 0..PATCH {
         let mut t = [L::splat(0.0); 8];
         for (l, v) in t.iter_mut().enumerate() {
             *v = L::load(blk, (PATCH * k + l) * LANES);
         }
-        let y = idct8(&t);
-        for (j, v) in y.iter().enumerate() {
-            v.store(blk, (PATCH * k + j) * LANES);
+        let z = idct8(&t);
+        for b in 0..PATCH {
+            let o = (sum[b] * PATCH + k) * row_len + offs[b];
+            // SAFETY: the caller's contract.
+            unsafe {
+                L::load_unchecked(colacc, o)
+                    .add(z[b].mul(wb[b]))
+                    .store_unchecked(colacc, o)
+            };
         }
     }
-    for (j, &oj) in offs.iter().enumerate() {
-        let mut c = [L::splat(0.0); 8];
-        for (k, v) in c.iter_mut().enumerate() {
-            *v = L::load(blk, (PATCH * k + j) * LANES);
-        }
-        let y = idct8(&c);
-        let wj = w.scale(KAISER[j]);
-        for (r, n) in rows.clone().enumerate() {
-            let wk = wj.scale(KAISER[n]);
-            let o = r * row_len + oj;
-            // SAFETY: the caller's contract (r < rows.len()).
+    for b in 0..PATCH {
+        let o = sum[b] * row_len + offs[b];
+        // SAFETY: the caller's contract.
+        unsafe {
+            L::load_unchecked(wrow, o)
+                .add(wb[b])
+                .store_unchecked(wrow, o)
+        };
+    }
+}
+
+/// What the vertical inverse of a grid row does with each of its eight rows.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum RowUse {
+    /// Outside the span being computed.
+    Skip,
+    /// The row's first patches: store their sums.
+    First,
+    /// Add to the sums of earlier grid rows.
+    Add,
+    /// The row's last patches (and maybe its first): the sums are complete, store them
+    /// normalised.
+    Last { first: bool },
+}
+
+/// The vertical inverse of a grid row's `sums` sums (see [`group_inverse`]), with the window's
+/// row taps, into the span's sums `acc`/`wsum` (row 0 of both is patch row `r0`); rows whose
+/// last patches these are get `acc / wsum` (0 where nothing covers a position, the padding).
+/// Leaves `colacc` and `wrow` zero for the next grid row.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn vertical_inverse<L: Lanes>(
+    colacc: &mut [f32],
+    wrow: &mut [f32],
+    sums: usize,
+    row_len: usize,
+    uses: &[RowUse; PATCH],
+    r0: usize,
+    acc: &mut [f32],
+    wsum: &mut [f32],
+) {
+    let rows = uses
+        .iter()
+        .rposition(|&u| u != RowUse::Skip)
+        .map_or(0, |r| r + 1);
+    assert!(
+        r0 <= rows && acc.len() >= (rows - r0) * row_len && wsum.len() >= (rows - r0) * row_len
+    );
+    assert!(colacc.len() >= sums * PATCH * row_len && wrow.len() >= sums * row_len);
+    assert!(row_len.is_multiple_of(LANES));
+    let zero = L::splat(0.0);
+    for i in (0..row_len).step_by(LANES) {
+        let mut t = [zero; 8];
+        let mut wr = zero;
+        for s in 0..sums {
+            for (k, v) in t.iter_mut().enumerate() {
+                let o = (s * PATCH + k) * row_len + i;
+                // SAFETY: s < sums, k < PATCH and i + LANES <= row_len, asserted above.
+                unsafe {
+                    *v = v.add(L::load_unchecked(colacc, o));
+                    zero.store_unchecked(colacc, o);
+                }
+            }
+            // SAFETY: as above.
             unsafe {
-                L::load_unchecked(acc, o)
-                    .add(wk.mul(y[n]))
-                    .store_unchecked(acc, o);
-                L::load_unchecked(wsum, o).add(wk).store_unchecked(wsum, o);
+                wr = wr.add(L::load_unchecked(wrow, s * row_len + i));
+                zero.store_unchecked(wrow, s * row_len + i);
+            }
+        }
+        let x = idct8(&t);
+        for r in 0..PATCH {
+            let u = uses[r];
+            if u == RowUse::Skip {
+                continue;
+            }
+            let o = (r - r0) * row_len + i;
+            let (mut v, mut w) = (x[r].scale(KAISER[r]), wr.scale(KAISER[r]));
+            // SAFETY: r0 <= r < rows, so o + LANES <= (rows - r0) * row_len, asserted above.
+            unsafe {
+                if matches!(u, RowUse::Add | RowUse::Last { first: false }) {
+                    v = v.add(L::load_unchecked(acc, o));
+                    w = w.add(L::load_unchecked(wsum, o));
+                }
+                if let RowUse::Last { .. } = u {
+                    v.div(w).and(w.gt(zero)).store_unchecked(acc, o);
+                } else {
+                    v.store_unchecked(acc, o);
+                    w.store_unchecked(wsum, o);
+                }
             }
         }
     }
-}
-
-/// Per-lane weights from per-lane divisors; lanes past `valid` weigh nothing.
-#[inline(always)]
-fn lane_weights<L: Lanes>(divisor: L, floor: f32, valid: usize) -> L {
-    let d = divisor.to_array();
-    let mut w = [0f32; LANES];
-    for i in 0..valid {
-        w[i] = 1.0 / d[i].max(floor);
-    }
-    L::from_array(w)
-}
-
-/// Pass one on a group's coefficients: hard threshold (the DC coefficient, the patch mean, is
-/// always kept). Returns the lane weights, 1 / retained coefficients.
-#[inline(always)]
-fn hard_threshold<L: Lanes>(blk: &mut [f32], thr: f32, valid: usize) -> L {
-    let (thr, one) = (L::splat(thr), L::splat(1.0));
-    let mut kept = one;
-    for c in 1..PATCH * PATCH {
-        let v = L::load(blk, c * LANES);
-        let keep = v.abs_ge(thr);
-        v.and(keep).store(blk, c * LANES);
-        kept = kept.add(one.and(keep));
-    }
-    lane_weights(kept, 1.0, valid)
-}
-
-/// Smallest sum of squared Wiener gains a patch is weighted by: bounds the weight of a patch the
-/// pilot says is empty (a grey patch's chroma) to that of a pass-one patch that kept only DC.
-const MIN_GAIN_ENERGY: f32 = 1.0;
-
-/// Pass two on a group's coefficients: empirical Wiener shrinkage by the pilot's coefficients
-/// in `pilot`. Returns the lane weights, 1 / sum of squared gains.
-#[inline(always)]
-fn wiener<L: Lanes>(blk: &mut [f32], pilot: &[f32], var: f32, valid: usize) -> L {
-    let var = L::splat(var);
-    let mut energy = L::splat(0.0);
-    for c in 0..PATCH * PATCH {
-        let p = L::load(pilot, c * LANES);
-        let p2 = p.mul(p);
-        let g = p2.div(p2.add(var));
-        L::load(blk, c * LANES).mul(g).store(blk, c * LANES);
-        energy = energy.add(g.mul(g));
-    }
-    lane_weights(energy, MIN_GAIN_ENERGY, valid)
 }
 
 /// Which pass a grid row runs.
@@ -410,26 +533,24 @@ enum Pass {
 }
 
 /// One grid row of patches of one channel, from the vertical DCTs of the noisy plane (and of
-/// the pilot, for pass two): every lane group of regular columns, then the flush column.
-/// `acc`/`wsum` start at patch row `rows.start`; `blk` holds two groups of coefficients.
-#[allow(clippy::too_many_arguments)]
+/// the pilot, for pass two), into the grid row's sums `colacc`/`wrow`: every lane group of
+/// regular columns, then the flush column. `blk` holds one group of coefficients.
 #[inline(always)]
 fn grid_row<L: Lanes>(
     cols: &Columns,
     pass: Pass,
     col_noisy: &[f32],
     col_pilot: &[f32],
-    rows: std::ops::Range<usize>,
-    acc: &mut [f32],
-    wsum: &mut [f32],
+    colacc: &mut [f32],
+    wrow: &mut [f32],
     blk: &mut [f32],
 ) {
     let (step, rl) = (cols.step, cols.row_len);
-    let (blk, blk_pilot) = blk.split_at_mut(BLOCK);
     // The ranges the unchecked loads below rely on, checked once per grid row (offsets are
     // below `cols.read_end() <= rl`, checked when `cols` was made).
-    assert!(col_noisy.len() >= PATCH * rl && acc.len() >= rows.len() * rl);
-    assert!(wsum.len() >= rows.len() * rl);
+    let sums = PATCH / step;
+    assert!(col_noisy.len() >= PATCH * rl);
+    assert!(colacc.len() >= sums * PATCH * rl && wrow.len() >= sums * rl);
     assert!(matches!(pass, Pass::Hard(_)) || col_pilot.len() >= PATCH * rl);
     let groups = cols.regular.div_ceil(LANES) + usize::from(cols.flush.is_some());
     // Column b of the patch at grid column 0; divisions by a run-time step stay out of the loop.
@@ -454,24 +575,76 @@ fn grid_row<L: Lanes>(
             }
             1
         };
-        // SAFETY (the three calls): lengths asserted above, offsets below `cols.read_end()`.
-        unsafe { group_dct::<L>(col_noisy, rl, &offs, blk) };
-        let w: L = match pass {
-            Pass::Hard(thr) => hard_threshold(blk, thr, valid),
-            Pass::Wiener(var) => {
-                unsafe { group_dct::<L>(col_pilot, rl, &offs, blk_pilot) };
-                wiener(blk, blk_pilot, var, valid)
-            }
+        // SAFETY (the calls below): lengths asserted above, offsets below `cols.read_end()`.
+        // The patch weight, inverse to the patch's residual noise: 1 / retained coefficients
+        // in pass one, 1 / sum of squared gains in pass two.
+        let (divisor, floor) = match pass {
+            Pass::Hard(thr) => (
+                unsafe { group_hard::<L>(col_noisy, rl, &offs, thr, blk) },
+                1.0,
+            ),
+            Pass::Wiener(var) => (
+                unsafe { group_wiener::<L>(col_noisy, col_pilot, rl, &offs, var, blk) },
+                MIN_GAIN_ENERGY,
+            ),
         };
-        unsafe { group_idct_aggregate(blk, w, &offs, rows.clone(), rl, acc, wsum) };
+        let d = divisor.to_array();
+        let mut w = [0f32; LANES];
+        for i in 0..valid {
+            w[i] = 1.0 / d[i].max(floor);
+        }
+        let w = L::from_array(w);
+        let mut wb = [w; 8];
+        for (b, v) in wb.iter_mut().enumerate() {
+            *v = w.scale(KAISER[b]);
+        }
+        unsafe { group_inverse(blk, &wb, &offs, step, rl, colacc, wrow) };
     }
 }
 
-/// `acc / wsum` in place; uncovered (padding) positions become 0 so nothing downstream reads a NaN.
-#[inline(always)]
-fn normalise(acc: &mut [f32], wsum: &[f32]) {
-    for (a, &w) in acc.iter_mut().zip(wsum) {
-        *a = if w > 0.0 { *a / w } else { 0.0 };
+/// Smallest sum of squared Wiener gains a patch is weighted by: bounds the weight of a patch the
+/// pilot says is empty (a grey patch's chroma) to that of a pass-one patch that kept only DC.
+const MIN_GAIN_ENERGY: f32 = 1.0;
+
+/// Walks the grid rows of one pass over a span of rows, telling each grid row what to do with
+/// its rows: the first grid row covering a row stores, later ones add, the last one normalises.
+struct SpanRows {
+    /// The span `q0..q1` and the grid rows overlapping it.
+    q0: usize,
+    q1: usize,
+    /// Rows below this have patches already.
+    touched: usize,
+}
+
+impl SpanRows {
+    fn new(q0: usize, q1: usize) -> Self {
+        Self {
+            q0,
+            q1,
+            touched: q0,
+        }
+    }
+
+    /// Uses of the rows `py..py + 8` of a grid row whose successor (if any) starts at `next`,
+    /// and the first row inside the span. Afterwards rows below `next.min(q1)` are final.
+    fn uses(&mut self, py: usize, next: Option<usize>) -> ([RowUse; PATCH], usize) {
+        let mut uses = [RowUse::Skip; PATCH];
+        for (r, u) in uses.iter_mut().enumerate() {
+            let y = py + r;
+            if y < self.q0 || y >= self.q1 {
+                continue;
+            }
+            let first = y >= self.touched;
+            *u = if next.is_none_or(|n| y < n) {
+                RowUse::Last { first }
+            } else if first {
+                RowUse::First
+            } else {
+                RowUse::Add
+            };
+        }
+        self.touched = self.touched.max((py + PATCH).min(self.q1));
+        (uses, self.q0.max(py) - py)
     }
 }
 
@@ -502,7 +675,10 @@ pub struct DenoiseScratch {
     /// Vertical DCTs of one grid row of the noisy plane and of the pilot.
     col_noisy: Vec<f32>,
     col_pilot: Vec<f32>,
-    /// Coefficients of one lane group, noisy and pilot.
+    /// A grid row's patch sums in vertical frequency, and its weights per column.
+    colacc: Vec<f32>,
+    wrow: Vec<f32>,
+    /// Coefficients of one lane group.
     blk: Vec<f32>,
 }
 
@@ -521,7 +697,9 @@ impl DenoiseScratch {
             out_w: vec![0.0; STRIP * rl],
             col_noisy: vec![0.0; PATCH * rl],
             col_pilot: vec![0.0; PATCH * rl],
-            blk: vec![0.0; 2 * BLOCK],
+            colacc: vec![0.0; PATCH / step * PATCH * rl],
+            wrow: vec![0.0; PATCH / step * rl],
+            blk: vec![0.0; BLOCK],
         }
     }
 }
@@ -722,7 +900,7 @@ impl Denoiser {
         let out_plane = STRIP * rl;
         to_opponent(
             &src[i0 * 3 * self.width..i1 * 3 * self.width],
-            &cols,
+            cols.layout(),
             self.width,
             &mut s.noisy,
             in_plane,
@@ -730,129 +908,82 @@ impl Denoiser {
         let thr = HARD_THRESHOLD * sigma;
         let var = sigma * sigma;
         let rows_out = ye - ys;
+        let pos = |g: usize| grid_pos(g, height, step);
         for c in 0..3 {
             // Pass two runs on luma only (see the module docs); chroma is pass one's estimate,
-            // whose pilot span is then just the output rows.
+            // written straight to the output planes, whose span is then just the output rows.
             let two_pass = c == 0;
             let (q0, q1) = if two_pass { (p0, p1) } else { (ys, ye) };
             let hard = grid_rows_overlapping(q0, q1, height, step);
             let noisy = &s.noisy[c * in_plane..(c + 1) * in_plane];
-            s.pilot[(q0 - p0) * rl..(q1 - p0) * rl].fill(0.0);
-            s.pilot_w[(q0 - p0) * rl..(q1 - p0) * rl].fill(0.0);
             let out = &mut s.out[c * out_plane..(c + 1) * out_plane];
-            out[..rows_out * rl].fill(0.0);
-            s.out_w[..rows_out * rl].fill(0.0);
-            // Pilot rows below `done` are final.
-            let mut done = q0;
+            let mut span = SpanRows::new(q0, q1);
+            let mut span_out = SpanRows::new(ys, ye);
             let mut next = wiener.start;
             for gy in hard.clone() {
-                let py = grid_pos(gy, height, step);
+                let py = pos(gy);
+                let after = (gy + 1 < hard.end).then(|| pos(gy + 1));
                 vertical_dct::<L>(noisy, py - i0, rl, &mut s.col_noisy);
-                // The rows of this patch inside the pilot span.
-                let (r0, r1) = (q0.max(py), q1.min(py + PATCH));
                 grid_row::<L>(
                     &cols,
                     Pass::Hard(thr),
                     &s.col_noisy,
                     &[],
-                    r0 - py..r1 - py,
-                    &mut s.pilot[(r0 - p0) * rl..],
-                    &mut s.pilot_w[(r0 - p0) * rl..],
+                    &mut s.colacc,
+                    &mut s.wrow,
                     &mut s.blk,
                 );
-                let complete = if gy + 1 < hard.end {
-                    grid_pos(gy + 1, height, step).min(q1)
+                let (uses, r0) = span.uses(py, after);
+                let (acc, wsum, base) = if two_pass {
+                    (&mut s.pilot[..], &mut s.pilot_w[..], p0)
                 } else {
-                    q1
+                    (&mut out[..], &mut s.out_w[..], ys)
                 };
-                if complete > done {
-                    normalise(
-                        &mut s.pilot[(done - p0) * rl..(complete - p0) * rl],
-                        &s.pilot_w[(done - p0) * rl..(complete - p0) * rl],
-                    );
-                    done = complete;
-                }
-                while two_pass && next < wiener.end && grid_pos(next, height, step) + PATCH <= done
-                {
-                    let pw = grid_pos(next, height, step);
+                let at = (py + r0 - base) * rl;
+                vertical_inverse::<L>(
+                    &mut s.colacc,
+                    &mut s.wrow,
+                    PATCH / step,
+                    rl,
+                    &uses,
+                    r0,
+                    &mut acc[at..],
+                    &mut wsum[at..],
+                );
+                // Pilot rows below `done` are final: run the pass-two rows that read only those.
+                let done = after.map_or(q1, |a| a.min(q1));
+                while two_pass && next < wiener.end && pos(next) + PATCH <= done {
+                    let pw = pos(next);
+                    let after = (next + 1 < wiener.end).then(|| pos(next + 1));
                     vertical_dct::<L>(noisy, pw - i0, rl, &mut s.col_noisy);
                     vertical_dct::<L>(&s.pilot, pw - p0, rl, &mut s.col_pilot);
-                    let (r0, r1) = (ys.max(pw), ye.min(pw + PATCH));
                     grid_row::<L>(
                         &cols,
                         Pass::Wiener(var),
                         &s.col_noisy,
                         &s.col_pilot,
-                        r0 - pw..r1 - pw,
-                        &mut out[(r0 - ys) * rl..],
-                        &mut s.out_w[(r0 - ys) * rl..],
+                        &mut s.colacc,
+                        &mut s.wrow,
                         &mut s.blk,
+                    );
+                    let (uses, r0) = span_out.uses(pw, after);
+                    let at = (pw + r0 - ys) * rl;
+                    vertical_inverse::<L>(
+                        &mut s.colacc,
+                        &mut s.wrow,
+                        PATCH / step,
+                        rl,
+                        &uses,
+                        r0,
+                        &mut out[at..],
+                        &mut s.out_w[at..],
                     );
                     next += 1;
                 }
             }
-            if two_pass {
-                debug_assert_eq!(next, wiener.end);
-                normalise(&mut out[..rows_out * rl], &s.out_w[..rows_out * rl]);
-            } else {
-                out[..rows_out * rl].copy_from_slice(&s.pilot[(ys - p0) * rl..(ye - p0) * rl]);
-            }
+            debug_assert!(!two_pass || next == wiener.end);
         }
-        from_opponent(&s.out, out_plane, &cols, self.width, rows_out, out);
-    }
-}
-
-/// RGB8 rows to three phase-split opponent planes (`plane` floats apart).
-#[inline(always)]
-fn to_opponent(src: &[u8], cols: &Columns, width: usize, planes: &mut [f32], plane: usize) {
-    let (ky, ku, kv) = (1.0 / 3f32.sqrt(), 1.0 / 2f32.sqrt(), 1.0 / 6f32.sqrt());
-    let (y, rest) = planes.split_at_mut(plane);
-    let (u, v) = rest.split_at_mut(plane);
-    for (r, row) in src.chunks_exact(3 * width).enumerate() {
-        let o = r * cols.row_len;
-        for ph in 0..cols.step {
-            let d = o + ph * cols.phase_len;
-            for (q, px) in row[3 * ph..].chunks(3 * cols.step).enumerate() {
-                let (r, g, b) = (px[0] as f32, px[1] as f32, px[2] as f32);
-                y[d + q] = (r + g + b) * ky;
-                u[d + q] = (r - b) * ku;
-                v[d + q] = (r - 2.0 * g + b) * kv;
-            }
-        }
-    }
-}
-
-/// Phase-split opponent estimates back to RGB8 rows, rounding and clipping.
-#[inline(always)]
-fn from_opponent(
-    planes: &[f32],
-    plane: usize,
-    cols: &Columns,
-    width: usize,
-    rows: usize,
-    out: &mut [u8],
-) {
-    let (ky, ku, kv) = (1.0 / 3f32.sqrt(), 1.0 / 2f32.sqrt(), 1.0 / 6f32.sqrt());
-    for (r, row) in out.chunks_exact_mut(3 * width).take(rows).enumerate() {
-        let o = r * cols.row_len;
-        for ph in 0..cols.step {
-            let d = o + ph * cols.phase_len;
-            for (q, px) in row[3 * ph..].chunks_mut(3 * cols.step).enumerate() {
-                let (y, u, v) = (
-                    planes[d + q],
-                    planes[plane + d + q],
-                    planes[2 * plane + d + q],
-                );
-                let r = y * ky + u * ku + v * kv;
-                let g = y * ky - 2.0 * v * kv;
-                let b = y * ky - u * ku + v * kv;
-                // Round half up after clipping (`round` is a library call, this is two
-                // instructions; the two differ only on values a hair below one half).
-                px[0] = (r.clamp(0.0, 255.0) + 0.5) as u8;
-                px[1] = (g.clamp(0.0, 255.0) + 0.5) as u8;
-                px[2] = (b.clamp(0.0, 255.0) + 0.5) as u8;
-            }
-        }
+        from_opponent(&s.out, out_plane, cols.layout(), self.width, rows_out, out);
     }
 }
 

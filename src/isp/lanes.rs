@@ -37,6 +37,8 @@ pub trait Lanes: Copy {
     fn abs_ge(self, t: Self) -> Self;
     /// Bitwise and: keeps lanes where `m` is a mask of ones.
     fn and(self, m: Self) -> Self;
+    /// All-ones lanes where `self > b` (false for NaN).
+    fn gt(self, b: Self) -> Self;
 
     #[inline(always)]
     fn scale(self, s: f32) -> Self {
@@ -125,6 +127,13 @@ impl Lanes for Portable {
         }
         self
     }
+    #[inline(always)]
+    fn gt(mut self, b: Self) -> Self {
+        for i in 0..LANES {
+            self.0[i] = f32::from_bits(if self.0[i] > b.0[i] { !0 } else { 0 });
+        }
+        self
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -205,6 +214,10 @@ mod avx2 {
         fn and(self, m: Self) -> Self {
             Self(unsafe { _mm256_and_ps(self.0, m.0) })
         }
+        #[inline(always)]
+        fn gt(self, b: Self) -> Self {
+            Self(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self.0, b.0) })
+        }
     }
 }
 
@@ -232,6 +245,7 @@ mod tests {
             x.mul(y).to_array(),
             x.div(y).to_array(),
             x.and(x.abs_ge(y)).to_array(),
+            x.and(x.gt(y)).to_array(),
             x.scale(0.3).to_array(),
             L::load(&buf, 3).to_array(),
             // SAFETY: 3 + LANES <= 2 * LANES.

@@ -12,6 +12,7 @@ pub mod gamma;
 pub mod lanes;
 pub mod levels;
 pub mod noise;
+mod opponent;
 pub mod plan;
 pub mod simd;
 pub mod undistort;
