@@ -329,8 +329,10 @@ unsafe fn group_hard<L: Lanes>(
     thr: f32,
     blk: &mut [f32],
 ) -> L {
-    let (thr, one) = (L::splat(thr), L::splat(1.0));
-    let mut kept = one;
+    let thr = L::splat(thr);
+    // Counted as integers: subtracting a mask (-1) adds one, off the float adders, which the
+    // transforms keep busy.
+    let mut kept = L::splat(f32::from_bits(1));
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let t = dct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
@@ -341,10 +343,10 @@ unsafe fn group_hard<L: Lanes>(
             }
             let keep = v.abs_ge(thr);
             v.and(keep).store(blk, (PATCH * k + l) * LANES);
-            kept = kept.add(one.and(keep));
+            kept = kept.sub_i32(keep);
         }
     }
-    kept
+    kept.i32_to_f32()
 }
 
 /// Pass two on a lane group: the horizontal DCTs of the noisy and the pilot patches, each

@@ -40,6 +40,12 @@ pub trait Lanes: Copy {
     /// All-ones lanes where `self > b` (false for NaN).
     fn gt(self, b: Self) -> Self;
 
+    /// Integer lanes: `self - b` on the lanes' bits as i32 (a mask of ones is -1, so subtracting
+    /// masks counts them).
+    fn sub_i32(self, b: Self) -> Self;
+    /// Integer lanes: the lanes' bits as i32, to f32.
+    fn i32_to_f32(self) -> Self;
+
     #[inline(always)]
     fn scale(self, s: f32) -> Self {
         self.mul(Self::splat(s))
@@ -134,6 +140,20 @@ impl Lanes for Portable {
         }
         self
     }
+    #[inline(always)]
+    fn sub_i32(mut self, b: Self) -> Self {
+        for i in 0..LANES {
+            self.0[i] = f32::from_bits(self.0[i].to_bits().wrapping_sub(b.0[i].to_bits()));
+        }
+        self
+    }
+    #[inline(always)]
+    fn i32_to_f32(mut self) -> Self {
+        for i in 0..LANES {
+            self.0[i] = self.0[i].to_bits() as i32 as f32;
+        }
+        self
+    }
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -218,6 +238,17 @@ mod avx2 {
         fn gt(self, b: Self) -> Self {
             Self(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self.0, b.0) })
         }
+        #[inline(always)]
+        fn sub_i32(self, b: Self) -> Self {
+            unsafe {
+                let d = _mm256_sub_epi32(_mm256_castps_si256(self.0), _mm256_castps_si256(b.0));
+                Self(_mm256_castsi256_ps(d))
+            }
+        }
+        #[inline(always)]
+        fn i32_to_f32(self) -> Self {
+            Self(unsafe { _mm256_cvtepi32_ps(_mm256_castps_si256(self.0)) })
+        }
     }
 }
 
@@ -246,6 +277,8 @@ mod tests {
             x.div(y).to_array(),
             x.and(x.abs_ge(y)).to_array(),
             x.and(x.gt(y)).to_array(),
+            x.sub_i32(y).to_array(),
+            x.sub_i32(y).i32_to_f32().to_array(),
             x.scale(0.3).to_array(),
             L::load(&buf, 3).to_array(),
             // SAFETY: 3 + LANES <= 2 * LANES.
