@@ -391,30 +391,18 @@ unsafe fn group_wiener<L: Lanes>(
 /// Why stop at the vertical frequencies: every patch of a grid row covers the same eight rows,
 /// so the vertical inverse and the window's row taps are the same linear map for all of them
 /// and run once per grid row ([`vertical_inverse`]) instead of once per patch.
-/// Why `PATCH / step` separate sums: column `b` of the group lands at `offs[b]`, and columns
-/// `step` apart land one float apart. Adding both into one buffer makes each load overlap the
-/// store just before it by all but one float, which the CPU cannot forward from the store and
-/// waits for instead (it cost a sixth of the stage). Column `b` goes to sum `b / step`, where
-/// consecutive groups' ranges do not overlap.
 ///
 /// # Safety
-/// `colacc` holds `PATCH / step` sums of `PATCH` rows of `row_len`, `wrow` `PATCH / step` rows,
-/// and every `offs[b] + LANES <= row_len`.
-#[allow(clippy::too_many_arguments)]
+/// `colacc` holds `PATCH` rows of `row_len`, `wrow` one, and every `offs[b] + LANES <= row_len`.
 #[inline(always)]
 unsafe fn group_inverse<L: Lanes>(
     blk: &[f32],
     wb: &[L; 8],
     offs: &[usize; 8],
-    step: usize,
     row_len: usize,
     colacc: &mut [f32],
     wrow: &mut [f32],
 ) {
-    let mut sum = [0usize; 8];
-    for (b, o) in sum.iter_mut().enumerate() {
-        *o = b / step;
-    }
     for k in 0..PATCH {
         let mut t = [L::splat(0.0); 8];
         for (l, v) in t.iter_mut().enumerate() {
@@ -422,7 +410,7 @@ unsafe fn group_inverse<L: Lanes>(
         }
         let z = idct8(&t);
         for b in 0..PATCH {
-            let o = (sum[b] * PATCH + k) * row_len + offs[b];
+            let o = k * row_len + offs[b];
             // SAFETY: the caller's contract.
             unsafe {
                 L::load_unchecked(colacc, o)
@@ -432,7 +420,7 @@ unsafe fn group_inverse<L: Lanes>(
         }
     }
     for b in 0..PATCH {
-        let o = sum[b] * row_len + offs[b];
+        let o = offs[b];
         // SAFETY: the caller's contract.
         unsafe {
             L::load_unchecked(wrow, o)
@@ -456,16 +444,14 @@ enum RowUse {
     Last { first: bool },
 }
 
-/// The vertical inverse of a grid row's `sums` sums (see [`group_inverse`]), with the window's
-/// row taps, into the span's sums `acc`/`wsum` (row 0 of both is patch row `r0`); rows whose
-/// last patches these are get `acc / wsum` (0 where nothing covers a position, the padding).
-/// Leaves `colacc` and `wrow` zero for the next grid row.
-#[allow(clippy::too_many_arguments)]
+/// The vertical inverse of a grid row's sums, with the window's row taps, into the span's
+/// sums `acc`/`wsum` (row 0 of both is patch row `r0`); rows whose last patches these are
+/// get `acc / wsum` (0 where nothing covers a position, the padding). Leaves `colacc` and
+/// `wrow` zero for the next grid row.
 #[inline(always)]
 fn vertical_inverse<L: Lanes>(
     colacc: &mut [f32],
     wrow: &mut [f32],
-    sums: usize,
     row_len: usize,
     uses: &[RowUse; PATCH],
     r0: usize,
@@ -479,27 +465,21 @@ fn vertical_inverse<L: Lanes>(
     assert!(
         r0 <= rows && acc.len() >= (rows - r0) * row_len && wsum.len() >= (rows - r0) * row_len
     );
-    assert!(colacc.len() >= sums * PATCH * row_len && wrow.len() >= sums * row_len);
+    assert!(colacc.len() >= PATCH * row_len && wrow.len() >= row_len);
     assert!(row_len.is_multiple_of(LANES));
     let zero = L::splat(0.0);
     for i in (0..row_len).step_by(LANES) {
         let mut t = [zero; 8];
-        let mut wr = zero;
-        for s in 0..sums {
-            for (k, v) in t.iter_mut().enumerate() {
-                let o = (s * PATCH + k) * row_len + i;
-                // SAFETY: s < sums, k < PATCH and i + LANES <= row_len, asserted above.
-                unsafe {
-                    *v = v.add(L::load_unchecked(colacc, o));
-                    zero.store_unchecked(colacc, o);
-                }
-            }
-            // SAFETY: as above.
+        for (k, v) in t.iter_mut().enumerate() {
+            // SAFETY: k < PATCH and i + LANES <= row_len, asserted above.
             unsafe {
-                wr = wr.add(L::load_unchecked(wrow, s * row_len + i));
-                zero.store_unchecked(wrow, s * row_len + i);
+                *v = L::load_unchecked(colacc, k * row_len + i);
+                zero.store_unchecked(colacc, k * row_len + i);
             }
         }
+        // SAFETY: as above.
+        let wr = unsafe { L::load_unchecked(wrow, i) };
+        unsafe { zero.store_unchecked(wrow, i) };
         let x = idct8(&t);
         for r in 0..PATCH {
             let u = uses[r];
@@ -550,9 +530,7 @@ fn grid_row<L: Lanes>(
     let (step, rl) = (cols.step, cols.row_len);
     // The ranges the unchecked loads below rely on, checked once per grid row (offsets are
     // below `cols.read_end() <= rl`, checked when `cols` was made).
-    let sums = PATCH / step;
-    assert!(col_noisy.len() >= PATCH * rl);
-    assert!(colacc.len() >= sums * PATCH * rl && wrow.len() >= sums * rl);
+    assert!(col_noisy.len() >= PATCH * rl && colacc.len() >= PATCH * rl && wrow.len() >= rl);
     assert!(matches!(pass, Pass::Hard(_)) || col_pilot.len() >= PATCH * rl);
     let groups = cols.regular.div_ceil(LANES) + usize::from(cols.flush.is_some());
     // Column b of the patch at grid column 0; divisions by a run-time step stay out of the loop.
@@ -600,7 +578,7 @@ fn grid_row<L: Lanes>(
         for (b, v) in wb.iter_mut().enumerate() {
             *v = w.scale(KAISER[b]);
         }
-        unsafe { group_inverse(blk, &wb, &offs, step, rl, colacc, wrow) };
+        unsafe { group_inverse(blk, &wb, &offs, rl, colacc, wrow) };
     }
 }
 
@@ -699,8 +677,8 @@ impl DenoiseScratch {
             out_w: vec![0.0; STRIP * rl],
             col_noisy: vec![0.0; PATCH * rl],
             col_pilot: vec![0.0; PATCH * rl],
-            colacc: vec![0.0; PATCH / step * PATCH * rl],
-            wrow: vec![0.0; PATCH / step * rl],
+            colacc: vec![0.0; PATCH * rl],
+            wrow: vec![0.0; rl],
             blk: vec![0.0; BLOCK],
         }
     }
@@ -945,7 +923,6 @@ impl Denoiser {
                 vertical_inverse::<L>(
                     &mut s.colacc,
                     &mut s.wrow,
-                    PATCH / step,
                     rl,
                     &uses,
                     r0,
@@ -973,7 +950,6 @@ impl Denoiser {
                     vertical_inverse::<L>(
                         &mut s.colacc,
                         &mut s.wrow,
-                        PATCH / step,
                         rl,
                         &uses,
                         r0,
