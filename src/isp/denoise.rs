@@ -29,8 +29,13 @@
 //! consecutive grid columns read eight consecutive floats: one SIMD lane per patch, no transposes
 //! and no gathers. The vertical transform of a grid row is done once for the whole row and shared
 //! by all patches on it; the 8-point transforms are even/odd butterflies (22 multiplies instead
-//! of 64). Within a strip of rows the two passes run interleaved, each pass-two row as soon as
-//! the pilot under it is complete, so the working set stays a few rows deep.
+//! of 64). The inverse runs the other way round: each patch's horizontal inverse is added into
+//! the grid row's sums in vertical frequency, and one vertical inverse per grid row (with the
+//! window's row taps) spreads them over the eight rows, since every patch of a grid row covers
+//! the same rows. A band is swept top to bottom once: pass one on luma runs one grid row ahead,
+//! each pass-two row runs as soon as the pilot under it is complete, chroma alongside, and only
+//! the rows around the sweep are kept (rings of 32 rows), so the working set stays a few rows
+//! deep and no rows are computed twice except a halo at the band's top.
 //!
 //! Patch positions are global (every `step` pixels plus one flush with the right and bottom
 //! edges) and every pixel sums its patches in the same order however the frame is split into
@@ -44,15 +49,26 @@ pub use super::noise::{estimate_sigma, sigma_from_raw};
 
 /// Side of a DCT patch.
 pub const PATCH: usize = 8;
-/// Output rows a strip computes at once; bounds the scratch size independently of the band.
-const STRIP: usize = 64;
-/// Pass-two patches reach 7 rows beyond the strip; the pilot they read comes from pass-one
-/// patches that reach 7 rows further.
-const HALO: usize = 2 * (PATCH - 1);
-/// Input rows a strip reads.
-const STRIP_IN: usize = STRIP + 2 * HALO;
-/// Pilot rows a strip needs.
-const STRIP_PILOT: usize = STRIP + 2 * (PATCH - 1);
+/// Rows each ring of planes holds: the band is swept top to bottom and only the rows around the
+/// sweep are kept, row `y` in slot `y % RING`. The live rows span at most 2 patches plus 2 steps
+/// (the pass-one rows run one grid row ahead of the pilot rows that pass two reads), 22 at step 1.
+const RING: usize = 32;
+
+/// Float offset of row `y` in a ring of rows `row_len` long.
+#[inline(always)]
+fn ring(y: usize, row_len: usize) -> usize {
+    (y % RING) * row_len
+}
+
+/// Ring offsets of the rows `py..py + 8` of a grid row.
+#[inline(always)]
+fn ring_rows(py: usize, row_len: usize) -> [usize; PATCH] {
+    let mut rows = [0; PATCH];
+    for (n, r) in rows.iter_mut().enumerate() {
+        *r = ring(py + n, row_len);
+    }
+    rows
+}
 /// Largest frame side accepted: keeps scratch sizes bounded whatever a caller passes.
 pub const MAX_SIDE: usize = 1 << 15;
 
@@ -270,23 +286,23 @@ fn idct8<L: Lanes>(y: &[L; 8]) -> [L; 8] {
     x
 }
 
-/// Vertical DCT of grid row `row0..row0 + 8` of a plane, for every column at once:
-/// `col[k * row_len + i]` is coefficient `k` of column position `i`.
+/// Vertical DCT of a grid row of a plane whose eight rows start at `rows[n]`, for every
+/// column at once: `col[k * row_len + i]` is coefficient `k` of column position `i`.
 #[inline(always)]
-fn vertical_dct<L: Lanes>(plane: &[f32], row0: usize, row_len: usize, col: &mut [f32]) {
-    let plane = &plane[row0 * row_len..(row0 + PATCH) * row_len];
+fn vertical_dct<L: Lanes>(plane: &[f32], rows: &[usize; PATCH], row_len: usize, col: &mut [f32]) {
     let col = &mut col[..PATCH * row_len];
     assert!(row_len.is_multiple_of(LANES));
+    assert!(rows.iter().all(|&r| r + row_len <= plane.len()));
     for i in (0..row_len).step_by(LANES) {
         let mut x = [L::splat(0.0); 8];
-        for (n, v) in x.iter_mut().enumerate() {
-            // SAFETY: n < PATCH and i + LANES <= row_len, within the slices' PATCH rows.
-            *v = unsafe { L::load_unchecked(plane, n * row_len + i) };
+        for (v, &r) in x.iter_mut().zip(rows) {
+            // SAFETY: r + row_len <= plane.len() and i + LANES <= row_len, asserted above.
+            *v = unsafe { L::load_unchecked(plane, r + i) };
         }
         // Indexing, not `into_iter`: the array iterator's moves are not optimised away.
         let t = dct8(&x);
         for (k, v) in t.iter().enumerate() {
-            // SAFETY: as above.
+            // SAFETY: k < PATCH and i + LANES <= row_len, within `col`.
             unsafe { v.store_unchecked(col, k * row_len + i) };
         }
     }
@@ -445,7 +461,7 @@ enum RowUse {
 }
 
 /// The vertical inverse of a grid row's sums, with the window's row taps, into the span's
-/// sums `acc`/`wsum` (row 0 of both is patch row `r0`); rows whose last patches these are
+/// sums `acc`/`wsum`, row `r` of the patches at `rows[r]`; rows whose last patches these are
 /// get `acc / wsum` (0 where nothing covers a position, the padding). Leaves `colacc` and
 /// `wrow` zero for the next grid row.
 #[inline(always)]
@@ -454,17 +470,13 @@ fn vertical_inverse<L: Lanes>(
     wrow: &mut [f32],
     row_len: usize,
     uses: &[RowUse; PATCH],
-    r0: usize,
+    rows: &[usize; PATCH],
     acc: &mut [f32],
     wsum: &mut [f32],
 ) {
-    let rows = uses
-        .iter()
-        .rposition(|&u| u != RowUse::Skip)
-        .map_or(0, |r| r + 1);
-    assert!(
-        r0 <= rows && acc.len() >= (rows - r0) * row_len && wsum.len() >= (rows - r0) * row_len
-    );
+    for (u, &r) in uses.iter().zip(rows) {
+        assert!(*u == RowUse::Skip || (r + row_len <= acc.len() && r + row_len <= wsum.len()));
+    }
     assert!(colacc.len() >= PATCH * row_len && wrow.len() >= row_len);
     assert!(row_len.is_multiple_of(LANES));
     let zero = L::splat(0.0);
@@ -486,9 +498,9 @@ fn vertical_inverse<L: Lanes>(
             if u == RowUse::Skip {
                 continue;
             }
-            let o = (r - r0) * row_len + i;
+            let o = rows[r] + i;
             let (mut v, mut w) = (x[r].scale(KAISER[r]), wr.scale(KAISER[r]));
-            // SAFETY: r0 <= r < rows, so o + LANES <= (rows - r0) * row_len, asserted above.
+            // SAFETY: rows[r] + row_len is within both for used rows, asserted above.
             unsafe {
                 if matches!(u, RowUse::Add | RowUse::Last { first: false }) {
                     v = v.add(L::load_unchecked(acc, o));
@@ -605,9 +617,9 @@ impl SpanRows {
         }
     }
 
-    /// Uses of the rows `py..py + 8` of a grid row whose successor (if any) starts at `next`,
-    /// and the first row inside the span. Afterwards rows below `next.min(q1)` are final.
-    fn uses(&mut self, py: usize, next: Option<usize>) -> ([RowUse; PATCH], usize) {
+    /// Uses of the rows `py..py + 8` of a grid row whose successor (if any) starts at `next`.
+    /// Afterwards rows below `next.min(q1)` are final.
+    fn uses(&mut self, py: usize, next: Option<usize>) -> [RowUse; PATCH] {
         let mut uses = [RowUse::Skip; PATCH];
         for (r, u) in uses.iter_mut().enumerate() {
             let y = py + r;
@@ -624,7 +636,7 @@ impl SpanRows {
             };
         }
         self.touched = self.touched.max((py + PATCH).min(self.q1));
-        (uses, self.q0.max(py) - py)
+        uses
     }
 }
 
@@ -644,12 +656,12 @@ pub struct Denoiser {
 pub struct DenoiseScratch {
     width: usize,
     step: usize,
-    /// Opponent planes of the strip's input rows, phase-split.
+    /// Rings of the three opponent planes of the input, phase-split.
     noisy: Vec<f32>,
-    /// Pass-one sums over the strip's pilot rows (one channel), then the pilot itself.
+    /// Ring of pass-one luma sums, then the pilot itself.
     pilot: Vec<f32>,
     pilot_w: Vec<f32>,
-    /// Pass-two sums over the strip's output rows, then the estimate (three channels).
+    /// Rings of the output sums, then the estimate (three channels).
     out: Vec<f32>,
     out_w: Vec<f32>,
     /// Vertical DCTs of one grid row of the noisy plane and of the pilot.
@@ -670,11 +682,11 @@ impl DenoiseScratch {
         Self {
             width,
             step,
-            noisy: vec![0.0; 3 * STRIP_IN * rl],
-            pilot: vec![0.0; STRIP_PILOT * rl],
-            pilot_w: vec![0.0; STRIP_PILOT * rl],
-            out: vec![0.0; 3 * STRIP * rl],
-            out_w: vec![0.0; STRIP * rl],
+            noisy: vec![0.0; 3 * RING * rl],
+            pilot: vec![0.0; RING * rl],
+            pilot_w: vec![0.0; RING * rl],
+            out: vec![0.0; 3 * RING * rl],
+            out_w: vec![0.0; 3 * RING * rl],
             col_noisy: vec![0.0; PATCH * rl],
             col_pilot: vec![0.0; PATCH * rl],
             colacc: vec![0.0; PATCH * rl],
@@ -801,12 +813,8 @@ impl Denoiser {
                 .copy_from_slice(&src[y0 * stride..y1 * stride]);
             return Ok(());
         }
-        let mut ys = y0;
-        while ys < y1 {
-            let ye = (ys + STRIP).min(y1);
-            let dst = &mut out[(ys - base) * stride..(ye - base) * stride];
-            self.strip_dispatch(src, height, sigma, ys, ye, dst, scratch);
-            ys = ye;
+        if y0 < y1 {
+            self.band_dispatch(src, height, sigma, y0, y1, out, base, scratch);
         }
         Ok(())
     }
@@ -826,16 +834,17 @@ impl Denoiser {
         )
     }
 
-    /// [`Self::strip`] on AVX2 lanes when the CPU has them.
+    /// [`Self::band`] on AVX2 lanes when the CPU has them.
     #[allow(clippy::too_many_arguments)]
-    fn strip_dispatch(
+    fn band_dispatch(
         &self,
         src: &[u8],
         height: usize,
         sigma: f32,
-        ys: usize,
-        ye: usize,
+        y0: usize,
+        y1: usize,
         out: &mut [u8],
+        base: usize,
         s: &mut DenoiseScratch,
     ) {
         #[cfg(target_arch = "x86_64")]
@@ -844,66 +853,73 @@ impl Denoiser {
             unsafe {
                 crate::isp::simd::run_avx2(
                     #[inline(always)]
-                    || self.strip::<super::lanes::Avx2>(src, height, sigma, ys, ye, out, s),
+                    || self.band::<super::lanes::Avx2>(src, height, sigma, y0, y1, out, base, s),
                 )
             };
             return;
         }
-        self.strip::<Portable>(src, height, sigma, ys, ye, out, s)
+        self.band::<Portable>(src, height, sigma, y0, y1, out, base, s)
     }
 
-    /// Output rows `ys..ye` (at most `STRIP`) into `out`.
+    /// Output rows `y0..y1` into `out` (addressed from row `base`), in one sweep down the band.
+    /// Per grid row of output: pass one on luma runs ahead until the pilot under the row is
+    /// final, then pass two on luma and pass one on each chroma channel, then the rows that are
+    /// now final in all three go back to RGB8. Only the band's first rows pay for a halo; the
+    /// rows around the sweep live in rings ([`RING`]).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn strip<L: Lanes>(
+    fn band<L: Lanes>(
         &self,
         src: &[u8],
         height: usize,
         sigma: f32,
-        ys: usize,
-        ye: usize,
+        y0: usize,
+        y1: usize,
         out: &mut [u8],
+        base: usize,
         s: &mut DenoiseScratch,
     ) {
         let cols = self.cols;
-        let (step, rl) = (cols.step, cols.row_len);
-        // Pass-two rows, the pilot rows they read, the pass-one rows covering those, and the
-        // input rows all of them read.
-        let wiener = grid_rows_overlapping(ys, ye, height, step);
-        let p0 = grid_pos(wiener.start, height, step);
-        let p1 = grid_pos(wiener.end - 1, height, step) + PATCH;
-        let luma_hard = grid_rows_overlapping(p0, p1, height, step);
-        let i0 = grid_pos(luma_hard.start, height, step);
-        let i1 = grid_pos(luma_hard.end - 1, height, step) + PATCH;
-        debug_assert!(i1 - i0 <= STRIP_IN && p1 - p0 <= STRIP_PILOT);
-        let in_plane = STRIP_IN * rl;
-        let out_plane = STRIP * rl;
-        to_opponent(
-            &src[i0 * 3 * self.width..i1 * 3 * self.width],
-            cols.layout(),
-            self.width,
-            &mut s.noisy,
-            in_plane,
-        );
-        let thr = HARD_THRESHOLD * sigma;
-        let var = sigma * sigma;
-        let rows_out = ye - ys;
+        let (step, rl, width) = (cols.step, cols.row_len, self.width);
+        let (stride, lay, plane) = (3 * width, cols.layout(), RING * rl);
         let pos = |g: usize| grid_pos(g, height, step);
-        for c in 0..3 {
-            // Pass two runs on luma only (see the module docs); chroma is pass one's estimate,
-            // written straight to the output planes, whose span is then just the output rows.
-            let two_pass = c == 0;
-            let (q0, q1) = if two_pass { (p0, p1) } else { (ys, ye) };
-            let hard = grid_rows_overlapping(q0, q1, height, step);
-            let noisy = &s.noisy[c * in_plane..(c + 1) * in_plane];
-            let out = &mut s.out[c * out_plane..(c + 1) * out_plane];
-            let mut span = SpanRows::new(q0, q1);
-            let mut span_out = SpanRows::new(ys, ye);
-            let mut next = wiener.start;
-            for gy in hard.clone() {
-                let py = pos(gy);
-                let after = (gy + 1 < hard.end).then(|| pos(gy + 1));
-                vertical_dct::<L>(noisy, py - i0, rl, &mut s.col_noisy);
+        // Pass-two (and chroma) grid rows, the pilot rows they read, the pass-one rows covering
+        // those.
+        let wiener = grid_rows_overlapping(y0, y1, height, step);
+        let p0 = pos(wiener.start);
+        let p1 = pos(wiener.end - 1) + PATCH;
+        let hard = grid_rows_overlapping(p0, p1, height, step);
+        let (thr, var) = (HARD_THRESHOLD * sigma, sigma * sigma);
+        // Input rows below `loaded` are in the ring; pilot rows below `pilot_done` and output
+        // rows below `emitted` are final.
+        let mut loaded = pos(hard.start);
+        let mut pilot_done = p0;
+        let mut emitted = y0;
+        let mut pilot_span = SpanRows::new(p0, p1);
+        let mut out_span = [(); 3].map(|_| SpanRows::new(y0, y1));
+        let mut lh = hard.start;
+        for gw in wiener.clone() {
+            let pw = pos(gw);
+            while pilot_done < pw + PATCH {
+                let py = pos(lh);
+                let after = (lh + 1 < hard.end).then(|| pos(lh + 1));
+                debug_assert!(py + PATCH - pw.min(py) <= RING);
+                while loaded < py + PATCH {
+                    let at = ring(loaded, rl);
+                    let (y, rest) = s.noisy.split_at_mut(plane);
+                    let (u, v) = rest.split_at_mut(plane);
+                    to_opponent(
+                        &src[loaded * stride..(loaded + 1) * stride],
+                        lay,
+                        width,
+                        &mut y[at..at + rl],
+                        &mut u[at..at + rl],
+                        &mut v[at..at + rl],
+                    );
+                    loaded += 1;
+                }
+                let rows = ring_rows(py, rl);
+                vertical_dct::<L>(&s.noisy[..plane], &rows, rl, &mut s.col_noisy);
                 grid_row::<L>(
                     &cols,
                     Pass::Hard(thr),
@@ -913,55 +929,67 @@ impl Denoiser {
                     &mut s.wrow,
                     &mut s.blk,
                 );
-                let (uses, r0) = span.uses(py, after);
-                let (acc, wsum, base) = if two_pass {
-                    (&mut s.pilot[..], &mut s.pilot_w[..], p0)
-                } else {
-                    (&mut out[..], &mut s.out_w[..], ys)
-                };
-                let at = (py + r0 - base) * rl;
+                let uses = pilot_span.uses(py, after);
                 vertical_inverse::<L>(
                     &mut s.colacc,
                     &mut s.wrow,
                     rl,
                     &uses,
-                    r0,
-                    &mut acc[at..],
-                    &mut wsum[at..],
+                    &rows,
+                    &mut s.pilot,
+                    &mut s.pilot_w,
                 );
-                // Pilot rows below `done` are final: run the pass-two rows that read only those.
-                let done = after.map_or(q1, |a| a.min(q1));
-                while two_pass && next < wiener.end && pos(next) + PATCH <= done {
-                    let pw = pos(next);
-                    let after = (next + 1 < wiener.end).then(|| pos(next + 1));
-                    vertical_dct::<L>(noisy, pw - i0, rl, &mut s.col_noisy);
-                    vertical_dct::<L>(&s.pilot, pw - p0, rl, &mut s.col_pilot);
-                    grid_row::<L>(
-                        &cols,
-                        Pass::Wiener(var),
-                        &s.col_noisy,
-                        &s.col_pilot,
-                        &mut s.colacc,
-                        &mut s.wrow,
-                        &mut s.blk,
-                    );
-                    let (uses, r0) = span_out.uses(pw, after);
-                    let at = (pw + r0 - ys) * rl;
-                    vertical_inverse::<L>(
-                        &mut s.colacc,
-                        &mut s.wrow,
-                        rl,
-                        &uses,
-                        r0,
-                        &mut out[at..],
-                        &mut s.out_w[at..],
-                    );
-                    next += 1;
-                }
+                pilot_done = after.map_or(p1, |a| a.min(p1));
+                lh += 1;
             }
-            debug_assert!(!two_pass || next == wiener.end);
+            // Pass two on luma (see the module docs), pass one on chroma.
+            let after = (gw + 1 < wiener.end).then(|| pos(gw + 1));
+            let rows = ring_rows(pw, rl);
+            for (c, span) in out_span.iter_mut().enumerate() {
+                let planes = c * plane..(c + 1) * plane;
+                vertical_dct::<L>(&s.noisy[planes.clone()], &rows, rl, &mut s.col_noisy);
+                let pass = if c == 0 {
+                    vertical_dct::<L>(&s.pilot, &rows, rl, &mut s.col_pilot);
+                    Pass::Wiener(var)
+                } else {
+                    Pass::Hard(thr)
+                };
+                grid_row::<L>(
+                    &cols,
+                    pass,
+                    &s.col_noisy,
+                    &s.col_pilot,
+                    &mut s.colacc,
+                    &mut s.wrow,
+                    &mut s.blk,
+                );
+                let uses = span.uses(pw, after);
+                vertical_inverse::<L>(
+                    &mut s.colacc,
+                    &mut s.wrow,
+                    rl,
+                    &uses,
+                    &rows,
+                    &mut s.out[planes.clone()],
+                    &mut s.out_w[planes],
+                );
+            }
+            let done = after.map_or(y1, |a| a.min(y1));
+            while emitted < done {
+                let at = ring(emitted, rl);
+                let row = (emitted - base) * stride;
+                from_opponent(
+                    &s.out[at..at + rl],
+                    &s.out[plane + at..plane + at + rl],
+                    &s.out[2 * plane + at..2 * plane + at + rl],
+                    lay,
+                    width,
+                    &mut out[row..row + stride],
+                );
+                emitted += 1;
+            }
         }
-        from_opponent(&s.out, out_plane, cols.layout(), self.width, rows_out, out);
+        debug_assert_eq!(emitted, y1);
     }
 }
 

@@ -35,101 +35,93 @@ fn simd_pixels(width: usize) -> usize {
     (3 * width - 4) / 96 * 32
 }
 
-/// RGB8 rows (`3 * width` bytes each) to three phase-split opponent planes, `plane` floats
-/// apart; row `r` of each plane starts at `r * row_len`.
+/// One RGB8 row (`3 * width` bytes) to its phase-split opponent rows `y`, `u`, `v`
+/// (`row_len` floats each; positions no pixel maps to are left as they are).
 pub(crate) fn to_opponent(
-    src: &[u8],
+    row: &[u8],
     lay: PhaseLayout,
     width: usize,
-    planes: &mut [f32],
-    plane: usize,
+    y: &mut [f32],
+    u: &mut [f32],
+    v: &mut [f32],
 ) {
-    let rows = src.len() / (3 * width).max(1);
     assert!(width <= lay.phase_len * lay.step && lay.row_len == lay.step * lay.phase_len);
-    assert!(rows * lay.row_len <= plane && planes.len() >= 3 * plane);
+    assert!(row.len() == 3 * width);
+    assert!(y.len() >= lay.row_len && u.len() >= lay.row_len && v.len() >= lay.row_len);
     #[cfg(target_arch = "x86_64")]
     if lay.step == 4 && super::simd::use_avx2() {
         // SAFETY: the CPU has AVX2; the ranges were checked above.
-        unsafe { to_opponent_step4_avx2(src, lay, width, planes, plane) };
+        unsafe { to_opponent_step4_avx2(row, lay, width, y, u, v) };
         return;
     }
-    to_opponent_scalar(src, lay, width, 0, planes, plane);
+    to_opponent_scalar(row, lay, 0..width, y, u, v);
 }
 
-/// The scalar conversion of pixels `from..width` of every row.
+/// The scalar conversion of pixels `xs` of a row.
 #[inline(always)]
 fn to_opponent_scalar(
-    src: &[u8],
+    row: &[u8],
     lay: PhaseLayout,
-    width: usize,
-    from: usize,
-    planes: &mut [f32],
-    plane: usize,
+    xs: std::ops::Range<usize>,
+    y: &mut [f32],
+    u: &mut [f32],
+    v: &mut [f32],
 ) {
     let (ky, ku, kv) = factors();
-    let (y, rest) = planes.split_at_mut(plane);
-    let (u, v) = rest.split_at_mut(plane);
-    for (r, row) in src.chunks_exact(3 * width).enumerate() {
-        let o = r * lay.row_len;
-        for x in from..width {
-            let d = o + (x % lay.step) * lay.phase_len + x / lay.step;
-            let px = &row[3 * x..3 * x + 3];
-            let (r, g, b) = (px[0] as f32, px[1] as f32, px[2] as f32);
-            y[d] = (r + g + b) * ky;
-            u[d] = (r - b) * ku;
-            v[d] = (r - 2.0 * g + b) * kv;
-        }
+    for x in xs {
+        let d = (x % lay.step) * lay.phase_len + x / lay.step;
+        let px = &row[3 * x..3 * x + 3];
+        let (r, g, b) = (px[0] as f32, px[1] as f32, px[2] as f32);
+        y[d] = (r + g + b) * ky;
+        u[d] = (r - b) * ku;
+        v[d] = (r - 2.0 * g + b) * kv;
     }
 }
 
-/// Phase-split opponent estimates (`plane` floats apart) back to `rows` RGB8 rows, clipping
-/// to 0..=255 and rounding half up.
+/// Phase-split opponent estimates `y`, `u`, `v` back to one RGB8 row, clipping to 0..=255 and
+/// rounding half up.
 pub(crate) fn from_opponent(
-    planes: &[f32],
-    plane: usize,
+    y: &[f32],
+    u: &[f32],
+    v: &[f32],
     lay: PhaseLayout,
     width: usize,
-    rows: usize,
-    out: &mut [u8],
+    row: &mut [u8],
 ) {
     assert!(width <= lay.phase_len * lay.step && lay.row_len == lay.step * lay.phase_len);
-    assert!(rows * lay.row_len <= plane && planes.len() >= 3 * plane);
-    assert!(out.len() >= rows * 3 * width);
+    assert!(row.len() == 3 * width);
+    assert!(y.len() >= lay.row_len && u.len() >= lay.row_len && v.len() >= lay.row_len);
     #[cfg(target_arch = "x86_64")]
     if lay.step == 4 && super::simd::use_avx2() {
         // SAFETY: the CPU has AVX2; the ranges were checked above.
-        unsafe { from_opponent_step4_avx2(planes, plane, lay, width, rows, out) };
+        unsafe { from_opponent_step4_avx2(y, u, v, lay, width, row) };
         return;
     }
-    from_opponent_scalar(planes, plane, lay, width, rows, 0, out);
+    from_opponent_scalar(y, u, v, lay, 0..width, row);
 }
 
 #[inline(always)]
 fn from_opponent_scalar(
-    planes: &[f32],
-    plane: usize,
+    y: &[f32],
+    u: &[f32],
+    v: &[f32],
     lay: PhaseLayout,
-    width: usize,
-    rows: usize,
-    from: usize,
-    out: &mut [u8],
+    xs: std::ops::Range<usize>,
+    row: &mut [u8],
 ) {
     let (ky, ku, kv) = factors();
-    for (r, row) in out.chunks_exact_mut(3 * width).take(rows).enumerate() {
-        let o = r * lay.row_len;
-        for x in from..width {
-            let d = o + (x % lay.step) * lay.phase_len + x / lay.step;
-            let (y, u, v) = (planes[d], planes[plane + d], planes[2 * plane + d]);
-            let r = y * ky + u * ku + v * kv;
-            let g = y * ky - 2.0 * v * kv;
-            let b = y * ky - u * ku + v * kv;
-            // Round half up after clipping (`round` is a library call, this is two
-            // instructions; the two differ only on values a hair below one half).
-            let px = &mut row[3 * x..3 * x + 3];
-            px[0] = (r.clamp(0.0, 255.0) + 0.5) as u8;
-            px[1] = (g.clamp(0.0, 255.0) + 0.5) as u8;
-            px[2] = (b.clamp(0.0, 255.0) + 0.5) as u8;
-        }
+    for x in xs {
+        let d = (x % lay.step) * lay.phase_len + x / lay.step;
+        let (y, u, v) = (y[d], u[d], v[d]);
+        let r = y * ky + u * ku + v * kv;
+        let g = y * ky - 2.0 * v * kv;
+        let b = y * ky - u * ku + v * kv;
+        // Round half up after clipping (`round` is a library call, this is two
+        // instructions; the two differ only on values a hair below one half).
+        let px = &mut row[3 * x..3 * x + 3];
+        px[0] = (r.clamp(0.0, 255.0) + 0.5) as u8;
+        px[1] = (g.clamp(0.0, 255.0) + 0.5) as u8;
+        px[2] = (b.clamp(0.0, 255.0) + 0.5) as u8;
     }
 }
 
@@ -150,76 +142,72 @@ const TRANSPOSE4: [i8; 16] = [0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 
 // Phases index the three colours' registers at once.
 #[allow(clippy::needless_range_loop)]
 unsafe fn to_opponent_step4_avx2(
-    src: &[u8],
+    row: &[u8],
     lay: PhaseLayout,
     width: usize,
-    planes: &mut [f32],
-    plane: usize,
+    y: &mut [f32],
+    u: &mut [f32],
+    v: &mut [f32],
 ) {
     use std::arch::x86_64::*;
-    let (ky, ku, kv) = factors();
     let simd = simd_pixels(width);
-    let (y, rest) = planes.split_at_mut(plane);
-    let (u, v) = rest.split_at_mut(plane);
     let gather = _mm_loadu_si128(GATHER_RGB.as_ptr() as *const __m128i);
     let transpose = _mm256_broadcastsi128_si256(_mm_loadu_si128(TRANSPOSE4.as_ptr() as *const _));
     let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+    let (ky, ku, kv) = factors();
     let (fy, fu, fv) = (_mm256_set1_ps(ky), _mm256_set1_ps(ku), _mm256_set1_ps(kv));
-    for (r, row) in src.chunks_exact(3 * width).enumerate() {
-        let o = r * lay.row_len;
-        for blk in 0..simd / 32 {
-            let p = &row[96 * blk..96 * blk + 100];
-            // Groups of 4 pixels: x[q] holds the R, G and B bytes of pixels 4q..4q+4.
-            let mut x = [_mm_setzero_si128(); 8];
-            for (q, xq) in x.iter_mut().enumerate() {
-                // SAFETY: 12q + 16 <= 100 bytes of `p`.
-                let raw = unsafe { _mm_loadu_si128(p.as_ptr().add(12 * q) as *const __m128i) };
-                *xq = _mm_shuffle_epi8(raw, gather);
-            }
-            // Lane 0 groups 0..4, lane 1 groups 4..8; then one register per colour whose dword
-            // q holds the colour of pixels 4q..4q+4.
-            let g: [__m256i; 4] = [
-                _mm256_set_m128i(x[4], x[0]),
-                _mm256_set_m128i(x[5], x[1]),
-                _mm256_set_m128i(x[6], x[2]),
-                _mm256_set_m128i(x[7], x[3]),
-            ];
-            let a = _mm256_unpacklo_epi32(g[0], g[1]);
-            let b = _mm256_unpacklo_epi32(g[2], g[3]);
-            let c = _mm256_unpackhi_epi32(g[0], g[1]);
-            let d = _mm256_unpackhi_epi32(g[2], g[3]);
-            let colours = [
-                _mm256_unpacklo_epi64(a, b),
-                _mm256_unpackhi_epi64(a, b),
-                _mm256_unpacklo_epi64(c, d),
-            ];
-            // Per colour and phase, the 8 groups' values as i32 lanes.
-            let mut ch = [[_mm256_setzero_si256(); 4]; 3];
-            for (cv, out) in colours.iter().zip(ch.iter_mut()) {
-                let t = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(*cv, transpose), order);
-                let (lo, hi) = (_mm256_castsi256_si128(t), _mm256_extracti128_si256::<1>(t));
-                out[0] = _mm256_cvtepu8_epi32(lo);
-                out[1] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(lo));
-                out[2] = _mm256_cvtepu8_epi32(hi);
-                out[3] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(hi));
-            }
-            for ph in 0..4 {
-                let (rr, gg, bb) = (ch[0][ph], ch[1][ph], ch[2][ph]);
-                let sum = _mm256_add_epi32(_mm256_add_epi32(rr, gg), bb);
-                let diff = _mm256_sub_epi32(rr, bb);
-                let v2 = _mm256_add_epi32(_mm256_sub_epi32(rr, _mm256_add_epi32(gg, gg)), bb);
-                let at = o + ph * lay.phase_len + 8 * blk;
-                let (dy, du, dv) = (&mut y[at..at + 8], &mut u[at..at + 8], &mut v[at..at + 8]);
-                // SAFETY: each destination is 8 floats long.
-                unsafe {
-                    _mm256_storeu_ps(dy.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(sum), fy));
-                    _mm256_storeu_ps(du.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(diff), fu));
-                    _mm256_storeu_ps(dv.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(v2), fv));
-                }
+    for blk in 0..simd / 32 {
+        let p = &row[96 * blk..96 * blk + 100];
+        // Groups of 4 pixels: x[q] holds the R, G and B bytes of pixels 4q..4q+4.
+        let mut x = [_mm_setzero_si128(); 8];
+        for (q, xq) in x.iter_mut().enumerate() {
+            // SAFETY: 12q + 16 <= 100 bytes of `p`.
+            let raw = unsafe { _mm_loadu_si128(p.as_ptr().add(12 * q) as *const __m128i) };
+            *xq = _mm_shuffle_epi8(raw, gather);
+        }
+        // Lane 0 groups 0..4, lane 1 groups 4..8; then one register per colour whose dword
+        // q holds the colour of pixels 4q..4q+4.
+        let g: [__m256i; 4] = [
+            _mm256_set_m128i(x[4], x[0]),
+            _mm256_set_m128i(x[5], x[1]),
+            _mm256_set_m128i(x[6], x[2]),
+            _mm256_set_m128i(x[7], x[3]),
+        ];
+        let a = _mm256_unpacklo_epi32(g[0], g[1]);
+        let b = _mm256_unpacklo_epi32(g[2], g[3]);
+        let c = _mm256_unpackhi_epi32(g[0], g[1]);
+        let d = _mm256_unpackhi_epi32(g[2], g[3]);
+        let colours = [
+            _mm256_unpacklo_epi64(a, b),
+            _mm256_unpackhi_epi64(a, b),
+            _mm256_unpacklo_epi64(c, d),
+        ];
+        // Per colour and phase, the 8 groups' values as i32 lanes.
+        let mut ch = [[_mm256_setzero_si256(); 4]; 3];
+        for (cv, out) in colours.iter().zip(ch.iter_mut()) {
+            let t = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(*cv, transpose), order);
+            let (lo, hi) = (_mm256_castsi256_si128(t), _mm256_extracti128_si256::<1>(t));
+            out[0] = _mm256_cvtepu8_epi32(lo);
+            out[1] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(lo));
+            out[2] = _mm256_cvtepu8_epi32(hi);
+            out[3] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(hi));
+        }
+        for ph in 0..4 {
+            let (rr, gg, bb) = (ch[0][ph], ch[1][ph], ch[2][ph]);
+            let sum = _mm256_add_epi32(_mm256_add_epi32(rr, gg), bb);
+            let diff = _mm256_sub_epi32(rr, bb);
+            let v2 = _mm256_add_epi32(_mm256_sub_epi32(rr, _mm256_add_epi32(gg, gg)), bb);
+            let at = ph * lay.phase_len + 8 * blk;
+            let (dy, du, dv) = (&mut y[at..at + 8], &mut u[at..at + 8], &mut v[at..at + 8]);
+            // SAFETY: each destination is 8 floats long.
+            unsafe {
+                _mm256_storeu_ps(dy.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(sum), fy));
+                _mm256_storeu_ps(du.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(diff), fu));
+                _mm256_storeu_ps(dv.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(v2), fv));
             }
         }
     }
-    to_opponent_scalar(src, lay, width, simd, planes, plane);
+    to_opponent_scalar(row, lay, simd..width, y, u, v);
 }
 
 /// # Safety
@@ -229,12 +217,12 @@ unsafe fn to_opponent_step4_avx2(
 // Phases index the three colours' registers at once.
 #[allow(clippy::needless_range_loop)]
 unsafe fn from_opponent_step4_avx2(
-    planes: &[f32],
-    plane: usize,
+    y: &[f32],
+    u: &[f32],
+    v: &[f32],
     lay: PhaseLayout,
     width: usize,
-    rows: usize,
-    out: &mut [u8],
+    row: &mut [u8],
 ) {
     use std::arch::x86_64::*;
     let (ky, ku, kv) = factors();
@@ -255,69 +243,60 @@ unsafe fn from_opponent_step4_avx2(
             half,
         ))
     };
-    for (r, row) in out.chunks_exact_mut(3 * width).take(rows).enumerate() {
-        let o = r * lay.row_len;
-        for blk in 0..simd / 32 {
-            // Per colour and phase, the 8 groups' values.
-            let mut ch = [[_mm256_setzero_si256(); 4]; 3];
-            for ph in 0..4 {
-                let at = o + ph * lay.phase_len + 8 * blk;
-                let (sy, su, sv) = (
-                    &planes[at..at + 8],
-                    &planes[plane + at..plane + at + 8],
-                    &planes[2 * plane + at..2 * plane + at + 8],
-                );
-                // SAFETY: each source is 8 floats long.
-                let (yy, uu, vv) = unsafe {
-                    (
-                        _mm256_mul_ps(_mm256_loadu_ps(sy.as_ptr()), fy),
-                        _mm256_mul_ps(_mm256_loadu_ps(su.as_ptr()), fu),
-                        _mm256_loadu_ps(sv.as_ptr()),
-                    )
+    for blk in 0..simd / 32 {
+        // Per colour and phase, the 8 groups' values.
+        let mut ch = [[_mm256_setzero_si256(); 4]; 3];
+        for ph in 0..4 {
+            let at = ph * lay.phase_len + 8 * blk;
+            let (sy, su, sv) = (&y[at..at + 8], &u[at..at + 8], &v[at..at + 8]);
+            // SAFETY: each source is 8 floats long.
+            let (yy, uu, vv) = unsafe {
+                (
+                    _mm256_mul_ps(_mm256_loadu_ps(sy.as_ptr()), fy),
+                    _mm256_mul_ps(_mm256_loadu_ps(su.as_ptr()), fu),
+                    _mm256_loadu_ps(sv.as_ptr()),
+                )
+            };
+            let vk = _mm256_mul_ps(vv, fv);
+            ch[0][ph] = quantise(_mm256_add_ps(_mm256_add_ps(yy, uu), vk));
+            ch[1][ph] = quantise(_mm256_sub_ps(yy, _mm256_mul_ps(_mm256_mul_ps(two, vv), fv)));
+            ch[2][ph] = quantise(_mm256_add_ps(_mm256_sub_ps(yy, uu), vk));
+        }
+        // One register per colour whose dword q holds the colour of pixels 4q..4q+4
+        // (groups 0..4 in lane 0, 4..8 in lane 1).
+        let mut col = [_mm256_setzero_si256(); 3];
+        for (c, dst) in ch.iter().zip(col.iter_mut()) {
+            let lo = _mm256_packus_epi32(c[0], c[1]);
+            let hi = _mm256_packus_epi32(c[2], c[3]);
+            *dst = _mm256_shuffle_epi8(_mm256_packus_epi16(lo, hi), transpose);
+        }
+        let z = _mm256_setzero_si256();
+        let a = _mm256_unpacklo_epi32(col[0], col[1]);
+        let b = _mm256_unpacklo_epi32(col[2], z);
+        let c = _mm256_unpackhi_epi32(col[0], col[1]);
+        let d = _mm256_unpackhi_epi32(col[2], z);
+        let groups = [
+            _mm256_shuffle_epi8(_mm256_unpacklo_epi64(a, b), scatter),
+            _mm256_shuffle_epi8(_mm256_unpackhi_epi64(a, b), scatter),
+            _mm256_shuffle_epi8(_mm256_unpacklo_epi64(c, d), scatter),
+            _mm256_shuffle_epi8(_mm256_unpackhi_epi64(c, d), scatter),
+        ];
+        let p = &mut row[96 * blk..96 * blk + 100];
+        // In ascending order: each 16-byte store's last 4 bytes are overwritten by the
+        // next, the block's last by the next block or the scalar tail.
+        for half in 0..2 {
+            for (q, g) in groups.iter().enumerate() {
+                let v = if half == 0 {
+                    _mm256_castsi256_si128(*g)
+                } else {
+                    _mm256_extracti128_si256::<1>(*g)
                 };
-                let vk = _mm256_mul_ps(vv, fv);
-                ch[0][ph] = quantise(_mm256_add_ps(_mm256_add_ps(yy, uu), vk));
-                ch[1][ph] = quantise(_mm256_sub_ps(yy, _mm256_mul_ps(_mm256_mul_ps(two, vv), fv)));
-                ch[2][ph] = quantise(_mm256_add_ps(_mm256_sub_ps(yy, uu), vk));
-            }
-            // One register per colour whose dword q holds the colour of pixels 4q..4q+4
-            // (groups 0..4 in lane 0, 4..8 in lane 1).
-            let mut col = [_mm256_setzero_si256(); 3];
-            for (c, dst) in ch.iter().zip(col.iter_mut()) {
-                let lo = _mm256_packus_epi32(c[0], c[1]);
-                let hi = _mm256_packus_epi32(c[2], c[3]);
-                *dst = _mm256_shuffle_epi8(_mm256_packus_epi16(lo, hi), transpose);
-            }
-            let z = _mm256_setzero_si256();
-            let a = _mm256_unpacklo_epi32(col[0], col[1]);
-            let b = _mm256_unpacklo_epi32(col[2], z);
-            let c = _mm256_unpackhi_epi32(col[0], col[1]);
-            let d = _mm256_unpackhi_epi32(col[2], z);
-            let groups = [
-                _mm256_shuffle_epi8(_mm256_unpacklo_epi64(a, b), scatter),
-                _mm256_shuffle_epi8(_mm256_unpackhi_epi64(a, b), scatter),
-                _mm256_shuffle_epi8(_mm256_unpacklo_epi64(c, d), scatter),
-                _mm256_shuffle_epi8(_mm256_unpackhi_epi64(c, d), scatter),
-            ];
-            let p = &mut row[96 * blk..96 * blk + 100];
-            // In ascending order: each 16-byte store's last 4 bytes are overwritten by the
-            // next, the block's last by the next block or the scalar tail.
-            for half in 0..2 {
-                for (q, g) in groups.iter().enumerate() {
-                    let v = if half == 0 {
-                        _mm256_castsi256_si128(*g)
-                    } else {
-                        _mm256_extracti128_si256::<1>(*g)
-                    };
-                    // SAFETY: 12 * 7 + 16 <= 100 bytes of `p`.
-                    unsafe {
-                        _mm_storeu_si128(p.as_mut_ptr().add(12 * (4 * half + q)) as *mut _, v)
-                    };
-                }
+                // SAFETY: 12 * 7 + 16 <= 100 bytes of `p`.
+                unsafe { _mm_storeu_si128(p.as_mut_ptr().add(12 * (4 * half + q)) as *mut _, v) };
             }
         }
     }
-    from_opponent_scalar(planes, plane, lay, width, rows, simd, out);
+    from_opponent_scalar(y, u, v, lay, simd..width, row);
 }
 
 #[cfg(test)]
@@ -345,13 +324,19 @@ mod tests {
     fn conversions_match_the_scalar_copy_and_round_trip() {
         for width in [1, 7, 31, 32, 33, 34, 64, 65, 97, 130, 333] {
             for step in [1, 2, 4] {
-                let (lay, rows) = (layout(width, step), 3);
-                let plane = rows * lay.row_len;
-                let src = pixels(3 * width * rows, width as u32);
-                let mut got = vec![f32::NAN; 3 * plane];
+                let lay = layout(width, step);
+                let n = lay.row_len;
+                let src = pixels(3 * width, width as u32);
+                let mut got = vec![0f32; 3 * n];
                 let mut want = got.clone();
-                to_opponent(&src, lay, width, &mut got, plane);
-                to_opponent_scalar(&src, lay, width, 0, &mut want, plane);
+                {
+                    let (y, rest) = got.split_at_mut(n);
+                    let (u, v) = rest.split_at_mut(n);
+                    to_opponent(&src, lay, width, y, u, v);
+                    let (y, rest) = want.split_at_mut(n);
+                    let (u, v) = rest.split_at_mut(n);
+                    to_opponent_scalar(&src, lay, 0..width, y, u, v);
+                }
                 for (i, (a, b)) in got.iter().zip(&want).enumerate() {
                     assert_eq!(
                         a.to_bits(),
@@ -359,30 +344,24 @@ mod tests {
                         "width {width} step {step} float {i}"
                     );
                 }
+                let (y, rest) = got.split_at(n);
+                let (u, v) = rest.split_at(n);
+                let mut same = vec![0u8; src.len()];
+                from_opponent(y, u, v, lay, width, &mut same);
+                assert_eq!(same, src, "width {width} step {step}: round trip");
                 // Perturbed estimates, including values out of range, back to bytes.
                 let est: Vec<f32> = got
                     .iter()
                     .enumerate()
-                    .map(|(i, v)| {
-                        if v.is_nan() {
-                            0.0
-                        } else {
-                            v + (i % 13) as f32 * 7.3 - 40.0
-                        }
-                    })
+                    .map(|(i, v)| v + (i % 13) as f32 * 7.3 - 40.0)
                     .collect();
+                let (y, rest) = est.split_at(n);
+                let (u, v) = rest.split_at(n);
                 let mut back = vec![0u8; src.len()];
                 let mut back_want = vec![0u8; src.len()];
-                from_opponent(&est, plane, lay, width, rows, &mut back);
-                from_opponent_scalar(&est, plane, lay, width, rows, 0, &mut back_want);
+                from_opponent(y, u, v, lay, width, &mut back);
+                from_opponent_scalar(y, u, v, lay, 0..width, &mut back_want);
                 assert_eq!(back, back_want, "width {width} step {step}");
-                let mut same = vec![0u8; src.len()];
-                let clean: Vec<f32> = got
-                    .iter()
-                    .map(|v| if v.is_nan() { 0.0 } else { *v })
-                    .collect();
-                from_opponent(&clean, plane, lay, width, rows, &mut same);
-                assert_eq!(same, src, "width {width} step {step}: round trip");
             }
         }
     }
