@@ -333,7 +333,8 @@ unsafe fn load_columns<L: Lanes>(
 
 /// Pass one on a lane group: the horizontal DCT of eight patches from the vertical
 /// coefficients, hard-thresholded as it is stored into `blk` (the DC coefficient, the patch
-/// mean, is always kept). Returns the count of retained coefficients per lane.
+/// mean, is always kept). Returns the count of retained coefficients per lane, and which rows
+/// of vertical frequency kept any coefficient in any lane (bit `k`).
 ///
 /// # Safety
 /// As [`load_columns`].
@@ -344,14 +345,16 @@ unsafe fn group_hard<L: Lanes>(
     offs: &[usize; 8],
     thr: f32,
     blk: &mut [f32],
-) -> L {
+) -> (L, u8) {
     let thr = L::splat(thr);
     // Counted as integers: subtracting a mask (-1) adds one, off the float adders, which the
     // transforms keep busy.
     let mut kept = L::splat(f32::from_bits(1));
+    let mut rows = 1u8;
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let t = dct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
+        let mut any = L::splat(0.0);
         for (l, &v) in t.iter().enumerate() {
             if k == 0 && l == 0 {
                 v.store(blk, 0);
@@ -360,9 +363,11 @@ unsafe fn group_hard<L: Lanes>(
             let keep = v.abs_ge(thr);
             v.and(keep).store(blk, (PATCH * k + l) * LANES);
             kept = kept.sub_i32(keep);
+            any = any.or(keep);
         }
+        rows |= u8::from(any.any()) << k;
     }
-    kept.i32_to_f32()
+    (kept.i32_to_f32(), rows)
 }
 
 /// Pass two on a lane group: the horizontal DCTs of the noisy and the pilot patches, each
@@ -404,6 +409,10 @@ unsafe fn group_wiener<L: Lanes>(
 /// vertical-frequency sums `colacc` with the per-lane patch weight times the window's column
 /// taps, `wb[b]`; `wrow` sums the weights per column.
 ///
+/// Rows of vertical frequency not in `rows` (bit `k`) are all zero and add nothing: after the
+/// hard threshold most are (chroma keeps little beyond the patch mean), and skipping them saves
+/// their transforms.
+///
 /// Why stop at the vertical frequencies: every patch of a grid row covers the same eight rows,
 /// so the vertical inverse and the window's row taps are the same linear map for all of them
 /// and run once per grid row ([`vertical_inverse`]) instead of once per patch.
@@ -413,6 +422,7 @@ unsafe fn group_wiener<L: Lanes>(
 #[inline(always)]
 unsafe fn group_inverse<L: Lanes>(
     blk: &[f32],
+    rows: u8,
     wb: &[L; 8],
     offs: &[usize; 8],
     row_len: usize,
@@ -420,6 +430,9 @@ unsafe fn group_inverse<L: Lanes>(
     wrow: &mut [f32],
 ) {
     for k in 0..PATCH {
+        if rows & (1 << k) == 0 {
+            continue;
+        }
         let mut t = [L::splat(0.0); 8];
         for (l, v) in t.iter_mut().enumerate() {
             *v = L::load(blk, (PATCH * k + l) * LANES);
@@ -570,14 +583,15 @@ fn grid_row<L: Lanes>(
         // SAFETY (the calls below): lengths asserted above, offsets below `cols.read_end()`.
         // The patch weight, inverse to the patch's residual noise: 1 / retained coefficients
         // in pass one, 1 / sum of squared gains in pass two.
-        let (divisor, floor) = match pass {
-            Pass::Hard(thr) => (
-                unsafe { group_hard::<L>(col_noisy, rl, &offs, thr, blk) },
-                1.0,
-            ),
+        let (divisor, floor, rows) = match pass {
+            Pass::Hard(thr) => {
+                let (kept, rows) = unsafe { group_hard::<L>(col_noisy, rl, &offs, thr, blk) };
+                (kept, 1.0, rows)
+            }
             Pass::Wiener(var) => (
                 unsafe { group_wiener::<L>(col_noisy, col_pilot, rl, &offs, var, blk) },
                 MIN_GAIN_ENERGY,
+                u8::MAX,
             ),
         };
         let d = divisor.to_array();
@@ -590,7 +604,7 @@ fn grid_row<L: Lanes>(
         for (b, v) in wb.iter_mut().enumerate() {
             *v = w.scale(KAISER[b]);
         }
-        unsafe { group_inverse(blk, &wb, &offs, rl, colacc, wrow) };
+        unsafe { group_inverse(blk, rows, &wb, &offs, rl, colacc, wrow) };
     }
 }
 

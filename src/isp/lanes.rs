@@ -39,6 +39,10 @@ pub trait Lanes: Copy {
     fn and(self, m: Self) -> Self;
     /// All-ones lanes where `self > b` (false for NaN).
     fn gt(self, b: Self) -> Self;
+    /// Bitwise or.
+    fn or(self, b: Self) -> Self;
+    /// Whether any lane has its sign bit set (for a mask: whether any lane is set).
+    fn any(self) -> bool;
 
     /// Integer lanes: `self - b` on the lanes' bits as i32 (a mask of ones is -1, so subtracting
     /// masks counts them).
@@ -141,6 +145,17 @@ impl Lanes for Portable {
         self
     }
     #[inline(always)]
+    fn or(mut self, b: Self) -> Self {
+        for i in 0..LANES {
+            self.0[i] = f32::from_bits(self.0[i].to_bits() | b.0[i].to_bits());
+        }
+        self
+    }
+    #[inline(always)]
+    fn any(self) -> bool {
+        self.0.iter().any(|v| v.is_sign_negative())
+    }
+    #[inline(always)]
     fn sub_i32(mut self, b: Self) -> Self {
         for i in 0..LANES {
             self.0[i] = f32::from_bits(self.0[i].to_bits().wrapping_sub(b.0[i].to_bits()));
@@ -239,6 +254,14 @@ mod avx2 {
             Self(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self.0, b.0) })
         }
         #[inline(always)]
+        fn or(self, b: Self) -> Self {
+            Self(unsafe { _mm256_or_ps(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn any(self) -> bool {
+            unsafe { _mm256_movemask_ps(self.0) != 0 }
+        }
+        #[inline(always)]
         fn sub_i32(self, b: Self) -> Self {
             unsafe {
                 let d = _mm256_sub_epi32(_mm256_castps_si256(self.0), _mm256_castps_si256(b.0));
@@ -278,6 +301,9 @@ mod tests {
             x.and(x.abs_ge(y)).to_array(),
             x.and(x.gt(y)).to_array(),
             x.sub_i32(y).to_array(),
+            x.or(y).to_array(),
+            [f32::from(u8::from(x.any())); LANES],
+            [f32::from(u8::from(x.abs_ge(L::splat(1e9)).any())); LANES],
             x.sub_i32(y).i32_to_f32().to_array(),
             x.scale(0.3).to_array(),
             L::load(&buf, 3).to_array(),
