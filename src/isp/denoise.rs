@@ -54,6 +54,10 @@ pub const PATCH: usize = 8;
 /// (the pass-one rows run one grid row ahead of the pilot rows that pass two reads), 22 at step 1.
 const RING: usize = 32;
 
+/// Pass-one luma grid rows whose vertical DCTs are kept for pass two: at step 4 pass one runs
+/// one grid row ahead, so two suffice; at smaller steps it runs further and pass two recomputes.
+const LUMA_COLS: usize = 2;
+
 /// Float offset of row `y` in a ring of rows `row_len` long.
 #[inline(always)]
 fn ring(y: usize, row_len: usize) -> usize {
@@ -681,6 +685,10 @@ pub struct DenoiseScratch {
     /// Vertical DCTs of one grid row of the noisy plane and of the pilot.
     col_noisy: Vec<f32>,
     col_pilot: Vec<f32>,
+    /// The vertical DCTs of the last [`LUMA_COLS`] pass-one luma grid rows, slot `g % LUMA_COLS`
+    /// holding grid row `luma_tags[slot]`: pass two reads the same noisy rows a grid row later.
+    col_luma: Vec<f32>,
+    luma_tags: [usize; LUMA_COLS],
     /// A grid row's patch sums in vertical frequency, and its weights per column.
     colacc: Vec<f32>,
     wrow: Vec<f32>,
@@ -703,6 +711,8 @@ impl DenoiseScratch {
             out_w: vec![0.0; 3 * RING * rl],
             col_noisy: vec![0.0; PATCH * rl],
             col_pilot: vec![0.0; PATCH * rl],
+            col_luma: vec![0.0; LUMA_COLS * PATCH * rl],
+            luma_tags: [usize::MAX; LUMA_COLS],
             colacc: vec![0.0; PATCH * rl],
             wrow: vec![0.0; rl],
             blk: vec![0.0; BLOCK],
@@ -912,6 +922,7 @@ impl Denoiser {
         let mut pilot_span = SpanRows::new(p0, p1);
         let mut out_span = [(); 3].map(|_| SpanRows::new(y0, y1));
         let mut lh = hard.start;
+        s.luma_tags = [usize::MAX; LUMA_COLS];
         for gw in wiener.clone() {
             let pw = pos(gw);
             while pilot_done < pw + PATCH {
@@ -933,11 +944,14 @@ impl Denoiser {
                     loaded += 1;
                 }
                 let rows = ring_rows(py, rl);
-                vertical_dct::<L>(&s.noisy[..plane], &rows, rl, &mut s.col_noisy);
+                let slot = lh % LUMA_COLS;
+                let col = &mut s.col_luma[slot * PATCH * rl..(slot + 1) * PATCH * rl];
+                vertical_dct::<L>(&s.noisy[..plane], &rows, rl, col);
+                s.luma_tags[slot] = lh;
                 grid_row::<L>(
                     &cols,
                     Pass::Hard(thr),
-                    &s.col_noisy,
+                    col,
                     &[],
                     &mut s.colacc,
                     &mut s.wrow,
@@ -961,7 +975,13 @@ impl Denoiser {
             let rows = ring_rows(pw, rl);
             for (c, span) in out_span.iter_mut().enumerate() {
                 let planes = c * plane..(c + 1) * plane;
-                vertical_dct::<L>(&s.noisy[planes.clone()], &rows, rl, &mut s.col_noisy);
+                let slot = gw % LUMA_COLS;
+                let col = if c == 0 && s.luma_tags[slot] == gw {
+                    &s.col_luma[slot * PATCH * rl..(slot + 1) * PATCH * rl]
+                } else {
+                    vertical_dct::<L>(&s.noisy[planes.clone()], &rows, rl, &mut s.col_noisy);
+                    &s.col_noisy
+                };
                 let pass = if c == 0 {
                     vertical_dct::<L>(&s.pilot, &rows, rl, &mut s.col_pilot);
                     Pass::Wiener(var)
@@ -971,7 +991,7 @@ impl Denoiser {
                 grid_row::<L>(
                     &cols,
                     pass,
-                    &s.col_noisy,
+                    col,
                     &s.col_pilot,
                     &mut s.colacc,
                     &mut s.wrow,
