@@ -351,14 +351,16 @@ unsafe fn group_hard<L: Lanes>(
     blk: &mut [f32],
 ) -> (L, u8) {
     let thr = L::splat(thr);
-    // Counted as integers: subtracting a mask (-1) adds one, off the float adders, which the
-    // transforms keep busy.
+    // Counted as integers, off the float adders, which the transforms keep busy: a mask is -1,
+    // so a row's sum of masks is minus its retained count, negative (sign bit set) in every
+    // lane that kept any.
+    let zero = L::splat(0.0);
     let mut kept = L::splat(f32::from_bits(1));
     let mut rows = 1u8;
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let t = dct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
-        let mut any = L::splat(0.0);
+        let mut row = zero;
         for (l, &v) in t.iter().enumerate() {
             if k == 0 && l == 0 {
                 v.store(blk, 0);
@@ -366,10 +368,10 @@ unsafe fn group_hard<L: Lanes>(
             }
             let keep = v.abs_ge(thr);
             v.and(keep).store(blk, (PATCH * k + l) * LANES);
-            kept = kept.sub_i32(keep);
-            any = any.or(keep);
+            row = row.add_i32(keep);
         }
-        rows |= u8::from(any.any()) << k;
+        rows |= u8::from(row.any()) << k;
+        kept = kept.sub_i32(row);
     }
     (kept.i32_to_f32(), rows)
 }
@@ -598,12 +600,9 @@ fn grid_row<L: Lanes>(
                 u8::MAX,
             ),
         };
-        let d = divisor.to_array();
-        let mut w = [0f32; LANES];
-        for i in 0..valid {
-            w[i] = 1.0 / d[i].max(floor);
-        }
-        let w = L::from_array(w);
+        let w = L::splat(1.0)
+            .div(divisor.max(L::splat(floor)))
+            .and(L::load(&VALID, LANES - valid));
         let mut wb = [w; 8];
         for (b, v) in wb.iter_mut().enumerate() {
             *v = w.scale(KAISER[b]);
@@ -611,6 +610,17 @@ fn grid_row<L: Lanes>(
         unsafe { group_inverse(blk, rows, &wb, &offs, rl, colacc, wrow) };
     }
 }
+
+/// Lane masks: the eight floats from `VALID[8 - n]` are `n` masks of ones, then zeros.
+const VALID: [f32; 2 * LANES] = {
+    let mut m = [0f32; 2 * LANES];
+    let mut i = 0;
+    while i < LANES {
+        m[i] = f32::from_bits(!0);
+        i += 1;
+    }
+    m
+};
 
 /// Smallest sum of squared Wiener gains a patch is weighted by: bounds the weight of a patch the
 /// pilot says is empty (a grey patch's chroma) to that of a pass-one patch that kept only DC.

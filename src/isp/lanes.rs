@@ -41,6 +41,10 @@ pub trait Lanes: Copy {
     fn gt(self, b: Self) -> Self;
     /// Bitwise or.
     fn or(self, b: Self) -> Self;
+    /// `self` where `self > b`, else `b` (so `b` for NaN), as the x86 instruction does.
+    fn max(self, b: Self) -> Self;
+    /// Integer lanes: `self + b` on the lanes' bits as i32.
+    fn add_i32(self, b: Self) -> Self;
     /// Whether any lane has its sign bit set (for a mask: whether any lane is set).
     fn any(self) -> bool;
 
@@ -156,6 +160,24 @@ impl Lanes for Portable {
         self.0.iter().any(|v| v.is_sign_negative())
     }
     #[inline(always)]
+    fn max(mut self, b: Self) -> Self {
+        for i in 0..LANES {
+            self.0[i] = if self.0[i] > b.0[i] {
+                self.0[i]
+            } else {
+                b.0[i]
+            };
+        }
+        self
+    }
+    #[inline(always)]
+    fn add_i32(mut self, b: Self) -> Self {
+        for i in 0..LANES {
+            self.0[i] = f32::from_bits(self.0[i].to_bits().wrapping_add(b.0[i].to_bits()));
+        }
+        self
+    }
+    #[inline(always)]
     fn sub_i32(mut self, b: Self) -> Self {
         for i in 0..LANES {
             self.0[i] = f32::from_bits(self.0[i].to_bits().wrapping_sub(b.0[i].to_bits()));
@@ -262,6 +284,17 @@ mod avx2 {
             unsafe { _mm256_movemask_ps(self.0) != 0 }
         }
         #[inline(always)]
+        fn max(self, b: Self) -> Self {
+            Self(unsafe { _mm256_max_ps(self.0, b.0) })
+        }
+        #[inline(always)]
+        fn add_i32(self, b: Self) -> Self {
+            unsafe {
+                let d = _mm256_add_epi32(_mm256_castps_si256(self.0), _mm256_castps_si256(b.0));
+                Self(_mm256_castsi256_ps(d))
+            }
+        }
+        #[inline(always)]
         fn sub_i32(self, b: Self) -> Self {
             unsafe {
                 let d = _mm256_sub_epi32(_mm256_castps_si256(self.0), _mm256_castps_si256(b.0));
@@ -302,6 +335,10 @@ mod tests {
             x.and(x.gt(y)).to_array(),
             x.sub_i32(y).to_array(),
             x.or(y).to_array(),
+            x.max(y).to_array(),
+            x.max(L::splat(f32::NAN)).to_array(),
+            L::splat(f32::NAN).max(x).to_array(),
+            x.add_i32(y).to_array(),
             [f32::from(u8::from(x.any())); LANES],
             [f32::from(u8::from(x.abs_ge(L::splat(1e9)).any())); LANES],
             x.sub_i32(y).i32_to_f32().to_array(),
