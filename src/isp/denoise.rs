@@ -50,8 +50,9 @@ pub use super::noise::{estimate_sigma, sigma_from_raw};
 /// Side of a DCT patch.
 pub const PATCH: usize = 8;
 /// Rows each ring of planes holds: the band is swept top to bottom and only the rows around the
-/// sweep are kept, row `y` in slot `y % RING`. The live rows span at most 2 patches plus 2 steps
-/// (the pass-one rows run one grid row ahead of the pilot rows that pass two reads), 22 at step 1.
+/// sweep are kept, row `y` in slot `y % RING`. Live rows reach from 7 above the pass-two grid
+/// row being computed (where a band starts) to 15 below it (pass one runs until the pilot under
+/// that grid row is final), 22 at most for any step.
 const RING: usize = 32;
 
 /// Pass-one luma grid rows whose vertical DCTs are kept for pass two: at step 4 pass one runs
@@ -73,6 +74,7 @@ fn ring_rows(py: usize, row_len: usize) -> [usize; PATCH] {
     }
     rows
 }
+
 /// Largest frame side accepted: keeps scratch sizes bounded whatever a caller passes.
 pub const MAX_SIDE: usize = 1 << 15;
 
@@ -629,7 +631,7 @@ const MIN_GAIN_ENERGY: f32 = 1.0;
 /// Walks the grid rows of one pass over a span of rows, telling each grid row what to do with
 /// its rows: the first grid row covering a row stores, later ones add, the last one normalises.
 struct SpanRows {
-    /// The span `q0..q1` and the grid rows overlapping it.
+    /// The rows computed, `q0..q1`.
     q0: usize,
     q1: usize,
     /// Rows below this have patches already.

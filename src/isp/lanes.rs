@@ -4,8 +4,10 @@
 //! denoiser's patch transforms keep 64 vectors live through nested butterflies, and there the
 //! auto-vectoriser chose shuffles and half-width registers and ran slower than scalar code.
 //! Kernels written against [`Lanes`] say which operation happens on which lane; the AVX2 copy is
-//! one instruction per call. Both implementations use only IEEE add, sub, mul, div, max and
-//! bitwise masks (never fused multiply-add), so they give the same bits.
+//! one instruction per call. Both implementations use only IEEE add, sub, mul, div, max,
+//! bitwise masks and exact integer operations on the lanes' bits (never fused multiply-add: it
+//! saved the AVX2 path 7% and made the portable one, which has no FMA instruction on x86-64's
+//! baseline, five times slower), so they give the same bits.
 
 /// Number of lanes.
 pub const LANES: usize = 8;
