@@ -28,8 +28,10 @@
 //! pixels. The planes are stored split by column phase (`x % step`), so the patches of eight
 //! consecutive grid columns read eight consecutive floats: one SIMD lane per patch, no transposes
 //! and no gathers. The vertical transform of a grid row is done once for the whole row and shared
-//! by all patches on it; the 8-point transforms are even/odd butterflies (22 multiplies instead
-//! of 64). The inverse runs the other way round: each patch's horizontal inverse is added into
+//! by all patches on it; the 8-point transforms are Arai, Agui and Nakajima's scaled DCT (29
+//! additions and 5 multiplications), their scales folded into per-coefficient thresholds, noise
+//! variances and one multiply before the inverse (the inverse is the forward's flow graph
+//! transposed). The inverse runs the other way round: each patch's horizontal inverse is added into
 //! the grid row's sums in vertical frequency, and one vertical inverse per grid row (with the
 //! window's row taps) spreads them over the eight rows, since every patch of a grid row covers
 //! the same rows. A band is swept top to bottom once: pass one on luma runs one grid row ahead,
@@ -222,74 +224,101 @@ impl Columns {
     }
 }
 
-/// Constants of the orthonormal 8-point DCT-II, `C[k][n] = a_k cos(pi (2n+1) k / 16)`.
-mod dct {
-    /// C[0][n] = C[4][0] = 1 / sqrt 8.
-    pub const C0: f32 = 0.353_553_38;
-    /// C[2][0] = cos(pi/8) / 2 and C[2][1] = cos(3pi/8) / 2.
-    pub const C2A: f32 = 0.461_939_77;
-    pub const C2B: f32 = 0.191_341_72;
-    /// Odd rows C[2m+1][n], n = 0..4 (the other half is antisymmetric).
-    pub const ODD: [[f32; 4]; 4] = [
-        [0.490_392_64, 0.415_734_8, 0.277_785_12, 0.097_545_16],
-        [0.415_734_8, -0.097_545_16, -0.490_392_64, -0.277_785_12],
-        [0.277_785_12, -0.490_392_64, 0.097_545_16, 0.415_734_8],
-        [0.097_545_16, -0.277_785_12, 0.415_734_8, -0.490_392_64],
+/// Constants of the scaled 8-point DCT (Arai, Agui and Nakajima's factorisation).
+mod aan {
+    /// cos(pi/4), cos(3pi/8), cos(pi/8) - cos(3pi/8), cos(pi/8) + cos(3pi/8).
+    pub const C4: f32 = 0.707_106_77;
+    pub const R: f32 = 0.382_683_43;
+    pub const Q: f32 = 0.541_196_1;
+    pub const P: f32 = 1.306_563;
+    /// Output `k` of [`super::fdct8`] is `SCALE[k]` times the orthonormal DCT-II coefficient:
+    /// sqrt 8 for `k = 0`, else 4 cos(k pi / 16) (`tests::scaled_transforms_match_the_dct_matrix`
+    /// checks them).
+    pub const SCALE: [f32; 8] = [
+        2.828_427_1,
+        3.923_141_2,
+        3.695_518_1,
+        3.325_878_4,
+        2.828_427_1,
+        2.222_280_9,
+        1.530_733_7,
+        0.780_361_3,
     ];
 }
 
-/// Forward orthonormal 8-point DCT-II of eight lanes at once, by its even/odd split: the even
-/// outputs are a 4-point DCT of x[n] + x[7-n], the odd ones a 4x4 product with x[n] - x[7-n].
-#[inline(always)]
-fn dct8<L: Lanes>(x: &[L; 8]) -> [L; 8] {
-    use dct::*;
-    let s = [
-        x[0].add(x[7]),
-        x[1].add(x[6]),
-        x[2].add(x[5]),
-        x[3].add(x[4]),
-    ];
-    let d = [
-        x[0].sub(x[7]),
-        x[1].sub(x[6]),
-        x[2].sub(x[5]),
-        x[3].sub(x[4]),
-    ];
-    let (ss0, ss1) = (s[0].add(s[3]), s[1].add(s[2]));
-    let (sd0, sd1) = (s[0].sub(s[3]), s[1].sub(s[2]));
-    let mut y = [ss0.add(ss1).scale(C0); 8];
-    y[2] = sd0.scale(C2A).add(sd1.scale(C2B));
-    y[4] = ss0.sub(ss1).scale(C0);
-    y[6] = sd0.scale(C2B).sub(sd1.scale(C2A));
-    for m in 0..4 {
-        // Closures and `array::from_fn` are kept out of kernels: they are not always inlined
-        // into the AVX2 copy, and the intrinsics inside them then become calls.
-        let r = &ODD[m];
-        let a = d[0].scale(r[0]).add(d[1].scale(r[1]));
-        let b = d[2].scale(r[2]).add(d[3].scale(r[3]));
-        y[2 * m + 1] = a.add(b);
+/// Per coefficient `8k + l` of a patch, `1 / (SCALE[k] SCALE[l])^2`: takes a forward-scaled
+/// coefficient to the input [`idct8`] expects (which scales by `SCALE` again).
+const DESCALE: [f32; 64] = {
+    let mut d = [0f32; 64];
+    let mut c = 0;
+    while c < 64 {
+        let s = aan::SCALE[c / 8] * aan::SCALE[c % 8];
+        d[c] = 1.0 / (s * s);
+        c += 1;
     }
-    y
+    d
+};
+
+/// The 8-point DCT-II of eight lanes at once, each output `k` scaled by `aan::SCALE[k]`: 29
+/// additions and 5 multiplications (the orthonormal even/odd split needs 28 and 22). The
+/// scales are folded into the per-coefficient thresholds, noise variances and [`DESCALE`].
+#[inline(always)]
+fn fdct8<L: Lanes>(x: &[L; 8]) -> [L; 8] {
+    use aan::*;
+    let (s0, d0) = (x[0].add(x[7]), x[0].sub(x[7]));
+    let (s1, d1) = (x[1].add(x[6]), x[1].sub(x[6]));
+    let (s2, d2) = (x[2].add(x[5]), x[2].sub(x[5]));
+    let (s3, d3) = (x[3].add(x[4]), x[3].sub(x[4]));
+    let (e0, e3) = (s0.add(s3), s0.sub(s3));
+    let (e1, e2) = (s1.add(s2), s1.sub(s2));
+    let z1 = e2.add(e3).scale(C4);
+    let (a0, a1, a2) = (d3.add(d2), d2.add(d1), d1.add(d0));
+    let z5 = a0.sub(a2).scale(R);
+    let z2 = a0.scale(Q).add(z5);
+    let z4 = a2.scale(P).add(z5);
+    let z3 = a1.scale(C4);
+    let (z11, z13) = (d0.add(z3), d0.sub(z3));
+    [
+        e0.add(e1),
+        z11.add(z4),
+        e3.add(z1),
+        z13.sub(z2),
+        e0.sub(e1),
+        z13.add(z2),
+        e3.sub(z1),
+        z11.sub(z4),
+    ]
 }
 
-/// Inverse of [`dct8`] (the transposed matrix), by the same split.
+/// The transpose of [`fdct8`] (its flow graph run backwards, the same operation count): the
+/// inverse DCT of `SCALE[k] * y[k]`.
 #[inline(always)]
 fn idct8<L: Lanes>(y: &[L; 8]) -> [L; 8] {
-    use dct::*;
-    let p = y[0].add(y[4]).scale(C0);
-    let q = y[0].sub(y[4]).scale(C0);
-    let r = y[2].scale(C2A).add(y[6].scale(C2B));
-    let t = y[2].scale(C2B).sub(y[6].scale(C2A));
-    let e = [p.add(r), q.add(t), q.sub(t), p.sub(r)];
-    let mut x = [p; 8];
-    for n in 0..4 {
-        let a = y[1].scale(ODD[0][n]).add(y[3].scale(ODD[1][n]));
-        let b = y[5].scale(ODD[2][n]).add(y[7].scale(ODD[3][n]));
-        let o = a.add(b);
-        x[n] = e[n].add(o);
-        x[7 - n] = e[n].sub(o);
-    }
-    x
+    use aan::*;
+    let (z13, z2) = (y[5].add(y[3]), y[5].sub(y[3]));
+    let (z11, z4) = (y[1].add(y[7]), y[1].sub(y[7]));
+    let z3 = z11.sub(z13);
+    let t5 = z2.add(z4).scale(R);
+    let a0 = z2.scale(Q).add(t5);
+    let a2 = z4.scale(P).sub(t5);
+    let a1 = z3.scale(C4);
+    let d0 = z11.add(z13).add(a2);
+    let (d1, d2, d3) = (a1.add(a2), a0.add(a1), a0);
+    let u = y[2].sub(y[6]).scale(C4);
+    let (e3, e2) = (y[2].add(y[6]).add(u), u);
+    let (e0, e1) = (y[0].add(y[4]), y[0].sub(y[4]));
+    let (s0, s3) = (e0.add(e3), e0.sub(e3));
+    let (s1, s2) = (e1.add(e2), e1.sub(e2));
+    [
+        s0.add(d0),
+        s1.add(d1),
+        s2.add(d2),
+        s3.add(d3),
+        s3.sub(d3),
+        s2.sub(d2),
+        s1.sub(d1),
+        s0.sub(d0),
+    ]
 }
 
 /// Vertical DCT of a grid row of a plane whose eight rows start at `rows[n]`, for every
@@ -306,7 +335,7 @@ fn vertical_dct<L: Lanes>(plane: &[f32], rows: &[usize; PATCH], row_len: usize, 
             *v = unsafe { L::load_unchecked(plane, r + i) };
         }
         // Indexing, not `into_iter`: the array iterator's moves are not optimised away.
-        let t = dct8(&x);
+        let t = fdct8(&x);
         for (k, v) in t.iter().enumerate() {
             // SAFETY: k < PATCH and i + LANES <= row_len, within `col`.
             unsafe { v.store_unchecked(col, k * row_len + i) };
@@ -349,10 +378,9 @@ unsafe fn group_hard<L: Lanes>(
     col: &[f32],
     row_len: usize,
     offs: &[usize; 8],
-    thr: f32,
+    thr: &[f32; 64],
     blk: &mut [f32],
 ) -> (L, u8) {
-    let thr = L::splat(thr);
     // Counted as integers, off the float adders, which the transforms keep busy: a mask is -1,
     // so a row's sum of masks is minus its retained count, negative (sign bit set) in every
     // lane that kept any.
@@ -361,15 +389,16 @@ unsafe fn group_hard<L: Lanes>(
     let mut rows = 1u8;
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
-        let t = dct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
+        let t = fdct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
         let mut row = zero;
         for (l, &v) in t.iter().enumerate() {
-            if k == 0 && l == 0 {
-                v.store(blk, 0);
+            let c = PATCH * k + l;
+            if c == 0 {
+                v.scale(DESCALE[0]).store(blk, 0);
                 continue;
             }
-            let keep = v.abs_ge(thr);
-            v.and(keep).store(blk, (PATCH * k + l) * LANES);
+            let keep = v.abs_ge(L::splat(thr[c]));
+            v.and(keep).scale(DESCALE[c]).store(blk, c * LANES);
             row = row.add_i32(keep);
         }
         rows |= u8::from(row.any()) << k;
@@ -390,24 +419,24 @@ unsafe fn group_wiener<L: Lanes>(
     col_pilot: &[f32],
     row_len: usize,
     offs: &[usize; 8],
-    var: f32,
+    var: &[f32; 64],
     blk: &mut [f32],
 ) -> L {
-    let var = L::splat(var);
     let mut energy = L::splat(0.0);
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
-        let p = dct8(&unsafe { load_columns::<L>(col_pilot, row_len, k, offs) });
+        let p = fdct8(&unsafe { load_columns::<L>(col_pilot, row_len, k, offs) });
         let mut g = [L::splat(0.0); 8];
         for l in 0..PATCH {
             let p2 = p[l].mul(p[l]);
-            g[l] = p2.div(p2.add(var));
+            g[l] = p2.div(p2.add(L::splat(var[PATCH * k + l])));
             energy = energy.add(g[l].mul(g[l]));
         }
         // SAFETY: the caller's contract.
-        let t = dct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
+        let t = fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
         for l in 0..PATCH {
-            t[l].mul(g[l]).store(blk, (PATCH * k + l) * LANES);
+            let c = PATCH * k + l;
+            t[l].mul(g[l].scale(DESCALE[c])).store(blk, c * LANES);
         }
     }
     energy
@@ -540,11 +569,11 @@ fn vertical_inverse<L: Lanes>(
 
 /// Which pass a grid row runs.
 #[derive(Clone, Copy)]
-enum Pass {
-    /// Hard threshold at this level.
-    Hard(f32),
-    /// Wiener with this noise variance.
-    Wiener(f32),
+enum Pass<'a> {
+    /// Hard threshold at these levels (per scaled coefficient).
+    Hard(&'a [f32; 64]),
+    /// Wiener with these noise variances (per scaled coefficient).
+    Wiener(&'a [f32; 64]),
 }
 
 /// One grid row of patches of one channel, from the vertical DCTs of the noisy plane (and of
@@ -925,7 +954,14 @@ impl Denoiser {
         let p0 = pos(wiener.start);
         let p1 = pos(wiener.end - 1) + PATCH;
         let hard = grid_rows_overlapping(p0, p1, height, step);
-        let (thr, var) = (HARD_THRESHOLD * sigma, sigma * sigma);
+        // The threshold and the noise variance of each coefficient as the scaled transforms
+        // give it.
+        let (mut thr, mut var) = ([0f32; 64], [0f32; 64]);
+        for c in 0..64 {
+            let s = aan::SCALE[c / PATCH] * aan::SCALE[c % PATCH];
+            thr[c] = HARD_THRESHOLD * sigma * s;
+            var[c] = sigma * sigma * s * s;
+        }
         // Input rows below `loaded` are in the ring; pilot rows below `pilot_done` and output
         // rows below `emitted` are final.
         let mut loaded = pos(hard.start);
@@ -962,7 +998,7 @@ impl Denoiser {
                 s.luma_tags[slot] = lh;
                 grid_row::<L>(
                     &cols,
-                    Pass::Hard(thr),
+                    Pass::Hard(&thr),
                     col,
                     &[],
                     &mut s.colacc,
@@ -996,9 +1032,9 @@ impl Denoiser {
                 };
                 let pass = if c == 0 {
                     vertical_dct::<L>(&s.pilot, &rows, rl, &mut s.col_pilot);
-                    Pass::Wiener(var)
+                    Pass::Wiener(&var)
                 } else {
-                    Pass::Hard(thr)
+                    Pass::Hard(&thr)
                 };
                 grid_row::<L>(
                     &cols,
@@ -1054,27 +1090,51 @@ mod tests {
         })
     }
 
+    /// The scaled transforms against the DCT matrix: `fdct8` is `SCALE * C x`, `idct8` is
+    /// `C^T (SCALE * y)`, the scales are sqrt 8 and 4 cos(k pi / 16), and `DESCALE` undoes two
+    /// of them per axis.
     #[test]
-    fn butterflies_match_the_dct_matrix() {
+    fn scaled_transforms_match_the_dct_matrix() {
         let c = dct_matrix();
+        for (k, &s) in aan::SCALE.iter().enumerate() {
+            let want = if k == 0 {
+                8f64.sqrt()
+            } else {
+                4.0 * (k as f64 * std::f64::consts::PI / 16.0).cos()
+            };
+            assert!((s as f64 - want).abs() < 1e-6, "scale {k}: {s} vs {want}");
+        }
         let x: [[f32; LANES]; 8] =
             std::array::from_fn(|n| std::array::from_fn(|i| ((n * 37 + i * 11) % 23) as f32 - 9.0));
         let xl: [Portable; 8] = std::array::from_fn(|n| Portable::from_array(x[n]));
-        let y = dct8(&xl);
+        let y = fdct8(&xl);
         for k in 0..8 {
             for i in 0..LANES {
-                let want: f64 = (0..8).map(|n| c[k][n] * x[n][i] as f64).sum();
+                let want: f64 =
+                    (0..8).map(|n| c[k][n] * x[n][i] as f64).sum::<f64>() * aan::SCALE[k] as f64;
+                let got = y[k].to_array()[i] as f64;
                 assert!(
-                    (y[k].to_array()[i] as f64 - want).abs() < 1e-4,
-                    "k {k} lane {i}"
+                    (got - want).abs() < 1e-4,
+                    "forward k {k} lane {i}: {got} vs {want}"
                 );
             }
         }
-        let back = idct8(&y);
+        let back = idct8(&xl);
         for n in 0..8 {
             for i in 0..LANES {
-                assert!((back[n].to_array()[i] - x[n][i]).abs() < 1e-4);
+                let want: f64 = (0..8)
+                    .map(|k| c[k][n] * aan::SCALE[k] as f64 * x[k][i] as f64)
+                    .sum();
+                let got = back[n].to_array()[i] as f64;
+                assert!(
+                    (got - want).abs() < 1e-4,
+                    "inverse n {n} lane {i}: {got} vs {want}"
+                );
             }
+        }
+        for (i, &d) in DESCALE.iter().enumerate() {
+            let s = aan::SCALE[i / 8] as f64 * aan::SCALE[i % 8] as f64;
+            assert!((d as f64 * s * s - 1.0).abs() < 1e-6);
         }
     }
 
