@@ -20,6 +20,15 @@ pub(crate) struct PhaseLayout {
     pub row_len: usize,
 }
 
+impl PhaseLayout {
+    /// The ranges both conversions (and their AVX2 copies) rely on.
+    fn check(&self, width: usize, row_bytes: usize, planes: [usize; 3]) {
+        assert!(width <= self.phase_len * self.step && self.row_len == self.step * self.phase_len);
+        assert!(row_bytes == 3 * width);
+        assert!(planes.iter().all(|&n| n >= self.row_len));
+    }
+}
+
 #[inline(always)]
 fn factors() -> (f32, f32, f32) {
     (1.0 / 3f32.sqrt(), 1.0 / 2f32.sqrt(), 1.0 / 6f32.sqrt())
@@ -45,9 +54,7 @@ pub(crate) fn to_opponent(
     u: &mut [f32],
     v: &mut [f32],
 ) {
-    assert!(width <= lay.phase_len * lay.step && lay.row_len == lay.step * lay.phase_len);
-    assert!(row.len() == 3 * width);
-    assert!(y.len() >= lay.row_len && u.len() >= lay.row_len && v.len() >= lay.row_len);
+    lay.check(width, row.len(), [y.len(), u.len(), v.len()]);
     #[cfg(target_arch = "x86_64")]
     if lay.step == 4 && super::simd::use_avx2() {
         // SAFETY: the CPU has AVX2; the ranges were checked above.
@@ -88,9 +95,7 @@ pub(crate) fn from_opponent(
     width: usize,
     row: &mut [u8],
 ) {
-    assert!(width <= lay.phase_len * lay.step && lay.row_len == lay.step * lay.phase_len);
-    assert!(row.len() == 3 * width);
-    assert!(y.len() >= lay.row_len && u.len() >= lay.row_len && v.len() >= lay.row_len);
+    lay.check(width, row.len(), [y.len(), u.len(), v.len()]);
     #[cfg(target_arch = "x86_64")]
     if lay.step == 4 && super::simd::use_avx2() {
         // SAFETY: the CPU has AVX2; the ranges were checked above.
