@@ -41,8 +41,6 @@ pub trait Lanes: Copy {
     fn and(self, m: Self) -> Self;
     /// All-ones lanes where `self > b` (false for NaN).
     fn gt(self, b: Self) -> Self;
-    /// Bitwise or.
-    fn or(self, b: Self) -> Self;
     /// `self` where `self > b`, else `b` (so `b` for NaN), as the x86 instruction does.
     fn max(self, b: Self) -> Self;
     /// Integer lanes: `self + b` on the lanes' bits as i32.
@@ -147,13 +145,6 @@ impl Lanes for Portable {
     fn gt(mut self, b: Self) -> Self {
         for i in 0..LANES {
             self.0[i] = f32::from_bits(if self.0[i] > b.0[i] { !0 } else { 0 });
-        }
-        self
-    }
-    #[inline(always)]
-    fn or(mut self, b: Self) -> Self {
-        for i in 0..LANES {
-            self.0[i] = f32::from_bits(self.0[i].to_bits() | b.0[i].to_bits());
         }
         self
     }
@@ -278,10 +269,6 @@ mod avx2 {
             Self(unsafe { _mm256_cmp_ps::<_CMP_GT_OQ>(self.0, b.0) })
         }
         #[inline(always)]
-        fn or(self, b: Self) -> Self {
-            Self(unsafe { _mm256_or_ps(self.0, b.0) })
-        }
-        #[inline(always)]
         fn any(self) -> bool {
             unsafe { _mm256_movemask_ps(self.0) != 0 }
         }
@@ -336,7 +323,6 @@ mod tests {
             x.and(x.abs_ge(y)).to_array(),
             x.and(x.gt(y)).to_array(),
             x.sub_i32(y).to_array(),
-            x.or(y).to_array(),
             x.max(y).to_array(),
             x.max(L::splat(f32::NAN)).to_array(),
             L::splat(f32::NAN).max(x).to_array(),
