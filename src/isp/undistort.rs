@@ -287,7 +287,7 @@ mod sse2 {
 /// `top * (256 - fy) + bottom * fy`. About 14 instructions a pixel against 35 for [`sse2`].
 ///
 /// The remap is bound by the source reads more than by arithmetic: with the source pixels
-/// prefetched a group ahead of use (the map says where), the 1080p chain's undistort stage went
+/// prefetched 64 pixels ahead of use (the map says where), the 1080p chain's undistort stage went
 /// from 6.2 to 5.2 ms on 2 threads; the same prefetch on the SSE2 path gave 5.6.
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
