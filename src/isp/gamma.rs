@@ -8,6 +8,9 @@
 //! Linear output is computed directly, not through the table, so that `v / 255` comes back
 //! as exactly `v`, which the 8-bit quality protocols depend on.
 
+/// Pixels per block of [`ToneLut::apply_planes`] (its indices stay on the stack).
+const PLANE_BLOCK: usize = 64;
+
 /// Table steps over [0, 1]; the table has one entry more, for x = 1.
 pub const LUT_STEPS: usize = 8192;
 
@@ -96,6 +99,57 @@ impl ToneLut {
             "ToneLut::apply_row: input and output lengths differ"
         );
         crate::isp::simd::dispatch!(self.apply_row_impl(linear_rgb, out))
+    }
+
+    /// [`ToneLut::apply_row`] of three planes into interleaved RGB: `out[3 i + c]` from
+    /// `planes[c][i]`. Inlined into the caller's loop (the demosaic's, with its vector width).
+    ///
+    /// # Panics
+    /// If the planes are not `out.len() / 3` long.
+    #[inline(always)]
+    pub fn apply_planes(&self, planes: [&[f32]; 3], out: &mut [u8]) {
+        let n = out.len() / 3;
+        assert!(
+            planes.iter().all(|p| p.len() == n),
+            "ToneLut::apply_planes: planes and output lengths differ"
+        );
+        for (k, o) in out.chunks_mut(3 * PLANE_BLOCK).enumerate() {
+            let k0 = k * PLANE_BLOCK;
+            let len = o.len() / 3;
+            match self.curve {
+                Curve::Linear => {
+                    for (c, plane) in planes.iter().enumerate() {
+                        for (i, &x) in plane[k0..k0 + len].iter().enumerate() {
+                            // As in `apply_row_impl`.
+                            #[allow(clippy::manual_clamp)]
+                            let v = x.max(0.0).min(1.0) * 255.0 + 0.5;
+                            // SAFETY: v is finite and in 0.5..=255.5.
+                            o[3 * i + c] = unsafe { v.to_int_unchecked::<i32>() } as u8;
+                        }
+                    }
+                }
+                Curve::Srgb => {
+                    let table: &[u8; LUT_STEPS + 1] = self.table[..]
+                        .try_into()
+                        .expect("the sRGB table is built with LUT_STEPS + 1 entries");
+                    let mut idx = [[0u16; PLANE_BLOCK]; 3];
+                    for (ix, plane) in idx.iter_mut().zip(&planes) {
+                        for (i, &x) in ix[..len].iter_mut().zip(&plane[k0..k0 + len]) {
+                            // As in `apply_row_impl`.
+                            #[allow(clippy::manual_clamp)]
+                            let v = x.max(0.0).min(1.0) * LUT_STEPS as f32;
+                            // SAFETY: v is finite and in 0..=LUT_STEPS.
+                            *i = unsafe { v.to_int_unchecked::<i32>() } as u16;
+                        }
+                    }
+                    for (i, px) in o.chunks_exact_mut(3).enumerate() {
+                        for c in 0..3 {
+                            px[c] = table[usize::from(idx[c][i]).min(LUT_STEPS)];
+                        }
+                    }
+                }
+            }
+        }
     }
 
     #[inline(always)]

@@ -2,12 +2,14 @@
 //! Which thread runs which rows is the stage graph's business, not the kernels'.
 //!
 //! Order of stages: `levels` (black/white level with the white-balance gains folded in),
-//! `demosaic`, `color` (camera to linear sRGB), `gamma` (tone curve to 8 bit), `denoise`
+//! `demosaic`, `color` (camera to linear sRGB), `gamma` (tone curve to 8 bit; `finish` runs
+//! these two on the demosaic's planes), `denoise`
 //! (8-bit sRGB), `undistort`. `plan` holds what is decided once per stream.
 
 pub mod color;
 pub mod demosaic;
 pub mod denoise;
+pub mod finish;
 pub mod gamma;
 pub mod lanes;
 pub mod levels;

@@ -15,6 +15,7 @@ use crate::graph::bands::BandRunner;
 use super::color;
 use super::demosaic::{self, Method};
 use super::denoise::{DenoiseScratch, Denoiser};
+use super::finish::Finish;
 use super::gamma::ToneLut;
 use super::levels::Levels;
 use super::undistort::{remap_rows, UndistortMap};
@@ -245,7 +246,11 @@ impl IspPlan {
         let rows = self.chunk_rows();
         DevelopScratch {
             demosaic: demosaic::Scratch::new(self.demosaic, self.width, rows),
-            rgb: vec![0.0; rows * self.width * 3],
+            // Bayer rows go from the demosaic's planes straight to RGB8 (`Finish`).
+            rgb: match self.layout {
+                SampleLayout::Cfa(_) => Vec::new(),
+                _ => vec![0.0; rows * self.width * 3],
+            },
         }
     }
 
@@ -297,13 +302,16 @@ impl IspPlan {
         }
         let plane: &[f32] = plane;
         let chunk = self.chunk_rows();
+        let matrix = (params.ccm != IDENTITY).then_some(&params.ccm);
         runner.run_bands(out, w * 3, scratch, &|rows: Range<usize>, out_rows, s| {
             let mut y = rows.start;
             while y < rows.end {
                 let y1 = (y + chunk).min(rows.end);
-                let rgb = &mut s.rgb[..(y1 - y) * w * 3];
-                match self.layout {
-                    SampleLayout::Cfa(pattern) => demosaic::demosaic_rows_from(
+                let dst = &mut out_rows[(y - rows.start) * w * 3..(y1 - rows.start) * w * 3];
+                // Bayer rows are finished (matrix, curve) on the demosaic's planes as they
+                // come out; the other layouts go through interleaved f32 rows.
+                if let SampleLayout::Cfa(pattern) = self.layout {
+                    demosaic::demosaic_rows_into(
                         self.demosaic,
                         demosaic::Cfa::Raw {
                             samples: &frame.data,
@@ -314,9 +322,15 @@ impl IspPlan {
                         pattern,
                         y,
                         y1,
-                        rgb,
+                        &mut Finish::new(matrix, &self.tone, dst, w),
                         &mut s.demosaic,
-                    ),
+                    );
+                    y = y1;
+                    continue;
+                }
+                let rgb = &mut s.rgb[..(y1 - y) * w * 3];
+                match self.layout {
+                    SampleLayout::Cfa(_) => unreachable!("finished above"),
                     SampleLayout::LinearRgb => {
                         rgb.copy_from_slice(&plane[y * w * 3..y1 * w * 3]);
                     }
@@ -326,10 +340,9 @@ impl IspPlan {
                         }
                     }
                 }
-                if params.ccm != IDENTITY {
-                    color::apply_row(&params.ccm, rgb);
+                if let Some(m) = matrix {
+                    color::apply_row(m, rgb);
                 }
-                let dst = &mut out_rows[(y - rows.start) * w * 3..(y1 - rows.start) * w * 3];
                 self.tone.apply_row(rgb, dst);
                 y = y1;
             }

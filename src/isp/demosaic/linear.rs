@@ -3,54 +3,56 @@
 //! the layout is chosen once per row through const generics, and the loop body over
 //! `chunks_exact(6)` has no branches, which lets LLVM keep it in registers and vectorise.
 
-use super::{row_kind, RowKind};
+use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
 /// Five tile rows centred on the output row, each starting two columns before the pair.
 type Win<'a> = [&'a [f32]; 5];
 
 #[inline(always)]
-pub(super) fn run<const MALVAR: bool>(
+pub(super) fn run<const MALVAR: bool, S: RowSink>(
     tile: &[f32],
     tw: usize,
     width: usize,
     rows: usize,
     pad: usize,
     pat: BayerPattern,
-    out: &mut [f32],
+    out: &mut S,
 ) {
-    for (j, orow) in out.chunks_exact_mut(width * 3).take(rows).enumerate() {
+    for j in 0..rows {
         let r = j + pad;
         let rows5: Win = std::array::from_fn(|k| &tile[(r + k - 2) * tw..(r + k - 1) * tw]);
         let kind: RowKind = row_kind(pat, r & 1);
         match (kind.green_first, kind.a == crate::frame::RED) {
-            (true, true) => row::<MALVAR, true, 0>(&rows5, pad, width, orow),
-            (true, false) => row::<MALVAR, true, 2>(&rows5, pad, width, orow),
-            (false, true) => row::<MALVAR, false, 0>(&rows5, pad, width, orow),
-            (false, false) => row::<MALVAR, false, 2>(&rows5, pad, width, orow),
+            (true, true) => row::<MALVAR, true, 0, S>(&rows5, pad, width, j, out),
+            (true, false) => row::<MALVAR, true, 2, S>(&rows5, pad, width, j, out),
+            (false, true) => row::<MALVAR, false, 0, S>(&rows5, pad, width, j, out),
+            (false, false) => row::<MALVAR, false, 2, S>(&rows5, pad, width, j, out),
         }
     }
 }
 
 #[inline(always)]
-fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
+fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize, S: RowSink>(
     rows5: &Win,
     pad: usize,
     width: usize,
-    out: &mut [f32],
+    j: usize,
+    out: &mut S,
 ) {
     let pairs = width / 2;
-    let (body, tail) = out.split_at_mut(pairs * 6);
     // Blocks of columns: every filter is first evaluated at every column of the block in
     // straight unit-stride loops (which vectorise; half of each result is not needed), then
-    // the pairs pick what their two sites need. The expressions are those of `green_site`
-    // and `colour_site`, term for term, so the values are bit-identical to `pair`.
+    // the pairs pick what their two sites need into the block's planes. The expressions are
+    // those of `green_site` and `colour_site`, term for term, so the values are
+    // bit-identical to `pair`.
     let [u2, u1, m, d1, d2] = *rows5;
     let mut done = 0;
     // Made once per row: each block writes the first `n` columns before it reads them.
     let mut f = Filters::default();
-    for block in body.chunks_mut(BLOCK * 3) {
-        let n = block.len() / 3;
+    let mut planes = [[0f32; BLOCK]; 3];
+    while done < 2 * pairs {
+        let n = (2 * pairs - done).min(BLOCK);
         let x0 = pad + done;
         for k in 0..n {
             let x = x0 + k;
@@ -77,26 +79,27 @@ fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
             }
         }
         let b = 2 - A;
-        let (gi, ai) = if GREEN_FIRST { (0, 3) } else { (3, 0) };
-        for (i, o) in block.chunks_exact_mut(6).enumerate() {
+        for i in 0..n / 2 {
             let (g, a) = if GREEN_FIRST {
                 (2 * i, 2 * i + 1)
             } else {
                 (2 * i + 1, 2 * i)
             };
-            o[gi + A] = f.ga[g];
-            o[gi + 1] = f.ctr[g];
-            o[gi + b] = f.gb[g];
-            o[ai + A] = f.ctr[a];
-            o[ai + 1] = f.cg[a];
-            o[ai + b] = f.cb[a];
+            planes[A][g] = f.ga[g];
+            planes[1][g] = f.ctr[g];
+            planes[b][g] = f.gb[g];
+            planes[A][a] = f.ctr[a];
+            planes[1][a] = f.cg[a];
+            planes[b][a] = f.cb[a];
         }
+        let [r, g, bl] = &planes;
+        out.put(j, done, [&r[..n], &g[..n], &bl[..n]]);
         done += n;
     }
-    if !tail.is_empty() {
+    if width % 2 == 1 {
         // Odd width: the pad leaves room for a whole pair past the last pixel.
         let px = pair::<MALVAR, GREEN_FIRST, A>(rows5, pad + 2 * pairs);
-        tail.copy_from_slice(&px[..3]);
+        out.put(j, 2 * pairs, [&px[0..1], &px[1..2], &px[2..3]]);
     }
 }
 

@@ -24,7 +24,7 @@
 // Stencils read neighbours at fixed offsets from the loop index; index form says that best.
 #![allow(clippy::needless_range_loop)]
 
-use super::{row_kind, RowKind};
+use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
 /// Mirrored margin: the decision needs colour-difference gradients two rows further than
@@ -75,13 +75,13 @@ impl Planes {
 }
 
 #[inline(always)]
-pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
+pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
     tile: &[f32],
     tw: usize,
     width: usize,
     rows: usize,
     pat: BayerPattern,
-    out: &mut [f32],
+    out: &mut S,
     planes: &mut Planes,
 ) {
     let th = rows + 2 * PAD;
@@ -212,7 +212,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
     //    and the opposite colour at red/blue sites is a 3-tap mean of its old estimate and
     //    the two refined neighbours.
     let (kk, d2): (&[f32], &[f32]) = if REFINE { (&*ch, &*cv) } else { (&*k, &*dh) };
-    for (j, orow) in out.chunks_exact_mut(width * 3).take(rows).enumerate() {
+    for j in 0..rows {
         let r = j + p;
         let ri = r as isize;
         let src = OutRows {
@@ -243,9 +243,9 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool>(
         let bb = &mut rest[..width];
         out_planes::<REFINE, ADAPT>(&src, width, green_parity, [ba, bg, bb]);
         if kind.a == crate::frame::RED {
-            interleave::<0>([ba, bg, bb], orow);
+            out.put(j, 0, [&*ba, &*bg, &*bb]);
         } else {
-            interleave::<2>([ba, bg, bb], orow);
+            out.put(j, 0, [&*bb, &*bg, &*ba]);
         }
     }
 }
@@ -593,17 +593,5 @@ fn out_planes<const REFINE: bool, const ADAPT: bool>(
             og[i] = pg;
             ob[i] = pb;
         }
-    }
-}
-
-/// Planes `a`, green, `b` into interleaved RGB; `A` is `a`'s channel (0 red, 2 blue).
-#[inline(always)]
-fn interleave<const A: usize>([a, g, b]: [&mut [f32]; 3], out: &mut [f32]) {
-    let n = out.len() / 3;
-    let (a, g, b) = (&a[..n], &g[..n], &b[..n]);
-    for (j, o) in out.chunks_exact_mut(3).enumerate() {
-        o[A] = a[j];
-        o[1] = g[j];
-        o[2 - A] = b[j];
     }
 }

@@ -269,16 +269,79 @@ pub fn demosaic_rows_from(
     if let Err(e) = check_args(cfa.len(), width, height, y0, y1, out.len()) {
         panic!("{e}");
     }
+    let mut sink = Interleaved { out, width };
+    demosaic_rows_into(
+        method, cfa, width, height, pattern, y0, y1, &mut sink, scratch,
+    )
+}
+
+/// Where a method's output goes: runs of one output row, as red, green and blue planes.
+///
+/// Why planes: the methods compute whole rows (or blocks of columns) of each filter, and what
+/// follows them per pixel (the colour matrix, the tone curve) vectorises over planes; over
+/// interleaved RGB it needs shuffles. The develop stage finishes planes straight into 8-bit
+/// RGB ([`crate::isp::finish`]); [`demosaic_rows`] interleaves them.
+pub trait RowSink {
+    /// Pixels `x0..x0 + n` of output row `j` (counted from the band's first row), `n` being
+    /// the planes' common length. Every pixel of the band is put exactly once.
+    fn put(&mut self, j: usize, x0: usize, rgb: [&[f32]; 3]);
+}
+
+/// Interleaved RGB f32, `width * 3` values a row.
+struct Interleaved<'a> {
+    out: &'a mut [f32],
+    width: usize,
+}
+
+impl RowSink for Interleaved<'_> {
+    #[inline(always)]
+    fn put(&mut self, j: usize, x0: usize, [r, g, b]: [&[f32]; 3]) {
+        let n = r.len();
+        let o = &mut self.out[(j * self.width + x0) * 3..][..n * 3];
+        let (g, b) = (&g[..n], &b[..n]);
+        for (i, px) in o.chunks_exact_mut(3).enumerate() {
+            px[0] = r[i];
+            px[1] = g[i];
+            px[2] = b[i];
+        }
+    }
+}
+
+/// [`demosaic_rows_from`] into any [`RowSink`], which gets rows `y0..y1` as `0..y1 - y0`.
+///
+/// # Panics
+/// If the CFA is not `width * height` samples or the rows are outside it.
+#[allow(clippy::too_many_arguments)]
+pub fn demosaic_rows_into<S: RowSink>(
+    method: Method,
+    cfa: Cfa,
+    width: usize,
+    height: usize,
+    pattern: BayerPattern,
+    y0: usize,
+    y1: usize,
+    out: &mut S,
+    scratch: &mut Scratch,
+) {
+    // The output length is the sink's to check; give the one that passes.
+    if let Err(e) = check_args(
+        cfa.len(),
+        width,
+        height,
+        y0,
+        y1,
+        (y1.max(y0) - y0) * width * 3,
+    ) {
+        panic!("{e}");
+    }
     if y0 == y1 {
         return;
     }
     if width < 2 || height < 2 {
         let mut row = vec![0f32; width];
-        for (y, orow) in (y0..y1).zip(out.chunks_exact_mut(width * 3)) {
+        for (j, y) in (y0..y1).enumerate() {
             cfa.row_into(y, width, &mut row);
-            for (o, &v) in orow.chunks_exact_mut(3).zip(&row) {
-                o.fill(v);
-            }
+            out.put(j, 0, [&row, &row, &row]);
         }
         return;
     }
@@ -295,14 +358,14 @@ pub fn demosaic_rows_from(
     crate::isp::simd::dispatch!({
         fill_tile(cfa, width, height, y0, pad, th, tile);
         match method {
-            Method::Bilinear => linear::run::<false>(tile, tw, width, rows, pad, pat, out),
-            Method::Malvar => linear::run::<true>(tile, tw, width, rows, pad, pat, out),
-            Method::Menon => menon::run::<false, false>(tile, tw, width, rows, pat, out, planes),
+            Method::Bilinear => linear::run::<false, S>(tile, tw, width, rows, pad, pat, out),
+            Method::Malvar => linear::run::<true, S>(tile, tw, width, rows, pad, pat, out),
+            Method::Menon => menon::run::<false, false, S>(tile, tw, width, rows, pat, out, planes),
             Method::MenonRefine => {
-                menon::run::<true, false>(tile, tw, width, rows, pat, out, planes)
+                menon::run::<true, false, S>(tile, tw, width, rows, pat, out, planes)
             }
             Method::MenonAdaptive => {
-                menon::run::<true, true>(tile, tw, width, rows, pat, out, planes)
+                menon::run::<true, true, S>(tile, tw, width, rows, pat, out, planes)
             }
         }
     })
