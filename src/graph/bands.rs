@@ -70,18 +70,34 @@ pub struct BandPool {
     wake: Vec<std::thread::Thread>,
     shared: Arc<Shared>,
     threads: usize,
+    /// Whether a caller runs its first band itself and helps with queued ones while it waits
+    /// (one caller at a time), or only queues and waits (stages of a running graph).
+    caller_runs: bool,
 }
 
 impl BandPool {
-    /// `threads` is the parallelism of one call: the caller runs a band itself, so
-    /// `threads - 1` workers are started.
+    /// For one caller at a time: `threads` is the parallelism of a call, the caller runs a band
+    /// itself, so `threads - 1` workers are started.
     pub fn new(threads: usize) -> Self {
+        Self::start(threads, true)
+    }
+
+    /// For several callers at once, the stage threads of a graph: `threads` workers run every
+    /// band and callers only wait, so no more than `threads` bands ever compute at once.
+    /// Callers that computed too (as [`BandPool::new`] has them do) would put up to a band per
+    /// stage on top of the workers: on 2 cores, four compute threads for three stages, whose
+    /// time slicing cost the pipelined 1080p chain an eighth of its throughput.
+    pub fn for_stages(threads: usize) -> Self {
+        Self::start(threads, false)
+    }
+
+    fn start(threads: usize, caller_runs: bool) -> Self {
         let threads = threads.clamp(1, MAX_BANDS);
         let (jobs, job_rx) = bounded::<Job>(MAX_BANDS * 4);
         let shared = Arc::new(Shared {
             stop: AtomicBool::new(false),
         });
-        let workers = (1..threads)
+        let workers = (usize::from(caller_runs)..threads)
             .map(|i| {
                 let rx = job_rx.clone();
                 let shared = Arc::clone(&shared);
@@ -118,6 +134,7 @@ impl BandPool {
             wake,
             shared,
             threads,
+            caller_runs,
         }
     }
 
@@ -231,12 +248,14 @@ impl BandRunner {
         };
         let ctx_ptr = &ctx as *const Ctx<'_, T, S, F> as *const ();
         let run = trampoline::<T, S, F> as unsafe fn(*const (), usize) -> bool;
+        let caller_runs = self.pool.caller_runs;
+        let first_queued = usize::from(caller_runs);
         let done = Done {
-            remaining: AtomicUsize::new(n - 1),
+            remaining: AtomicUsize::new(n - first_queued),
             failed: AtomicBool::new(false),
             waiter: std::thread::current(),
         };
-        for band in 1..n {
+        for band in first_queued..n {
             let job = Job {
                 run,
                 ctx: ctx_ptr,
@@ -251,13 +270,16 @@ impl BandRunner {
         for t in &self.pool.wake {
             t.unpark();
         }
-        let mut ok = unsafe { run(ctx_ptr, 0) };
-        // Help with queued bands (ours or another stage's) while waiting, then park until the
-        // last of ours reports.
+        // SAFETY: band 0 is not queued when the caller runs it.
+        let mut ok = !caller_runs || unsafe { run(ctx_ptr, 0) };
+        // Help with queued bands while waiting (a lone caller), then park until the last of
+        // ours reports.
         while done.remaining.load(Ordering::Acquire) > 0 {
-            if let Ok(job) = self.pool.job_rx.try_recv() {
-                job.execute();
-                continue;
+            if caller_runs {
+                if let Ok(job) = self.pool.job_rx.try_recv() {
+                    job.execute();
+                    continue;
+                }
             }
             std::thread::park_timeout(std::time::Duration::from_millis(2));
         }
@@ -303,6 +325,45 @@ mod tests {
             assert!(row.iter().all(|&v| v == y as u32));
         }
         assert_eq!(scratch.iter().sum::<usize>(), 200);
+    }
+
+    /// Stage pools never compute more bands at once than they have threads, however many
+    /// callers queue at the same time, and every band still runs.
+    #[test]
+    fn stage_pools_bound_the_bands_computing_at_once() {
+        let pool = Arc::new(BandPool::for_stages(2));
+        let active = Arc::new(AtomicUsize::new(0));
+        let most = Arc::new(AtomicUsize::new(0));
+        let handles: Vec<_> = (0..3)
+            .map(|k| {
+                let runner = pool.runner();
+                let (active, most) = (Arc::clone(&active), Arc::clone(&most));
+                std::thread::spawn(move || {
+                    let mut out = vec![0u64; 32 * 3];
+                    let mut scratch = [(); 2];
+                    for _ in 0..100 {
+                        runner.run_bands(&mut out, 3, &mut scratch, &|rows, o, _| {
+                            let now = active.fetch_add(1, Ordering::SeqCst) + 1;
+                            most.fetch_max(now, Ordering::SeqCst);
+                            for (i, v) in o.iter_mut().enumerate() {
+                                *v = (rows.start * 3 + i) as u64 + k;
+                            }
+                            std::thread::yield_now();
+                            active.fetch_sub(1, Ordering::SeqCst);
+                        });
+                    }
+                    out.iter().enumerate().all(|(i, &v)| v == i as u64 + k)
+                })
+            })
+            .collect();
+        for h in handles {
+            assert!(h.join().unwrap());
+        }
+        assert!(
+            most.load(Ordering::SeqCst) <= 2,
+            "{} bands at once",
+            most.load(Ordering::SeqCst)
+        );
     }
 
     #[test]

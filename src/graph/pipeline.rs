@@ -182,7 +182,7 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> Result<RunReport> {
     let depth = opts.queue_depth.max(1);
-    let pool = Arc::new(BandPool::new(plan.bands));
+    let pool = Arc::new(BandPool::for_stages(plan.bands));
     let counters = Arc::new(Counters::default());
     let mut steps = vec![Step::Develop];
     if plan.denoise_enabled() {
