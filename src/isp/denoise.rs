@@ -57,8 +57,9 @@ pub const PATCH: usize = 8;
 /// that grid row is final), 22 at most for any step.
 const RING: usize = 32;
 
-/// Pass-one luma grid rows whose vertical DCTs are kept for pass two: at step 4 pass one runs
-/// one grid row ahead, so two suffice; at smaller steps it runs further and pass two recomputes.
+/// Pass-one luma grid rows whose 2D coefficients are kept for pass two (which needs the same
+/// noisy patches' transforms): at step 4 pass one runs one grid row ahead, so two suffice; at
+/// smaller steps it runs further and pass two recomputes.
 const LUMA_COLS: usize = 2;
 
 /// Float offset of row `y` in a ring of rows `row_len` long.
@@ -208,6 +209,11 @@ impl Columns {
             }
         }
         end
+    }
+
+    /// Lane groups of a grid row: the regular columns eight at a time, then the flush patch.
+    fn groups(&self) -> usize {
+        self.regular.div_ceil(LANES) + usize::from(self.flush.is_some())
     }
 
     fn layout(&self) -> PhaseLayout {
@@ -380,6 +386,7 @@ unsafe fn group_hard<L: Lanes>(
     offs: &[usize; 8],
     thr: &[f32; 64],
     blk: &mut [f32],
+    mut save: Option<&mut [f32]>,
 ) -> (L, u8) {
     // Counted as integers, off the float adders, which the transforms keep busy: a mask is -1,
     // so a row's sum of masks is minus its retained count, negative (sign bit set) in every
@@ -390,6 +397,11 @@ unsafe fn group_hard<L: Lanes>(
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let t = fdct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
+        if let Some(save) = save.as_deref_mut() {
+            for (l, v) in t.iter().enumerate() {
+                v.store(save, (PATCH * k + l) * LANES);
+            }
+        }
         let mut row = zero;
         for (l, &v) in t.iter().enumerate() {
             let c = PATCH * k + l;
@@ -415,7 +427,7 @@ unsafe fn group_hard<L: Lanes>(
 /// As [`load_columns`], for both `col_noisy` and `col_pilot`.
 #[inline(always)]
 unsafe fn group_wiener<L: Lanes>(
-    col_noisy: &[f32],
+    noisy: Noisy,
     col_pilot: &[f32],
     row_len: usize,
     offs: &[usize; 8],
@@ -432,8 +444,18 @@ unsafe fn group_wiener<L: Lanes>(
             g[l] = p2.div(p2.add(L::splat(var[PATCH * k + l])));
             energy = energy.add(g[l].mul(g[l]));
         }
-        // SAFETY: the caller's contract.
-        let t = fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
+        let t = match noisy {
+            // SAFETY: the caller's contract.
+            Noisy::Columns(col) => fdct8(&unsafe { load_columns::<L>(col, row_len, k, offs) }),
+            Noisy::Coefficients(c) => {
+                // A loop, not `array::from_fn`, which out of line would lose AVX2.
+                let mut t = [L::splat(0.0); 8];
+                for (l, v) in t.iter_mut().enumerate() {
+                    *v = L::load(c, (PATCH * k + l) * LANES);
+                }
+                t
+            }
+        };
         for l in 0..PATCH {
             let c = PATCH * k + l;
             t[l].mul(g[l].scale(DESCALE[c])).store(blk, c * LANES);
@@ -567,6 +589,24 @@ fn vertical_inverse<L: Lanes>(
     }
 }
 
+/// Where pass two takes a lane group's noisy coefficients from.
+#[derive(Clone, Copy)]
+enum Noisy<'a> {
+    /// The vertical DCTs of the grid row: it runs the horizontal ones.
+    Columns(&'a [f32]),
+    /// Pass one's, saved as it made them (one group's 64 vectors).
+    Coefficients(&'a [f32]),
+}
+
+/// What a grid row does with its 2D coefficients besides shrinking them.
+enum Saved<'a> {
+    None,
+    /// Pass one: keep them, group `g` at `g * BLOCK`.
+    Keep(&'a mut [f32]),
+    /// Pass two: read them from here instead of transforming the noisy columns again.
+    Reuse(&'a [f32]),
+}
+
 /// Which pass a grid row runs.
 #[derive(Clone, Copy)]
 enum Pass<'a> {
@@ -580,21 +620,30 @@ enum Pass<'a> {
 /// the pilot, for pass two), into the grid row's sums `colacc`/`wrow`: every lane group of
 /// regular columns, then the flush column. `blk` holds one group of coefficients.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn grid_row<L: Lanes>(
     cols: &Columns,
     pass: Pass,
     col_noisy: &[f32],
     col_pilot: &[f32],
+    mut saved: Saved,
     colacc: &mut [f32],
     wrow: &mut [f32],
     blk: &mut [f32],
 ) {
     let (step, rl) = (cols.step, cols.row_len);
+    let groups = cols.groups();
     // The ranges the unchecked loads below rely on, checked once per grid row (offsets are
     // below `cols.read_end() <= rl`, checked when `cols` was made).
-    assert!(col_noisy.len() >= PATCH * rl && colacc.len() >= PATCH * rl && wrow.len() >= rl);
+    let reuse = matches!(saved, Saved::Reuse(_));
+    assert!(reuse || col_noisy.len() >= PATCH * rl);
+    assert!(colacc.len() >= PATCH * rl && wrow.len() >= rl);
     assert!(matches!(pass, Pass::Hard(_)) || col_pilot.len() >= PATCH * rl);
-    let groups = cols.regular.div_ceil(LANES) + usize::from(cols.flush.is_some());
+    match &saved {
+        Saved::None => {}
+        Saved::Keep(c) => assert!(matches!(pass, Pass::Hard(_)) && c.len() >= groups * BLOCK),
+        Saved::Reuse(c) => assert!(matches!(pass, Pass::Wiener(_)) && c.len() >= groups * BLOCK),
+    }
     // Column b of the patch at grid column 0; divisions by a run-time step stay out of the loop.
     let mut first = [0usize; 8];
     for (b, o) in first.iter_mut().enumerate() {
@@ -622,14 +671,21 @@ fn grid_row<L: Lanes>(
         // in pass one, 1 / sum of squared gains in pass two.
         let (divisor, floor, rows) = match pass {
             Pass::Hard(thr) => {
-                let (kept, rows) = unsafe { group_hard::<L>(col_noisy, rl, &offs, thr, blk) };
+                let keep = match &mut saved {
+                    Saved::Keep(c) => Some(&mut c[g * BLOCK..(g + 1) * BLOCK]),
+                    _ => None,
+                };
+                let (kept, rows) = unsafe { group_hard::<L>(col_noisy, rl, &offs, thr, blk, keep) };
                 (kept, 1.0, rows)
             }
-            Pass::Wiener(var) => (
-                unsafe { group_wiener::<L>(col_noisy, col_pilot, rl, &offs, var, blk) },
-                MIN_GAIN_ENERGY,
-                u8::MAX,
-            ),
+            Pass::Wiener(var) => {
+                let noisy = match &saved {
+                    Saved::Reuse(c) => Noisy::Coefficients(&c[g * BLOCK..(g + 1) * BLOCK]),
+                    _ => Noisy::Columns(col_noisy),
+                };
+                let energy = unsafe { group_wiener::<L>(noisy, col_pilot, rl, &offs, var, blk) };
+                (energy, MIN_GAIN_ENERGY, u8::MAX)
+            }
         };
         let w = L::splat(1.0)
             .div(divisor.max(L::splat(floor)))
@@ -726,9 +782,10 @@ pub struct DenoiseScratch {
     /// Vertical DCTs of one grid row of the noisy plane and of the pilot.
     col_noisy: Vec<f32>,
     col_pilot: Vec<f32>,
-    /// The vertical DCTs of the last [`LUMA_COLS`] pass-one luma grid rows, slot `g % LUMA_COLS`
-    /// holding grid row `luma_tags[slot]`: pass two reads the same noisy rows a grid row later.
-    col_luma: Vec<f32>,
+    /// The 2D coefficients of the last [`LUMA_COLS`] pass-one luma grid rows (a [`BLOCK`] per
+    /// lane group), slot `g % LUMA_COLS` holding grid row `luma_tags[slot]`: pass two
+    /// transforms the same noisy patches a grid row later.
+    coef_luma: Vec<f32>,
     luma_tags: [usize; LUMA_COLS],
     /// A grid row's patch sums in vertical frequency, and its weights per column.
     colacc: Vec<f32>,
@@ -741,7 +798,8 @@ impl DenoiseScratch {
     pub fn new(width: usize, mode: DenoiseMode) -> Self {
         let width = width.min(MAX_SIDE);
         let step = mode.step();
-        let rl = Columns::new(width, step).row_len;
+        let cols = Columns::new(width, step);
+        let rl = cols.row_len;
         Self {
             width,
             step,
@@ -752,7 +810,7 @@ impl DenoiseScratch {
             out_w: vec![0.0; 3 * RING * rl],
             col_noisy: vec![0.0; PATCH * rl],
             col_pilot: vec![0.0; PATCH * rl],
-            col_luma: vec![0.0; LUMA_COLS * PATCH * rl],
+            coef_luma: vec![0.0; LUMA_COLS * cols.groups() * BLOCK],
             luma_tags: [usize::MAX; LUMA_COLS],
             colacc: vec![0.0; PATCH * rl],
             wrow: vec![0.0; rl],
@@ -947,6 +1005,7 @@ impl Denoiser {
         let cols = self.cols;
         let (step, rl, width) = (cols.step, cols.row_len, self.width);
         let (stride, lay, plane) = (3 * width, cols.layout(), RING * rl);
+        let coef = cols.groups() * BLOCK;
         let pos = |g: usize| grid_pos(g, height, step);
         // Pass-two (and chroma) grid rows, the pilot rows they read, the pass-one rows covering
         // those.
@@ -993,14 +1052,14 @@ impl Denoiser {
                 }
                 let rows = ring_rows(py, rl);
                 let slot = lh % LUMA_COLS;
-                let col = &mut s.col_luma[slot * PATCH * rl..(slot + 1) * PATCH * rl];
-                vertical_dct::<L>(&s.noisy[..plane], &rows, rl, col);
+                vertical_dct::<L>(&s.noisy[..plane], &rows, rl, &mut s.col_noisy);
                 s.luma_tags[slot] = lh;
                 grid_row::<L>(
                     &cols,
                     Pass::Hard(&thr),
-                    col,
+                    &s.col_noisy,
                     &[],
+                    Saved::Keep(&mut s.coef_luma[slot * coef..(slot + 1) * coef]),
                     &mut s.colacc,
                     &mut s.wrow,
                     &mut s.blk,
@@ -1024,11 +1083,11 @@ impl Denoiser {
             for (c, span) in out_span.iter_mut().enumerate() {
                 let planes = c * plane..(c + 1) * plane;
                 let slot = gw % LUMA_COLS;
-                let col = if c == 0 && s.luma_tags[slot] == gw {
-                    &s.col_luma[slot * PATCH * rl..(slot + 1) * PATCH * rl]
+                let saved = if c == 0 && s.luma_tags[slot] == gw {
+                    Saved::Reuse(&s.coef_luma[slot * coef..(slot + 1) * coef])
                 } else {
                     vertical_dct::<L>(&s.noisy[planes.clone()], &rows, rl, &mut s.col_noisy);
-                    &s.col_noisy
+                    Saved::None
                 };
                 let pass = if c == 0 {
                     vertical_dct::<L>(&s.pilot, &rows, rl, &mut s.col_pilot);
@@ -1039,8 +1098,9 @@ impl Denoiser {
                 grid_row::<L>(
                     &cols,
                     pass,
-                    col,
+                    &s.col_noisy,
                     &s.col_pilot,
+                    saved,
                     &mut s.colacc,
                     &mut s.wrow,
                     &mut s.blk,
