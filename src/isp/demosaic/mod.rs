@@ -236,40 +236,11 @@ pub fn demosaic_rows(
     out: &mut [f32],
     scratch: &mut Scratch,
 ) {
-    demosaic_rows_from(
-        method,
-        Cfa::Plane(cfa),
-        width,
-        height,
-        pattern,
-        y0,
-        y1,
-        out,
-        scratch,
-    )
-}
-
-/// [`demosaic_rows`] from either kind of CFA source; the output is the same for a raw source
-/// and the plane its levels would make.
-///
-/// # Panics
-/// As [`demosaic_rows`].
-#[allow(clippy::too_many_arguments)]
-pub fn demosaic_rows_from(
-    method: Method,
-    cfa: Cfa,
-    width: usize,
-    height: usize,
-    pattern: BayerPattern,
-    y0: usize,
-    y1: usize,
-    out: &mut [f32],
-    scratch: &mut Scratch,
-) {
     if let Err(e) = check_args(cfa.len(), width, height, y0, y1, out.len()) {
         panic!("{e}");
     }
     let mut sink = Interleaved { out, width };
+    let cfa = Cfa::Plane(cfa);
     demosaic_rows_into(
         method, cfa, width, height, pattern, y0, y1, &mut sink, scratch,
     )
@@ -307,7 +278,9 @@ impl RowSink for Interleaved<'_> {
     }
 }
 
-/// [`demosaic_rows_from`] into any [`RowSink`], which gets rows `y0..y1` as `0..y1 - y0`.
+/// [`demosaic_rows`] from either kind of CFA source (the output is the same for a raw source
+/// and the plane its levels would make) into any [`RowSink`], which gets rows `y0..y1` as
+/// `0..y1 - y0`.
 ///
 /// # Panics
 /// If the CFA is not `width * height` samples or the rows are outside it.
