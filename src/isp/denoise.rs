@@ -375,7 +375,7 @@ unsafe fn load_columns<L: Lanes>(
 /// Pass one on a lane group: the horizontal DCT of eight patches from the vertical
 /// coefficients, hard-thresholded as it is stored into `blk` (the DC coefficient, the patch
 /// mean, is always kept). Returns the count of retained coefficients per lane, and which rows
-/// of vertical frequency kept any coefficient in any lane (bit `k`).
+/// of vertical frequency kept coefficients in any lane ([`Rows`]).
 ///
 /// # Safety
 /// As [`load_columns`].
@@ -387,13 +387,13 @@ unsafe fn group_hard<L: Lanes>(
     thr: &[f32; 64],
     blk: &mut [f32],
     mut save: Option<&mut [f32]>,
-) -> (L, u8) {
+) -> (L, Rows) {
     // Counted as integers, off the float adders, which the transforms keep busy: a mask is -1,
     // so a row's sum of masks is minus its retained count, negative (sign bit set) in every
     // lane that kept any.
     let zero = L::splat(0.0);
     let mut kept = L::splat(f32::from_bits(1));
-    let mut rows = 1u8;
+    let (mut rows, mut ac) = (1u8, 0u8);
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let t = fdct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
@@ -402,21 +402,44 @@ unsafe fn group_hard<L: Lanes>(
                 v.store(save, (PATCH * k + l) * LANES);
             }
         }
+        // Horizontal frequencies 1..8 first: whether the row kept any of those decides
+        // whether its inverse is more than a constant.
         let mut row = zero;
-        for (l, &v) in t.iter().enumerate() {
+        for (l, &v) in t.iter().enumerate().skip(1) {
             let c = PATCH * k + l;
-            if c == 0 {
-                v.scale(DESCALE[0]).store(blk, 0);
-                continue;
-            }
             let keep = v.abs_ge(L::splat(thr[c]));
             v.and(keep).scale(DESCALE[c]).store(blk, c * LANES);
+            row = row.add_i32(keep);
+        }
+        ac |= u8::from(row.any()) << k;
+        let c = PATCH * k;
+        if k == 0 {
+            t[0].scale(DESCALE[0]).store(blk, 0);
+        } else {
+            let keep = t[0].abs_ge(L::splat(thr[c]));
+            t[0].and(keep).scale(DESCALE[c]).store(blk, c * LANES);
             row = row.add_i32(keep);
         }
         rows |= u8::from(row.any()) << k;
         kept = kept.sub_i32(row);
     }
-    (kept.i32_to_f32(), rows)
+    (kept.i32_to_f32(), Rows { any: rows, ac })
+}
+
+/// Which rows of vertical frequency of a lane group kept coefficients, in any of its lanes:
+/// bit `k` of `any` for any coefficient, of `ac` for any beyond the row's horizontal DC (a
+/// row with only that one inverts to a constant).
+#[derive(Clone, Copy)]
+struct Rows {
+    any: u8,
+    ac: u8,
+}
+
+impl Rows {
+    const ALL: Rows = Rows {
+        any: u8::MAX,
+        ac: u8::MAX,
+    };
 }
 
 /// Pass two on a lane group: the horizontal DCTs of the noisy and the pilot patches, each
@@ -468,9 +491,9 @@ unsafe fn group_wiener<L: Lanes>(
 /// vertical-frequency sums `colacc` with the per-lane patch weight times the window's column
 /// taps, `wb[b]`; `wrow` sums the weights per column.
 ///
-/// Rows of vertical frequency not in `rows` (bit `k`) are all zero and add nothing: after the
-/// hard threshold most are (chroma keeps little beyond the patch mean), and skipping them saves
-/// their transforms.
+/// Rows of vertical frequency not in `rows.any` are all zero and add nothing: after the hard
+/// threshold most are (chroma keeps little beyond the patch mean), and skipping them saves
+/// their transforms; rows not in `rows.ac` hold only their horizontal DC and invert to it.
 ///
 /// Why stop at the vertical frequencies: every patch of a grid row covers the same eight rows,
 /// so the vertical inverse and the window's row taps are the same linear map for all of them
@@ -481,7 +504,7 @@ unsafe fn group_wiener<L: Lanes>(
 #[inline(always)]
 unsafe fn group_inverse<L: Lanes>(
     blk: &[f32],
-    rows: u8,
+    rows: Rows,
     wb: &[L; 8],
     offs: &[usize; 8],
     row_len: usize,
@@ -489,14 +512,20 @@ unsafe fn group_inverse<L: Lanes>(
     wrow: &mut [f32],
 ) {
     for k in 0..PATCH {
-        if rows & (1 << k) == 0 {
+        if rows.any & (1 << k) == 0 {
             continue;
         }
-        let mut t = [L::splat(0.0); 8];
-        for (l, v) in t.iter_mut().enumerate() {
-            *v = L::load(blk, (PATCH * k + l) * LANES);
-        }
-        let z = idct8(&t);
+        let z = if rows.ac & (1 << k) == 0 {
+            // Only the horizontal DC: `idct8` of it alone is that value at every position
+            // (up to the sign of a zero).
+            [L::load(blk, PATCH * k * LANES); 8]
+        } else {
+            let mut t = [L::splat(0.0); 8];
+            for (l, v) in t.iter_mut().enumerate() {
+                *v = L::load(blk, (PATCH * k + l) * LANES);
+            }
+            idct8(&t)
+        };
         for b in 0..PATCH {
             let o = k * row_len + offs[b];
             // SAFETY: the caller's contract.
@@ -684,7 +713,7 @@ fn grid_row<L: Lanes>(
                     _ => Noisy::Columns(col_noisy),
                 };
                 let energy = unsafe { group_wiener::<L>(noisy, col_pilot, rl, &offs, var, blk) };
-                (energy, MIN_GAIN_ENERGY, u8::MAX)
+                (energy, MIN_GAIN_ENERGY, Rows::ALL)
             }
         };
         let w = L::splat(1.0)
