@@ -291,7 +291,9 @@ fn encoded_stream_carries_the_same_frames_as_jpeg() {
     let mut sub = loop {
         match EncodedSubscriber::connect(&camera, Codec::Jpeg) {
             Ok(s) => break s,
-            Err(e) if t0.elapsed() > Duration::from_secs(60) => panic!("no jpeg stream: {e}"),
+            Err(e) if t0.elapsed() > Duration::from_secs(60) => {
+                panic!("no jpeg stream: {e}\ndaemon said:\n{}", stop_daemon(daemon))
+            }
             Err(_) => std::thread::sleep(Duration::from_millis(100)),
         }
     };

@@ -11,6 +11,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+use iceoryx2::service::builder::event::EventOpenError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as StaticPattern;
@@ -265,15 +266,17 @@ impl Subscriber {
                 ))
             })?;
 
-        let event_service = node
-            .service_builder(&frames_name)
-            .event()
-            .open()
-            .map_err(|e| {
-                Error::Share(format!(
-                    "camera `{camera}`: cannot open the frame event service: {e:?}"
-                ))
-            })?;
+        let event_service =
+            node.service_builder(&frames_name)
+                .event()
+                .open()
+                .map_err(|e| match e {
+                    // The daemon makes it last: one that is still starting has not made it yet.
+                    EventOpenError::DoesNotExist => no_such_camera(camera),
+                    e => Error::Share(format!(
+                        "camera `{camera}`: cannot open the frame event service: {e:?}"
+                    )),
+                })?;
         let listener = event_service.listener_builder().create().map_err(|e| {
             Error::Share(format!(
                 "camera `{camera}`: cannot listen for frames: {e:?}"
