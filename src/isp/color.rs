@@ -249,10 +249,30 @@ pub fn apply_row(m: &[[f32; 3]; 3], rgb: &mut [f32]) {
 fn apply_row_impl(m: &[[f32; 3]; 3], rgb: &mut [f32]) {
     for px in rgb.chunks_exact_mut(3) {
         let (r, g, b) = (px[0], px[1], px[2]);
-        px[0] = m[0][0] * r + m[0][1] * g + m[0][2] * b;
-        px[1] = m[1][0] * r + m[1][1] * g + m[1][2] * b;
-        px[2] = m[2][0] * r + m[2][1] * g + m[2][2] * b;
+        for (c, v) in px.iter_mut().enumerate() {
+            *v = mix(&m[c], r, g, b);
+        }
     }
+}
+
+/// The matrix on planes: `out[c][i]` from `rgb[0..3][i]`, for the first `out[c].len()` pixels
+/// (at most the planes' length). The same value as [`apply_row`] gives; inlined into the
+/// caller's loop.
+#[inline(always)]
+pub fn apply_planes(m: &Mat3, [r, g, b]: [&[f32]; 3], out: [&mut [f32]; 3]) {
+    for (c, plane) in out.into_iter().enumerate() {
+        let n = plane.len();
+        let (r, g, b) = (&r[..n], &g[..n], &b[..n]);
+        for (i, v) in plane.iter_mut().enumerate() {
+            *v = mix(&m[c], r[i], g[i], b[i]);
+        }
+    }
+}
+
+/// One output channel: a matrix row times a pixel, summed in channel order.
+#[inline(always)]
+fn mix(row: &[f32; 3], r: f32, g: f32, b: f32) -> f32 {
+    row[0] * r + row[1] * g + row[2] * b
 }
 
 fn to_f64(m: &Mat3) -> M3 {

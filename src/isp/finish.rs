@@ -5,9 +5,10 @@
 //! multiplies and six adds over contiguous lanes, where interleaved pixels need shuffles
 //! (1.9 ms of a 22 ms high-quality develop at 1080p went to the interleaved matrix), and the
 //! f32 RGB rows are never written out. Each value is computed by the same expression as
-//! [`crate::isp::color::apply_row`] and [`ToneLut::apply_row`], so the bytes are the same.
+//! [`color::apply_row`] and [`ToneLut::apply_row`] (they share their per-value functions), so
+//! the bytes are the same.
 
-use super::color::Mat3;
+use super::color::{self, Mat3};
 use super::demosaic::RowSink;
 use super::gamma::ToneLut;
 
@@ -54,13 +55,12 @@ impl RowSink for Finish<'_> {
         for (k, o) in out.chunks_mut(BLOCK * 3).enumerate() {
             let k0 = k * BLOCK;
             let len = o.len() / 3;
-            let (r, g, b) = (&r[k0..k0 + len], &g[k0..k0 + len], &b[k0..k0 + len]);
-            for (c, plane) in lin.iter_mut().enumerate() {
-                let m = m[c];
-                for (i, v) in plane[..len].iter_mut().enumerate() {
-                    *v = m[0] * r[i] + m[1] * g[i] + m[2] * b[i];
-                }
-            }
+            let [lr, lg, lb] = &mut lin;
+            color::apply_planes(
+                m,
+                [&r[k0..], &g[k0..], &b[k0..]],
+                [&mut lr[..len], &mut lg[..len], &mut lb[..len]],
+            );
             let [lr, lg, lb] = &lin;
             self.tone
                 .apply_planes([&lr[..len], &lg[..len], &lb[..len]], o);
@@ -72,7 +72,6 @@ impl RowSink for Finish<'_> {
 mod tests {
     use super::*;
     use crate::frame::BayerPattern;
-    use crate::isp::color;
     use crate::isp::demosaic::{self, Cfa, Method, Scratch};
 
     /// Finishing the planes gives the bytes of the interleaved path (demosaic to RGB f32, the

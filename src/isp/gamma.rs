@@ -8,6 +8,27 @@
 //! Linear output is computed directly, not through the table, so that `v / 255` comes back
 //! as exactly `v`, which the 8-bit quality protocols depend on.
 
+/// The linear curve's 8-bit value of `x` (clipped to [0, 1], NaN as 0), by rounding.
+#[inline(always)]
+fn linear_byte(x: f32) -> u8 {
+    // `max` first: it returns 0 for NaN.
+    #[allow(clippy::manual_clamp)]
+    let v = x.max(0.0).min(1.0) * 255.0 + 0.5;
+    // SAFETY: v is finite and in 0.5..=255.5; the checked `as` cast's NaN and range fix-ups
+    // defeat vectorisation.
+    unsafe { v.to_int_unchecked::<i32>() as u8 }
+}
+
+/// The sRGB table index of `x` (clipped to [0, 1], NaN as 0), in 0..=LUT_STEPS.
+#[inline(always)]
+fn srgb_index(x: f32) -> u16 {
+    // `max` first: it returns 0 for NaN.
+    #[allow(clippy::manual_clamp)]
+    let v = x.max(0.0).min(1.0) * LUT_STEPS as f32;
+    // SAFETY: v is finite and in 0..=LUT_STEPS, which i32 holds (see `linear_byte`).
+    unsafe { v.to_int_unchecked::<i32>() as u16 }
+}
+
 /// Pixels per block of [`ToneLut::apply_planes`] (its indices stay on the stack).
 const PLANE_BLOCK: usize = 64;
 
@@ -120,11 +141,7 @@ impl ToneLut {
                 Curve::Linear => {
                     for (c, plane) in planes.iter().enumerate() {
                         for (i, &x) in plane[k0..k0 + len].iter().enumerate() {
-                            // As in `apply_row_impl`.
-                            #[allow(clippy::manual_clamp)]
-                            let v = x.max(0.0).min(1.0) * 255.0 + 0.5;
-                            // SAFETY: v is finite and in 0.5..=255.5.
-                            o[3 * i + c] = unsafe { v.to_int_unchecked::<i32>() } as u8;
+                            o[3 * i + c] = linear_byte(x);
                         }
                     }
                 }
@@ -135,11 +152,7 @@ impl ToneLut {
                     let mut idx = [[0u16; PLANE_BLOCK]; 3];
                     for (ix, plane) in idx.iter_mut().zip(&planes) {
                         for (i, &x) in ix[..len].iter_mut().zip(&plane[k0..k0 + len]) {
-                            // As in `apply_row_impl`.
-                            #[allow(clippy::manual_clamp)]
-                            let v = x.max(0.0).min(1.0) * LUT_STEPS as f32;
-                            // SAFETY: v is finite and in 0..=LUT_STEPS.
-                            *i = unsafe { v.to_int_unchecked::<i32>() } as u16;
+                            *i = srgb_index(x);
                         }
                     }
                     for (i, px) in o.chunks_exact_mut(3).enumerate() {
@@ -157,11 +170,7 @@ impl ToneLut {
         match self.curve {
             Curve::Linear => {
                 for (o, &x) in out.iter_mut().zip(linear_rgb) {
-                    // `max` first: it returns 0 for NaN.
-                    #[allow(clippy::manual_clamp)]
-                    let v = x.max(0.0).min(1.0) * 255.0 + 0.5;
-                    // SAFETY: v is finite and in 0.5..=255.5; see the sRGB case.
-                    *o = unsafe { v.to_int_unchecked::<i32>() } as u8;
+                    *o = linear_byte(x);
                 }
             }
             Curve::Srgb => {
@@ -177,12 +186,7 @@ impl ToneLut {
                 for (xs, os) in linear_rgb.chunks(BLOCK).zip(out.chunks_mut(BLOCK)) {
                     let idx = &mut idx[..xs.len()];
                     for (i, &x) in idx.iter_mut().zip(xs) {
-                        // `max` first: it returns 0 for NaN. The product is in 0..=LUT_STEPS.
-                        #[allow(clippy::manual_clamp)]
-                        let v = x.max(0.0).min(1.0) * LUT_STEPS as f32;
-                        // SAFETY: v is finite and in 0..=LUT_STEPS, which i32 holds; the
-                        // checked `as` cast's NaN and range fix-ups defeat vectorisation.
-                        *i = unsafe { v.to_int_unchecked::<i32>() } as u16;
+                        *i = srgb_index(x);
                     }
                     for (o, &i) in os.iter_mut().zip(idx.iter()) {
                         // At most LUT_STEPS, so the lookup needs no bounds check.
