@@ -195,6 +195,24 @@ pub fn check_args(
     y1: usize,
     out_len: usize,
 ) -> crate::Result<()> {
+    check_rows(cfa_len, width, height, y0, y1)?;
+    if out_len != (y1 - y0) * width * 3 {
+        return Err(crate::Error::Invalid(format!(
+            "demosaic: output has {out_len} values, expected {} for rows {y0}..{y1} x {width} x 3",
+            (y1 - y0) * width * 3
+        )));
+    }
+    Ok(())
+}
+
+/// The CFA and band part of [`check_args`] (a [`RowSink`] checks its own size).
+fn check_rows(
+    cfa_len: usize,
+    width: usize,
+    height: usize,
+    y0: usize,
+    y1: usize,
+) -> crate::Result<()> {
     let n = width.checked_mul(height);
     if n != Some(cfa_len) {
         return Err(crate::Error::Invalid(format!(
@@ -204,12 +222,6 @@ pub fn check_args(
     if y0 > y1 || y1 > height {
         return Err(crate::Error::Invalid(format!(
             "demosaic: band rows {y0}..{y1} outside the image height {height}"
-        )));
-    }
-    if out_len != (y1 - y0) * width * 3 {
-        return Err(crate::Error::Invalid(format!(
-            "demosaic: output has {out_len} values, expected {} for rows {y0}..{y1} x {width} x 3",
-            (y1 - y0) * width * 3
         )));
     }
     Ok(())
@@ -296,15 +308,7 @@ pub fn demosaic_rows_into<S: RowSink>(
     out: &mut S,
     scratch: &mut Scratch,
 ) {
-    // The output length is the sink's to check; give the one that passes.
-    if let Err(e) = check_args(
-        cfa.len(),
-        width,
-        height,
-        y0,
-        y1,
-        (y1.max(y0) - y0) * width * 3,
-    ) {
+    if let Err(e) = check_rows(cfa.len(), width, height, y0, y1) {
         panic!("{e}");
     }
     if y0 == y1 {
