@@ -444,13 +444,15 @@ impl Rows {
 
 /// Pass two on a lane group: the horizontal DCTs of the noisy and the pilot patches, each
 /// noisy coefficient stored into `blk` times its empirical Wiener gain P^2 / (P^2 + var).
-/// Returns the sum of squared gains per lane.
+/// The noisy coefficients are `saved` (pass one's, one group's [`BLOCK`]) when given, else
+/// transformed from `col_noisy`. Returns the sum of squared gains per lane.
 ///
 /// # Safety
-/// As [`load_columns`], for both `col_noisy` and `col_pilot`.
+/// As [`load_columns`], for `col_pilot` and (without `saved`) `col_noisy`.
 #[inline(always)]
 unsafe fn group_wiener<L: Lanes>(
-    noisy: Noisy,
+    col_noisy: &[f32],
+    saved: Option<&[f32]>,
     col_pilot: &[f32],
     row_len: usize,
     offs: &[usize; 8],
@@ -467,10 +469,10 @@ unsafe fn group_wiener<L: Lanes>(
             g[l] = p2.div(p2.add(L::splat(var[PATCH * k + l])));
             energy = energy.add(g[l].mul(g[l]));
         }
-        let t = match noisy {
+        let t = match saved {
             // SAFETY: the caller's contract.
-            Noisy::Columns(col) => fdct8(&unsafe { load_columns::<L>(col, row_len, k, offs) }),
-            Noisy::Coefficients(c) => {
+            None => fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) }),
+            Some(c) => {
                 // A loop, not `array::from_fn`, which out of line would lose AVX2.
                 let mut t = [L::splat(0.0); 8];
                 for (l, v) in t.iter_mut().enumerate() {
@@ -618,15 +620,6 @@ fn vertical_inverse<L: Lanes>(
     }
 }
 
-/// Where pass two takes a lane group's noisy coefficients from.
-#[derive(Clone, Copy)]
-enum Noisy<'a> {
-    /// The vertical DCTs of the grid row: it runs the horizontal ones.
-    Columns(&'a [f32]),
-    /// Pass one's, saved as it made them (one group's 64 vectors).
-    Coefficients(&'a [f32]),
-}
-
 /// What a grid row does with its 2D coefficients besides shrinking them.
 enum Saved<'a> {
     None,
@@ -708,11 +701,12 @@ fn grid_row<L: Lanes>(
                 (kept, 1.0, rows)
             }
             Pass::Wiener(var) => {
-                let noisy = match &saved {
-                    Saved::Reuse(c) => Noisy::Coefficients(&c[g * BLOCK..(g + 1) * BLOCK]),
-                    _ => Noisy::Columns(col_noisy),
+                let reused = match &saved {
+                    Saved::Reuse(c) => Some(&c[g * BLOCK..(g + 1) * BLOCK]),
+                    _ => None,
                 };
-                let energy = unsafe { group_wiener::<L>(noisy, col_pilot, rl, &offs, var, blk) };
+                let energy =
+                    unsafe { group_wiener::<L>(col_noisy, reused, col_pilot, rl, &offs, var, blk) };
                 (energy, MIN_GAIN_ENERGY, Rows::ALL)
             }
         };
