@@ -303,10 +303,8 @@ mod avx2 {
         src_len + stride + 64 < i32::MAX as usize
     }
 
-    /// `r0 g0 b0 r1 g1 b1 . .` (an 8-byte load, in both halves) to the 16-bit pairs
-    /// `r0 r1 g0 g1 b0 b1 0 0`; -1 selects a zero.
-    const PAIRS: [i8; 32] = {
-        let half: [i8; 16] = [0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, -1, -1, -1, -1];
+    /// A byte shuffle for both 128-bit halves (AVX2 shuffles within each half).
+    const fn both_halves(half: [i8; 16]) -> [i8; 32] {
         let mut t = [0i8; 32];
         let mut i = 0;
         while i < 32 {
@@ -314,20 +312,15 @@ mod avx2 {
             i += 1;
         }
         t
-    };
+    }
+
+    /// `r0 g0 b0 r1 g1 b1 . .` (an 8-byte load, in both halves) to the 16-bit pairs
+    /// `r0 r1 g0 g1 b0 b1 0 0`; -1 selects a zero.
+    const PAIRS: [i8; 32] = both_halves([0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, -1, -1, -1, -1]);
 
     /// Four pixels' bytes `r g b 0` (one 32-bit lane each, in a 128-bit half) to `rgb` x 4
     /// in the half's first 12 bytes.
-    const PACK: [i8; 32] = {
-        let half: [i8; 16] = [0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1];
-        let mut t = [0i8; 32];
-        let mut i = 0;
-        while i < 32 {
-            t[i] = half[i % 16];
-            i += 1;
-        }
-        t
-    };
+    const PACK: [i8; 32] = both_halves([0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1]);
 
     /// Remaps whole groups of eight output pixels from the start of the band; returns how
     /// many pixels it wrote. Stops early (for [`super::pixel`] to finish) at a group that
