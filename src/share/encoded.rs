@@ -270,30 +270,24 @@ mod encoder {
             })
     }
 
-    /// How long the encoder retries a failing connection to its own daemon's frames before it
-    /// reports the failure: the services are made within milliseconds of each other.
-    const STARTUP_GRACE: Duration = Duration::from_secs(10);
-
     fn share_err(what: &str, e: impl std::fmt::Debug) -> Error {
         Error::Share(format!("{what}: {e:?}"))
     }
 
     fn run(opts: &EncoderOptions, stop: &AtomicBool, report: &mut EncoderReport) -> Result<()> {
-        // The frames service appears once the graph's last stage has made its publisher, and
-        // a connection can land while its services are half made (the frames service there,
-        // its event service not yet): any failure in that window is retried.
-        let t0 = std::time::Instant::now();
+        // The frames service appears once the graph's last stage has made its publisher; until
+        // all its services are made, `connect` says there is no such camera.
         let mut frames = loop {
             if stop.load(Ordering::Relaxed) {
                 return Ok(());
             }
             match Subscriber::connect(&opts.camera) {
                 Ok(s) => break s,
-                Err(Error::NoSuchCamera { .. }) | Err(Error::DaemonGone { .. }) => {}
-                Err(e) if t0.elapsed() > STARTUP_GRACE => return Err(e),
-                Err(_) => {}
+                Err(Error::NoSuchCamera { .. }) | Err(Error::DaemonGone { .. }) => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                Err(e) => return Err(e),
             }
-            std::thread::sleep(Duration::from_millis(20));
         };
         let node = create_node()?;
         let name = service_name(&encoded_service_name(&opts.camera, opts.codec))?;
