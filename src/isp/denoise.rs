@@ -6,9 +6,15 @@
 //! each noisy coefficient with the empirical Wiener gain P^2 / (P^2 + sigma^2), P being the pilot
 //! coefficient: where the pilot says there is signal the coefficient is kept whole, where it says
 //! there is none it is shrunk, with no hard decision. Pass two runs on luma only: the chroma
-//! channels are nearly all below threshold, and there it adds 0.14 dB for twice the work. On
-//! Kodak24 with AWGN (`pinhole quality denoise`) the two passes give 35.21 / 29.88 dB at sigma
-//! 10 / 25 against 34.81 / 29.51 for pass one alone; `tests/denoise.rs` holds the floors.
+//! channels are nearly all below threshold, and there it added 0.14 dB for twice the work.
+//!
+//! Chroma is denoised at half resolution: each channel's 2x2 means (noise sigma / 2) go
+//! through pass one, and the estimate comes back up bilinearly. An 8x8 patch then spans 16x16
+//! pixels, which suits chroma, smooth between luma's edges, better than full resolution did:
+//! on Kodak24 with AWGN (`pinhole quality denoise`) the method gives 35.27 / 30.22 dB at sigma
+//! 10 / 25, against 35.21 / 29.88 with full-resolution chroma (and 34.81 / 29.51 for pass one
+//! alone), for a quarter of the chroma work; chroma had been 40% of the stage.
+//! `tests/denoise.rs` holds the floors.
 //!
 //! Why sRGB and not linear or Bayer: the stage then has one meaning for `SIGMA` (the noise
 //! standard deviation in 8-bit output units, what a user measures on the frame they get), it
@@ -35,16 +41,18 @@
 //! the grid row's sums in vertical frequency, and one vertical inverse per grid row (with the
 //! window's row taps) spreads them over the eight rows, since every patch of a grid row covers
 //! the same rows. A band is swept top to bottom once: pass one on luma runs one grid row ahead,
-//! each pass-two row runs as soon as the pilot under it is complete, chroma alongside, and only
-//! the rows around the sweep are kept (rings of 32 rows), so the working set stays a few rows
-//! deep and no rows are computed twice except a halo at the band's top.
+//! each pass-two row runs as soon as the pilot under it is complete, the half-resolution chroma
+//! sweep runs as far as the rows being emitted need, and only the rows around the sweep are
+//! kept (rings of 32 rows), so the working set stays a few rows deep and no rows are computed
+//! twice except a halo at the band's top.
 //!
 //! Patch positions are global (every `step` pixels plus one flush with the right and bottom
-//! edges) and every pixel sums its patches in the same order however the frame is split into
-//! bands, so banded output is bit-identical to a single band.
+//! edges, on the half-resolution grid for chroma) and every pixel sums its patches in the same
+//! order however the frame is split into bands, so banded output is bit-identical to a single
+//! band.
 
 use super::lanes::{Lanes, Portable, LANES};
-use super::opponent::{from_opponent, to_opponent, PhaseLayout};
+use super::opponent::{chroma_full_row, chroma_half_row, from_opponent, to_opponent, PhaseLayout};
 use crate::error::{Error, Result};
 
 pub use super::noise::{estimate_sigma, sigma_from_raw};
@@ -100,7 +108,8 @@ const KAISER: [f32; PATCH] = [
 /// Speed/quality trade-off: the patch grid step. Every pixel is covered by (8 / step)^2 patches.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum DenoiseMode {
-    /// Step 4: 4 patches per pixel; the real-time setting.
+    /// Step 4: 4 patches per pixel (of luma; chroma's grid is at half resolution); the
+    /// real-time setting.
     #[default]
     Fast,
     /// Step 2: 16 patches per pixel; about 4x the work of `Fast`, a few tenths of a dB better.
@@ -787,6 +796,8 @@ pub struct Denoiser {
     mode: DenoiseMode,
     threads: usize,
     cols: Columns,
+    /// The layout of the half-resolution chroma planes.
+    half: Columns,
 }
 
 /// Per-thread working memory for [`Denoiser::denoise_rows`], sized by width and mode once.
@@ -794,14 +805,25 @@ pub struct Denoiser {
 pub struct DenoiseScratch {
     width: usize,
     step: usize,
-    /// Rings of the three opponent planes of the input, phase-split.
+    /// Ring of the input's luma plane, phase-split.
     noisy: Vec<f32>,
+    /// The input's full-resolution chroma rows (U then V, two rows each, row `y` in slot
+    /// `y % 2`), until they are averaged into a half-resolution row.
+    chroma_rows: Vec<f32>,
+    /// Rings of the half-resolution chroma planes of the input (U then V).
+    chroma_noisy: Vec<f32>,
     /// Ring of pass-one luma sums, then the pilot itself.
     pilot: Vec<f32>,
     pilot_w: Vec<f32>,
-    /// Rings of the output sums, then the estimate (three channels).
+    /// Ring of the luma output sums, then the estimate.
     out: Vec<f32>,
     out_w: Vec<f32>,
+    /// Rings of the half-resolution chroma sums, then the estimates (U then V).
+    chroma_out: Vec<f32>,
+    chroma_out_w: Vec<f32>,
+    /// One output row's chroma at full resolution (U then V), and the upsampling's scratch.
+    chroma_up: Vec<f32>,
+    chroma_plain: Vec<f32>,
     /// Vertical DCTs of one grid row of the noisy plane and of the pilot.
     col_noisy: Vec<f32>,
     col_pilot: Vec<f32>,
@@ -823,14 +845,21 @@ impl DenoiseScratch {
         let step = mode.step();
         let cols = Columns::new(width, step);
         let rl = cols.row_len;
+        let rh = Columns::new(half_len(width), step).row_len;
         Self {
             width,
             step,
-            noisy: vec![0.0; 3 * RING * rl],
+            noisy: vec![0.0; RING * rl],
+            chroma_rows: vec![0.0; 4 * rl],
+            chroma_noisy: vec![0.0; 2 * RING * rh],
             pilot: vec![0.0; RING * rl],
             pilot_w: vec![0.0; RING * rl],
-            out: vec![0.0; 3 * RING * rl],
-            out_w: vec![0.0; 3 * RING * rl],
+            out: vec![0.0; RING * rl],
+            out_w: vec![0.0; RING * rl],
+            chroma_out: vec![0.0; 2 * RING * rh],
+            chroma_out_w: vec![0.0; 2 * RING * rh],
+            chroma_up: vec![0.0; 2 * rl],
+            chroma_plain: vec![0.0; half_len(width) + 8 + rh],
             col_noisy: vec![0.0; PATCH * rl],
             col_pilot: vec![0.0; PATCH * rl],
             coef_luma: vec![0.0; LUMA_COLS * cols.groups() * BLOCK],
@@ -855,6 +884,7 @@ impl Denoiser {
             mode,
             threads: threads_hint.max(1),
             cols: Columns::new(width.min(MAX_SIDE), mode.step()),
+            half: Columns::new(half_len(width.min(MAX_SIDE)), mode.step()),
         }
     }
 
@@ -1009,9 +1039,10 @@ impl Denoiser {
 
     /// Output rows `y0..y1` into `out` (addressed from row `base`), in one sweep down the band.
     /// Per grid row of output: pass one on luma runs ahead until the pilot under the row is
-    /// final, then pass two on luma and pass one on each chroma channel, then the rows that are
-    /// now final in all three go back to RGB8. Only the band's first rows pay for a halo; the
-    /// rows around the sweep live in rings ([`RING`]).
+    /// final, then pass two on luma; the rows that are then final go back to RGB8, each after
+    /// the half-resolution chroma sweep ([`ChromaSweep`]) has run far enough to give its
+    /// chroma. Only the band's first rows pay for a halo; the rows around the sweep live in
+    /// rings ([`RING`]).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn band<L: Lanes>(
@@ -1027,30 +1058,32 @@ impl Denoiser {
     ) {
         let cols = self.cols;
         let (step, rl, width) = (cols.step, cols.row_len, self.width);
-        let (stride, lay, plane) = (3 * width, cols.layout(), RING * rl);
+        let (stride, lay) = (3 * width, cols.layout());
         let coef = cols.groups() * BLOCK;
         let pos = |g: usize| grid_pos(g, height, step);
-        // Pass-two (and chroma) grid rows, the pilot rows they read, the pass-one rows covering
-        // those.
+        // Pass-two grid rows, the pilot rows they read, the pass-one rows covering those.
         let wiener = grid_rows_overlapping(y0, y1, height, step);
         let p0 = pos(wiener.start);
         let p1 = pos(wiener.end - 1) + PATCH;
         let hard = grid_rows_overlapping(p0, p1, height, step);
         // The threshold and the noise variance of each coefficient as the scaled transforms
-        // give it.
-        let (mut thr, mut var) = ([0f32; 64], [0f32; 64]);
+        // give it; chroma is denoised at half resolution, where the noise is sigma / 2.
+        let (mut thr, mut var, mut thr_half) = ([0f32; 64], [0f32; 64], [0f32; 64]);
         for c in 0..64 {
             let s = aan::SCALE[c / PATCH] * aan::SCALE[c % PATCH];
             thr[c] = HARD_THRESHOLD * sigma * s;
+            thr_half[c] = HARD_THRESHOLD * (sigma / 2.0) * s;
             var[c] = sigma * sigma * s * s;
         }
-        // Input rows below `loaded` are in the ring; pilot rows below `pilot_done` and output
-        // rows below `emitted` are final.
-        let mut loaded = pos(hard.start);
+        let mut chroma = ChromaSweep::new(y0, y1, width, height, step);
+        // Input rows below `loaded` are converted (pairs of rows at once for chroma, so it
+        // starts even); pilot rows below `pilot_done` and output rows below `emitted` are
+        // final.
+        let mut loaded = pos(hard.start).min(2 * chroma.first_row()) & !1;
         let mut pilot_done = p0;
         let mut emitted = y0;
         let mut pilot_span = SpanRows::new(p0, p1);
-        let mut out_span = [(); 3].map(|_| SpanRows::new(y0, y1));
+        let mut out_span = SpanRows::new(y0, y1);
         let mut lh = hard.start;
         s.luma_tags = [usize::MAX; LUMA_COLS];
         for gw in wiener.clone() {
@@ -1059,23 +1092,10 @@ impl Denoiser {
                 let py = pos(lh);
                 let after = (lh + 1 < hard.end).then(|| pos(lh + 1));
                 debug_assert!(py + PATCH - pw.min(py) <= RING);
-                while loaded < py + PATCH {
-                    let at = ring(loaded, rl);
-                    let (y, rest) = s.noisy.split_at_mut(plane);
-                    let (u, v) = rest.split_at_mut(plane);
-                    to_opponent(
-                        &src[loaded * stride..(loaded + 1) * stride],
-                        lay,
-                        width,
-                        &mut y[at..at + rl],
-                        &mut u[at..at + rl],
-                        &mut v[at..at + rl],
-                    );
-                    loaded += 1;
-                }
+                self.load_rows(src, height, &mut loaded, py + PATCH, s);
                 let rows = ring_rows(py, rl);
                 let slot = lh % LUMA_COLS;
-                vertical_dct::<L>(&s.noisy[..plane], &rows, rl, &mut s.col_noisy);
+                vertical_dct::<L>(&s.noisy, &rows, rl, &mut s.col_noisy);
                 s.luma_tags[slot] = lh;
                 grid_row::<L>(
                     &cols,
@@ -1100,53 +1120,73 @@ impl Denoiser {
                 pilot_done = after.map_or(p1, |a| a.min(p1));
                 lh += 1;
             }
-            // Pass two on luma (see the module docs), pass one on chroma.
+            // Pass two on luma (see the module docs).
             let after = (gw + 1 < wiener.end).then(|| pos(gw + 1));
             let rows = ring_rows(pw, rl);
-            for (c, span) in out_span.iter_mut().enumerate() {
-                let planes = c * plane..(c + 1) * plane;
-                let slot = gw % LUMA_COLS;
-                let saved = if c == 0 && s.luma_tags[slot] == gw {
-                    Saved::Reuse(&s.coef_luma[slot * coef..(slot + 1) * coef])
-                } else {
-                    vertical_dct::<L>(&s.noisy[planes.clone()], &rows, rl, &mut s.col_noisy);
-                    Saved::None
-                };
-                let pass = if c == 0 {
-                    vertical_dct::<L>(&s.pilot, &rows, rl, &mut s.col_pilot);
-                    Pass::Wiener(&var)
-                } else {
-                    Pass::Hard(&thr)
-                };
-                grid_row::<L>(
-                    &cols,
-                    pass,
-                    &s.col_noisy,
-                    &s.col_pilot,
-                    saved,
-                    &mut s.colacc,
-                    &mut s.wrow,
-                    &mut s.blk,
-                );
-                let uses = span.uses(pw, after);
-                vertical_inverse::<L>(
-                    &mut s.colacc,
-                    &mut s.wrow,
-                    rl,
-                    &uses,
-                    &rows,
-                    &mut s.out[planes.clone()],
-                    &mut s.out_w[planes],
-                );
-            }
+            let slot = gw % LUMA_COLS;
+            let saved = if s.luma_tags[slot] == gw {
+                Saved::Reuse(&s.coef_luma[slot * coef..(slot + 1) * coef])
+            } else {
+                vertical_dct::<L>(&s.noisy, &rows, rl, &mut s.col_noisy);
+                Saved::None
+            };
+            vertical_dct::<L>(&s.pilot, &rows, rl, &mut s.col_pilot);
+            grid_row::<L>(
+                &cols,
+                Pass::Wiener(&var),
+                &s.col_noisy,
+                &s.col_pilot,
+                saved,
+                &mut s.colacc,
+                &mut s.wrow,
+                &mut s.blk,
+            );
+            let uses = out_span.uses(pw, after);
+            vertical_inverse::<L>(
+                &mut s.colacc,
+                &mut s.wrow,
+                rl,
+                &uses,
+                &rows,
+                &mut s.out,
+                &mut s.out_w,
+            );
             let done = after.map_or(y1, |a| a.min(y1));
             while emitted < done {
+                let (a, b, wa, wb) = chroma_taps(emitted, chroma.height);
+                self.chroma_until::<L>(&mut chroma, b + 1, src, height, &mut loaded, &thr_half, s);
+                let (half, hl, plane) = (
+                    self.half.layout(),
+                    self.half.row_len,
+                    RING * self.half.row_len,
+                );
+                // Without patches (a frame under 16 pixels on a side) the half-resolution
+                // means are the chroma estimate.
+                let est = if chroma.patches {
+                    &s.chroma_out
+                } else {
+                    &s.chroma_noisy
+                };
+                let (up_u, up_v) = s.chroma_up.split_at_mut(rl);
+                for (c, up) in [up_u, up_v].into_iter().enumerate() {
+                    let (ra, rb) = (c * plane + ring(a, hl), c * plane + ring(b, hl));
+                    chroma_full_row(
+                        &est[ra..ra + hl],
+                        &est[rb..rb + hl],
+                        (wa, wb),
+                        half,
+                        lay,
+                        width,
+                        &mut s.chroma_plain,
+                        up,
+                    );
+                }
                 let at = ring(emitted, rl);
                 let row = (emitted - base) * stride;
                 from_opponent(
                     &s.out[at..at + rl],
-                    &s.out[plane + at..plane + at + rl],
-                    &s.out[2 * plane + at..2 * plane + at + rl],
+                    &s.chroma_up[..rl],
+                    &s.chroma_up[rl..],
                     lay,
                     width,
                     &mut out[row..row + stride],
@@ -1155,6 +1195,181 @@ impl Denoiser {
             }
         }
         debug_assert_eq!(emitted, y1);
+    }
+
+    /// Converts input rows `loaded..until` (clamped to the frame): luma into its ring, and each
+    /// pair of rows' chroma into one half-resolution row (the last row pairs with itself where
+    /// the height is odd).
+    #[inline(always)]
+    fn load_rows(
+        &self,
+        src: &[u8],
+        height: usize,
+        loaded: &mut usize,
+        until: usize,
+        s: &mut DenoiseScratch,
+    ) {
+        let (cols, width) = (self.cols, self.width);
+        let (rl, lay, stride) = (cols.row_len, cols.layout(), 3 * width);
+        let (half, hl) = (self.half.layout(), self.half.row_len);
+        while *loaded < until.min(height) {
+            let y = *loaded;
+            let at = ring(y, rl);
+            let (u, v) = s.chroma_rows.split_at_mut(2 * rl);
+            let slot = (y % 2) * rl..(y % 2 + 1) * rl;
+            to_opponent(
+                &src[y * stride..(y + 1) * stride],
+                lay,
+                width,
+                &mut s.noisy[at..at + rl],
+                &mut u[slot.clone()],
+                &mut v[slot],
+            );
+            if y % 2 == 1 || y + 1 == height {
+                // The pair's even row is in slot 0.
+                let (r0, r1) = (0, (y % 2) * rl);
+                let hat = ring(y / 2, hl);
+                let (cu, cv) = s.chroma_noisy.split_at_mut(RING * hl);
+                for (rows, dst) in [(&*u, cu), (&*v, cv)] {
+                    chroma_half_row(
+                        &rows[r0..r0 + rl],
+                        &rows[r1..r1 + rl],
+                        lay,
+                        width,
+                        half,
+                        &mut dst[hat..hat + hl],
+                    );
+                }
+            }
+            *loaded += 1;
+        }
+    }
+
+    /// Runs the half-resolution chroma sweep until its rows below `until` are final: pass one
+    /// on U and V at sigma / 2 per grid row, loading input rows as it needs them.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn chroma_until<L: Lanes>(
+        &self,
+        c: &mut ChromaSweep,
+        until: usize,
+        src: &[u8],
+        height: usize,
+        loaded: &mut usize,
+        thr: &[f32; 64],
+        s: &mut DenoiseScratch,
+    ) {
+        let (cols, hl) = (self.half, self.half.row_len);
+        let plane = RING * hl;
+        if !c.patches {
+            self.load_rows(src, height, loaded, 2 * until, s);
+            return;
+        }
+        while c.done < until {
+            let py = c.pos(c.next);
+            let after = (c.next + 1 < c.grid.end).then(|| c.pos(c.next + 1));
+            debug_assert!(py + PATCH <= until + RING);
+            self.load_rows(src, height, loaded, 2 * (py + PATCH), s);
+            let rows = ring_rows(py, hl);
+            let uses = c.span.uses(py, after);
+            for ch in 0..2 {
+                let planes = ch * plane..(ch + 1) * plane;
+                vertical_dct::<L>(&s.chroma_noisy[planes.clone()], &rows, hl, &mut s.col_noisy);
+                grid_row::<L>(
+                    &cols,
+                    Pass::Hard(thr),
+                    &s.col_noisy,
+                    &[],
+                    Saved::None,
+                    &mut s.colacc,
+                    &mut s.wrow,
+                    &mut s.blk,
+                );
+                vertical_inverse::<L>(
+                    &mut s.colacc,
+                    &mut s.wrow,
+                    hl,
+                    &uses,
+                    &rows,
+                    &mut s.chroma_out[planes.clone()],
+                    &mut s.chroma_out_w[planes],
+                );
+            }
+            c.done = after.map_or(c.q1, |a| a.min(c.q1));
+            c.next += 1;
+        }
+    }
+}
+
+/// Half of a side, rounded up: the size of the chroma planes.
+fn half_len(n: usize) -> usize {
+    n.div_ceil(2)
+}
+
+/// The half-resolution chroma rows output row `y` blends and their weights, `(a, b, wa, wb)`:
+/// bilinear with half row `i` centred between rows `2i` and `2i + 1`, clamped at the edges
+/// (the inverse of the 2x2 mean in [`chroma_half_row`]).
+fn chroma_taps(y: usize, half_height: usize) -> (usize, usize, f32, f32) {
+    let i = y / 2;
+    if y.is_multiple_of(2) {
+        (i.saturating_sub(1), i, 0.25, 0.75)
+    } else {
+        (i, (i + 1).min(half_height - 1), 0.75, 0.25)
+    }
+}
+
+/// Where a band's half-resolution chroma sweep is: the half rows `q0..q1` its output rows
+/// read, the grid rows covering them, the next one to run, and the rows below `done` that are
+/// final.
+struct ChromaSweep {
+    height: usize,
+    step: usize,
+    /// Whether the half-resolution planes hold a patch at all.
+    patches: bool,
+    q0: usize,
+    q1: usize,
+    grid: std::ops::Range<usize>,
+    next: usize,
+    done: usize,
+    span: SpanRows,
+}
+
+impl ChromaSweep {
+    /// The sweep for output rows `y0..y1` (`y0 < y1`) of a `width` x `height` frame.
+    fn new(y0: usize, y1: usize, width: usize, height: usize, step: usize) -> Self {
+        let hh = half_len(height);
+        let q0 = chroma_taps(y0, hh).0;
+        let q1 = chroma_taps(y1 - 1, hh).1 + 1;
+        let patches = half_len(width) >= PATCH && hh >= PATCH;
+        let grid = if patches {
+            grid_rows_overlapping(q0, q1, hh, step)
+        } else {
+            0..0
+        };
+        Self {
+            height: hh,
+            step,
+            patches,
+            q0,
+            q1,
+            next: grid.start,
+            grid,
+            done: q0,
+            span: SpanRows::new(q0, q1),
+        }
+    }
+
+    fn pos(&self, g: usize) -> usize {
+        grid_pos(g, self.height, self.step)
+    }
+
+    /// The first half row the sweep reads.
+    fn first_row(&self) -> usize {
+        if self.patches {
+            self.pos(self.grid.start)
+        } else {
+            self.q0
+        }
     }
 }
 
@@ -1270,23 +1485,17 @@ mod tests {
         }
     }
 
-    /// The method written the obvious way (whole frame, one patch at a time, matrix DCT in f64),
-    /// to check the scheduled kernel against.
-    fn reference(src: &[u8], w: usize, h: usize, sigma: f32, step: usize) -> Vec<u8> {
+    /// One pass of the method written the obvious way (whole plane, one patch at a time,
+    /// matrix DCT in f64): the hard threshold, or with a pilot the empirical Wiener gains.
+    fn reference_pass(
+        p: &[f64],
+        w: usize,
+        h: usize,
+        sigma: f64,
+        step: usize,
+        pilot: Option<&[f64]>,
+    ) -> Vec<f64> {
         let c = dct_matrix();
-        let n = w * h;
-        let (ky, ku, kv) = (1.0 / 3f64.sqrt(), 1.0 / 2f64.sqrt(), 1.0 / 6f64.sqrt());
-        let mut pl = vec![0f64; 3 * n];
-        for i in 0..n {
-            let (r, g, b) = (
-                src[3 * i] as f64,
-                src[3 * i + 1] as f64,
-                src[3 * i + 2] as f64,
-            );
-            pl[i] = (r + g + b) * ky;
-            pl[n + i] = (r - b) * ku;
-            pl[2 * n + i] = (r - 2.0 * g + b) * kv;
-        }
         let fwd = |p: &[f64], px: usize, py: usize| -> [[f64; 8]; 8] {
             std::array::from_fn(|k| {
                 std::array::from_fn(|l| {
@@ -1313,66 +1522,119 @@ mod tests {
                 })
             })
         };
-        let (thr, var) = (HARD_THRESHOLD as f64 * sigma as f64, (sigma as f64).powi(2));
-        let mut pilot = vec![0f64; 3 * n];
-        let mut est = vec![0f64; 3 * n];
-        for pass in 0..2 {
-            let mut acc = vec![0f64; 3 * n];
-            let mut ws = vec![0f64; 3 * n];
-            for gy in 0..grid_len(h, step) {
-                let py = grid_pos(gy, h, step);
-                for gx in 0..grid_len(w, step) {
-                    let px = grid_pos(gx, w, step);
-                    for ch in 0..if pass == 0 { 3 } else { 1 } {
-                        let mut t = fwd(&pl[ch * n..], px, py);
-                        let wgt = if pass == 0 {
-                            let mut kept = 0;
-                            for k in 0..8 {
-                                for l in 0..8 {
-                                    if t[k][l].abs() < thr && (k, l) != (0, 0) {
-                                        t[k][l] = 0.0;
-                                    } else {
-                                        kept += 1;
-                                    }
+        let (thr, var) = (HARD_THRESHOLD as f64 * sigma, sigma * sigma);
+        let mut acc = vec![0f64; w * h];
+        let mut ws = vec![0f64; w * h];
+        for gy in 0..grid_len(h, step) {
+            let py = grid_pos(gy, h, step);
+            for gx in 0..grid_len(w, step) {
+                let px = grid_pos(gx, w, step);
+                let mut t = fwd(p, px, py);
+                let wgt = match pilot {
+                    None => {
+                        let mut kept = 0;
+                        for k in 0..8 {
+                            for l in 0..8 {
+                                if t[k][l].abs() < thr && (k, l) != (0, 0) {
+                                    t[k][l] = 0.0;
+                                } else {
+                                    kept += 1;
                                 }
-                            }
-                            1.0 / kept as f64
-                        } else {
-                            let p = fwd(&pilot[ch * n..], px, py);
-                            let mut e = 0.0;
-                            for k in 0..8 {
-                                for l in 0..8 {
-                                    let g = p[k][l] * p[k][l] / (p[k][l] * p[k][l] + var);
-                                    t[k][l] *= g;
-                                    e += g * g;
-                                }
-                            }
-                            1.0 / e.max(MIN_GAIN_ENERGY as f64)
-                        };
-                        let y = inv(&t);
-                        for a in 0..8 {
-                            for b in 0..8 {
-                                let i = ch * n + (py + a) * w + px + b;
-                                let wk = wgt * KAISER[a] as f64 * KAISER[b] as f64;
-                                acc[i] += wk * y[a][b];
-                                ws[i] += wk;
                             }
                         }
+                        1.0 / kept as f64
+                    }
+                    Some(pilot) => {
+                        let q = fwd(pilot, px, py);
+                        let mut e = 0.0;
+                        for k in 0..8 {
+                            for l in 0..8 {
+                                let g = q[k][l] * q[k][l] / (q[k][l] * q[k][l] + var);
+                                t[k][l] *= g;
+                                e += g * g;
+                            }
+                        }
+                        1.0 / e.max(MIN_GAIN_ENERGY as f64)
+                    }
+                };
+                let y = inv(&t);
+                for a in 0..8 {
+                    for b in 0..8 {
+                        let i = (py + a) * w + px + b;
+                        let wk = wgt * KAISER[a] as f64 * KAISER[b] as f64;
+                        acc[i] += wk * y[a][b];
+                        ws[i] += wk;
                     }
                 }
             }
-            let dst = if pass == 0 { &mut pilot } else { &mut est };
-            for i in 0..3 * n {
-                if ws[i] > 0.0 {
-                    dst[i] = acc[i] / ws[i];
-                }
-            }
         }
-        // Chroma is the pass-one estimate.
-        est[n..].copy_from_slice(&pilot[n..]);
+        acc.iter()
+            .zip(&ws)
+            .map(|(a, w)| if *w > 0.0 { a / w } else { 0.0 })
+            .collect()
+    }
+
+    /// The whole method the obvious way: luma in two passes at full resolution, chroma in
+    /// pass one on 2x2 means at sigma / 2, back up bilinearly.
+    fn reference(src: &[u8], w: usize, h: usize, sigma: f32, step: usize) -> Vec<u8> {
+        let n = w * h;
+        let (ky, ku, kv) = (1.0 / 3f64.sqrt(), 1.0 / 2f64.sqrt(), 1.0 / 6f64.sqrt());
+        let mut pl = vec![0f64; 3 * n];
+        for i in 0..n {
+            let (r, g, b) = (
+                src[3 * i] as f64,
+                src[3 * i + 1] as f64,
+                src[3 * i + 2] as f64,
+            );
+            pl[i] = (r + g + b) * ky;
+            pl[n + i] = (r - b) * ku;
+            pl[2 * n + i] = (r - 2.0 * g + b) * kv;
+        }
+        let sigma = sigma as f64;
+        let pilot = reference_pass(&pl[..n], w, h, sigma, step, None);
+        let luma = reference_pass(&pl[..n], w, h, sigma, step, Some(&pilot));
+        let (hw, hh) = (w.div_ceil(2), h.div_ceil(2));
+        let chroma: Vec<Vec<f64>> = (1..3)
+            .map(|ch| {
+                let full = &pl[ch * n..(ch + 1) * n];
+                let mut half = vec![0f64; hw * hh];
+                for i in 0..hh {
+                    for j in 0..hw {
+                        let (y0, y1) = (2 * i, (2 * i + 1).min(h - 1));
+                        let (x0, x1) = (2 * j, (2 * j + 1).min(w - 1));
+                        half[i * hw + j] = (full[y0 * w + x0]
+                            + full[y0 * w + x1]
+                            + full[y1 * w + x0]
+                            + full[y1 * w + x1])
+                            / 4.0;
+                    }
+                }
+                if hw >= PATCH && hh >= PATCH {
+                    half = reference_pass(&half, hw, hh, sigma / 2.0, step, None);
+                }
+                // Half pixel i is centred at full coordinate 2i + 0.5.
+                let tap = |x: usize, len: usize| {
+                    let t = (x as f64 - 0.5) / 2.0;
+                    let i0 = t.floor();
+                    let f = t - i0;
+                    let at = |i: f64| (i.max(0.0) as usize).min(len - 1);
+                    (at(i0), at(i0 + 1.0), f)
+                };
+                let mut up = vec![0f64; n];
+                for y in 0..h {
+                    let (a, b, fy) = tap(y, hh);
+                    for x in 0..w {
+                        let (l, r, fx) = tap(x, hw);
+                        let row = |i: usize| half[i * hw + l] * (1.0 - fx) + half[i * hw + r] * fx;
+                        up[y * w + x] = row(a) * (1.0 - fy) + row(b) * fy;
+                    }
+                }
+                up
+            })
+            .collect();
         let mut out = vec![0u8; 3 * n];
         for i in 0..n {
-            let (y, u, v) = (est[i], est[n + i], est[2 * n + i]);
+            let (y, u, v) = (luma[i], chroma[0][i], chroma[1][i]);
             let px = [
                 y * ky + u * ku + v * kv,
                 y * ky - 2.0 * v * kv,
@@ -1407,7 +1669,9 @@ mod tests {
     #[test]
     fn kernel_matches_the_obvious_implementation() {
         // Odd sizes exercise the flush column and row; widths over 32 several lane groups.
-        for (w, h) in [(45, 23), (70, 81), (8, 8), (9, 150)] {
+        // (8, 8), (9, 150) and (37, 15) have no half-resolution chroma patch, (37, 16) one row
+        // of them.
+        for (w, h) in [(45, 23), (70, 81), (8, 8), (9, 150), (37, 15), (37, 16)] {
             for mode in [DenoiseMode::Fast, DenoiseMode::Quality, DenoiseMode::Best] {
                 let sigma = 20.0;
                 let src = test_image(w, h, sigma);

@@ -21,6 +21,12 @@ pub(crate) struct PhaseLayout {
 }
 
 impl PhaseLayout {
+    /// Where pixel `x` of a row sits.
+    #[inline(always)]
+    pub fn at(&self, x: usize) -> usize {
+        (x % self.step) * self.phase_len + x / self.step
+    }
+
     /// The ranges both conversions (and their AVX2 copies) rely on.
     fn check(&self, width: usize, row_bytes: usize, planes: [usize; 3]) {
         assert!(width <= self.phase_len * self.step && self.row_len == self.step * self.phase_len);
@@ -127,6 +133,185 @@ fn from_opponent_scalar(
         px[0] = (r.clamp(0.0, 255.0) + 0.5) as u8;
         px[1] = (g.clamp(0.0, 255.0) + 0.5) as u8;
         px[2] = (b.clamp(0.0, 255.0) + 0.5) as u8;
+    }
+}
+
+/// One half-resolution chroma row from two full-resolution rows `a` and `b` of one opponent
+/// channel (phase-split in `full`, `width` pixels): half pixel `i` is the mean of full pixels
+/// `2i` and `2i + 1` of both rows (the last pixel twice where the width is odd), written in
+/// the `half` layout. Positions no half pixel maps to are left as they are.
+///
+/// Why the mean of four: it is the box filter that halves the noise's standard deviation, so
+/// the half-resolution denoiser runs at sigma / 2 (see `denoise`). This and
+/// [`chroma_full_row`] are always inlined, so they compile into the denoiser's AVX2 copy.
+#[inline(always)]
+pub(crate) fn chroma_half_row(
+    a: &[f32],
+    b: &[f32],
+    full: PhaseLayout,
+    width: usize,
+    half: PhaseLayout,
+    out: &mut [f32],
+) {
+    let hw = width.div_ceil(2);
+    assert!(width <= full.step * full.phase_len && a.len() >= full.row_len);
+    assert!(b.len() >= full.row_len && hw <= half.step * half.phase_len);
+    assert!(out.len() >= half.row_len);
+    if full.step == 4 && half.step == 4 {
+        // Half pixel 4n + h reads full pixels 8n + 2h and 8n + 2h + 1: full phases 2(h % 2)
+        // and 2(h % 2) + 1 at index 2n + h / 2, so every half phase is a stride-2 walk over
+        // two full phases, which the compiler vectorises.
+        let pl = full.phase_len;
+        for h in 0..4 {
+            let n = phase_count(hw, h, 4);
+            let (q, par) = (h % 2, h / 2);
+            let (e, o) = (2 * q * pl + par, (2 * q + 1) * pl + par);
+            let dst = &mut out[h * half.phase_len..h * half.phase_len + n];
+            fn pairs(s: &[f32], at: usize, n: usize) -> impl Iterator<Item = &[f32]> {
+                s[at..at + 2 * n + 2].chunks_exact(2).take(n)
+            }
+            for ((((d, ae), ao), be), bo) in dst
+                .iter_mut()
+                .zip(pairs(a, e, n))
+                .zip(pairs(a, o, n))
+                .zip(pairs(b, e, n))
+                .zip(pairs(b, o, n))
+            {
+                *d = ((ae[0] + ao[0]) + (be[0] + bo[0])) * 0.25;
+            }
+        }
+        if width % 2 == 1 {
+            // The stride walk read the padding beside the last pixel; it pairs with itself.
+            chroma_half_scalar(a, b, full, width, half, hw - 1..hw, out);
+        }
+        return;
+    }
+    chroma_half_scalar(a, b, full, width, half, 0..hw, out);
+}
+
+/// [`chroma_half_row`] for half pixels `is`, one at a time, for any layout.
+#[inline(always)]
+fn chroma_half_scalar(
+    a: &[f32],
+    b: &[f32],
+    full: PhaseLayout,
+    width: usize,
+    half: PhaseLayout,
+    is: std::ops::Range<usize>,
+    out: &mut [f32],
+) {
+    for i in is {
+        let (p0, p1) = (full.at(2 * i), full.at((2 * i + 1).min(width - 1)));
+        out[half.at(i)] = ((a[p0] + a[p1]) + (b[p0] + b[p1])) * 0.25;
+    }
+}
+
+/// Pixels of a row of `n` that sit in phase `p` of `step`.
+fn phase_count(n: usize, p: usize, step: usize) -> usize {
+    if p < n {
+        (n - p).div_ceil(step)
+    } else {
+        0
+    }
+}
+
+/// One full-resolution chroma row from the half-resolution rows `a` and `b` (phase-split in
+/// `half`, `width.div_ceil(2)` pixels) weighed `wa` and `wb`: bilinear, half pixel `i`
+/// centred between full pixels `2i` and `2i + 1`, edges clamped. `plain` is scratch of at
+/// least `width.div_ceil(2) + 8 + half.row_len` floats; the row goes to `out` in the `full`
+/// layout.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn chroma_full_row(
+    a: &[f32],
+    b: &[f32],
+    (wa, wb): (f32, f32),
+    half: PhaseLayout,
+    full: PhaseLayout,
+    width: usize,
+    plain: &mut [f32],
+    out: &mut [f32],
+) {
+    let hw = width.div_ceil(2);
+    assert!(width <= full.step * full.phase_len && out.len() >= full.row_len);
+    assert!(hw <= half.step * half.phase_len && a.len() >= half.row_len);
+    assert!(b.len() >= half.row_len);
+    let c = |i: isize| chroma_mixed(a, b, (wa, wb), half, hw, i);
+    if full.step == 4 && half.step == 4 {
+        // With E[j + 1] = c(2j) and O[j + 1] = c(2j + 1) (O[0] = c(-1), E and O one past the
+        // end hold the clamped edge), full phase p at index j is one of four contiguous
+        // blends of E and O.
+        let m = hw.div_ceil(4);
+        let len = 2 * m + 2;
+        assert!(plain.len() >= 2 * len + half.row_len && width.div_ceil(4) + 2 <= len);
+        let (eo, mixed) = plain.split_at_mut(2 * len);
+        let (e, o) = eo.split_at_mut(len);
+        // The vertical step over the whole row first: contiguous, so it vectorises, where
+        // fused into the interleave below it did not.
+        for (d, (x, y)) in mixed.iter_mut().zip(a.iter().zip(b)).take(half.row_len) {
+            *d = wa * x + wb * y;
+        }
+        let hp = |p: usize| &mixed[p * half.phase_len..p * half.phase_len + m];
+        for (pe, (x, y)) in e[1..].chunks_exact_mut(2).zip(hp(0).iter().zip(hp(2))) {
+            (pe[0], pe[1]) = (*x, *y);
+        }
+        for (po, (x, y)) in o[1..].chunks_exact_mut(2).zip(hp(1).iter().zip(hp(3))) {
+            (po[0], po[1]) = (*x, *y);
+        }
+        o[0] = c(0);
+        // c(hw), the clamped edge, sits at E or O index hw / 2 + 1.
+        if hw.is_multiple_of(2) {
+            e[hw / 2 + 1] = c(hw as isize - 1);
+        } else {
+            o[hw / 2 + 1] = c(hw as isize - 1);
+        }
+        let blend = |main: &[f32], side: &[f32], dst: &mut [f32]| {
+            for ((d, x), y) in dst.iter_mut().zip(main).zip(side) {
+                *d = 0.75 * x + 0.25 * y;
+            }
+        };
+        let pl = full.phase_len;
+        let n = |p: usize| phase_count(width, p, 4);
+        blend(&e[1..], &o[..], &mut out[..n(0)]);
+        blend(&e[1..], &o[1..], &mut out[pl..pl + n(1)]);
+        blend(&o[1..], &e[1..], &mut out[2 * pl..2 * pl + n(2)]);
+        blend(&o[1..], &e[2..], &mut out[3 * pl..3 * pl + n(3)]);
+        return;
+    }
+    chroma_full_scalar(a, b, (wa, wb), half, full, width, out);
+}
+
+/// Half pixel `i` of the rows `a` and `b` weighed `wa` and `wb`, `i` clamped to the row.
+#[inline(always)]
+fn chroma_mixed(
+    a: &[f32],
+    b: &[f32],
+    (wa, wb): (f32, f32),
+    half: PhaseLayout,
+    hw: usize,
+    i: isize,
+) -> f32 {
+    let p = half.at(i.clamp(0, hw as isize - 1) as usize);
+    wa * a[p] + wb * b[p]
+}
+
+/// [`chroma_full_row`] one pixel at a time, for any layout.
+#[inline(always)]
+fn chroma_full_scalar(
+    a: &[f32],
+    b: &[f32],
+    w: (f32, f32),
+    half: PhaseLayout,
+    full: PhaseLayout,
+    width: usize,
+    out: &mut [f32],
+) {
+    let hw = width.div_ceil(2);
+    for x in 0..width {
+        // Even full pixels lean to their left half neighbour, odd ones to their right.
+        let (i, side) = ((x / 2) as isize, if x % 2 == 0 { -1 } else { 1 });
+        out[full.at(x)] = 0.75 * chroma_mixed(a, b, w, half, hw, i)
+            + 0.25 * chroma_mixed(a, b, w, half, hw, i + side);
     }
 }
 
@@ -321,6 +506,74 @@ mod tests {
         (0..n as u32)
             .map(|i| (i.wrapping_mul(2_654_435_761).wrapping_add(seed) >> 13) as u8)
             .collect()
+    }
+
+    /// The step-4 chroma resampling against the pixel-at-a-time copies, bit for bit, and
+    /// against the 2x2 mean and bilinear formulas.
+    #[test]
+    fn chroma_resampling_matches_the_scalar_copies_and_its_formulas() {
+        for width in [1usize, 2, 3, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 100, 333] {
+            let hw = width.div_ceil(2);
+            let (full, half) = (layout(width, 4), layout(hw, 4));
+            let row = |seed: u32| -> Vec<f32> {
+                let mut r = vec![f32::NAN; full.row_len];
+                for (x, p) in pixels(width, seed).iter().enumerate() {
+                    r[full.at(x)] = *p as f32 * 0.37 - 20.0;
+                }
+                r
+            };
+            let (a, b) = (row(1), row(2));
+            let mut got = vec![0f32; half.row_len];
+            let mut want = got.clone();
+            chroma_half_row(&a, &b, full, width, half, &mut got);
+            chroma_half_scalar(&a, &b, full, width, half, 0..hw, &mut want);
+            for i in 0..hw {
+                let (g, w) = (got[half.at(i)], want[half.at(i)]);
+                assert_eq!(g.to_bits(), w.to_bits(), "half: width {width} pixel {i}");
+                let x1 = (2 * i + 1).min(width - 1);
+                let m =
+                    (a[full.at(2 * i)] + a[full.at(x1)] + b[full.at(2 * i)] + b[full.at(x1)]) / 4.0;
+                assert!(
+                    (g - m).abs() < 1e-4,
+                    "half: width {width} pixel {i}: {g} vs {m}"
+                );
+            }
+            let (ha, hb) = (got.clone(), {
+                let mut r = vec![f32::NAN; half.row_len];
+                for i in 0..hw {
+                    r[half.at(i)] = (i * 7 % 11) as f32 - 3.0;
+                }
+                r
+            });
+            let mut plain = vec![0f32; hw + 8 + half.row_len];
+            let mut up = vec![0f32; full.row_len];
+            let mut up_want = up.clone();
+            chroma_full_row(
+                &ha,
+                &hb,
+                (0.25, 0.75),
+                half,
+                full,
+                width,
+                &mut plain,
+                &mut up,
+            );
+            chroma_full_scalar(&ha, &hb, (0.25, 0.75), half, full, width, &mut up_want);
+            for x in 0..width {
+                let (g, w) = (up[full.at(x)], up_want[full.at(x)]);
+                assert_eq!(g.to_bits(), w.to_bits(), "full: width {width} pixel {x}");
+                // Half pixel i sits at full coordinate 2i + 0.5.
+                let t = (x as f32 - 0.5) / 2.0;
+                let (i0, f) = (t.floor(), t - t.floor());
+                let at = |i: f32| half.at((i.max(0.0) as usize).min(hw - 1));
+                let c = |i: f32| 0.25 * ha[at(i)] + 0.75 * hb[at(i)];
+                let w2 = c(i0) * (1.0 - f) + c(i0 + 1.0) * f;
+                assert!(
+                    (g - w2).abs() < 1e-4,
+                    "full: width {width} pixel {x}: {g} vs {w2}"
+                );
+            }
+        }
     }
 
     /// The dispatched conversions (AVX2 where the CPU has it) against the scalar ones, and the
