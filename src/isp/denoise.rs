@@ -52,7 +52,7 @@
 //! band.
 
 use super::lanes::{Lanes, Portable, LANES};
-use super::opponent::{chroma_full_row, chroma_half_row, from_opponent, to_opponent, PhaseLayout};
+use super::opponent::{chroma_full_row, from_opponent, to_opponent_pair, PhaseLayout};
 use crate::error::{Error, Result};
 
 pub use super::noise::{estimate_sigma, sigma_from_raw};
@@ -807,9 +807,8 @@ pub struct DenoiseScratch {
     step: usize,
     /// Ring of the input's luma plane, phase-split.
     noisy: Vec<f32>,
-    /// The input's full-resolution chroma rows (U then V, two rows each, row `y` in slot
-    /// `y % 2`), until they are averaged into a half-resolution row.
-    chroma_rows: Vec<f32>,
+    /// Where the second luma row goes when the last row of an odd height pairs with itself.
+    spare_row: Vec<f32>,
     /// Rings of the half-resolution chroma planes of the input (U then V).
     chroma_noisy: Vec<f32>,
     /// Ring of pass-one luma sums, then the pilot itself.
@@ -850,7 +849,7 @@ impl DenoiseScratch {
             width,
             step,
             noisy: vec![0.0; RING * rl],
-            chroma_rows: vec![0.0; 4 * rl],
+            spare_row: vec![0.0; rl],
             chroma_noisy: vec![0.0; 2 * RING * rh],
             pilot: vec![0.0; RING * rl],
             pilot_w: vec![0.0; RING * rl],
@@ -1213,35 +1212,33 @@ impl Denoiser {
         let (rl, lay, stride) = (cols.row_len, cols.layout(), 3 * width);
         let (half, hl) = (self.half.layout(), self.half.row_len);
         while *loaded < until.min(height) {
+            // Rows go in pairs from an even row (a band's first load is even).
             let y = *loaded;
-            let at = ring(y, rl);
-            let (u, v) = s.chroma_rows.split_at_mut(2 * rl);
-            let slot = (y % 2) * rl..(y % 2 + 1) * rl;
-            to_opponent(
-                &src[y * stride..(y + 1) * stride],
+            debug_assert!(y.is_multiple_of(2));
+            let next = (y + 1).min(height - 1);
+            let (at, hat) = (ring(y, rl), ring(y / 2, hl));
+            let (y0, y1) = if next == y {
+                // The last row of an odd height pairs with itself; its second luma is spare.
+                (&mut s.noisy[at..at + rl], &mut s.spare_row[..])
+            } else {
+                let (lo, hi) = s.noisy.split_at_mut(ring(next, rl));
+                (&mut lo[at..at + rl], &mut hi[..rl])
+            };
+            let (cu, cv) = s.chroma_noisy.split_at_mut(RING * hl);
+            to_opponent_pair(
+                [
+                    &src[y * stride..(y + 1) * stride],
+                    &src[next * stride..(next + 1) * stride],
+                ],
                 lay,
                 width,
-                &mut s.noisy[at..at + rl],
-                &mut u[slot.clone()],
-                &mut v[slot],
+                y0,
+                y1,
+                half,
+                &mut cu[hat..hat + hl],
+                &mut cv[hat..hat + hl],
             );
-            if y % 2 == 1 || y + 1 == height {
-                // The pair's even row is in slot 0.
-                let (r0, r1) = (0, (y % 2) * rl);
-                let hat = ring(y / 2, hl);
-                let (cu, cv) = s.chroma_noisy.split_at_mut(RING * hl);
-                for (rows, dst) in [(&*u, cu), (&*v, cv)] {
-                    chroma_half_row(
-                        &rows[r0..r0 + rl],
-                        &rows[r1..r1 + rl],
-                        lay,
-                        width,
-                        half,
-                        &mut dst[hat..hat + hl],
-                    );
-                }
-            }
-            *loaded += 1;
+            *loaded = next + 1;
         }
     }
 

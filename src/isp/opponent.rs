@@ -40,38 +40,16 @@ fn factors() -> (f32, f32, f32) {
     (1.0 / 3f32.sqrt(), 1.0 / 2f32.sqrt(), 1.0 / 6f32.sqrt())
 }
 
-/// Pixels of a row the AVX2 copy handles: whole blocks of 32 whose 16-byte accesses (the last
-/// reaches 4 bytes past the block) stay within the row.
+/// Pixels of a row the AVX2 copies handle: whole blocks of 32. Their 16-byte accesses reach 4
+/// bytes past a block, so a row's last block goes through a copy ([`block_bytes`]).
 #[cfg(target_arch = "x86_64")]
 fn simd_pixels(width: usize) -> usize {
-    if 3 * width < 4 {
-        return 0;
-    }
-    (3 * width - 4) / 96 * 32
+    width / 32 * 32
 }
 
-/// One RGB8 row (`3 * width` bytes) to its phase-split opponent rows `y`, `u`, `v`
-/// (`row_len` floats each; positions no pixel maps to are left as they are).
-pub(crate) fn to_opponent(
-    row: &[u8],
-    lay: PhaseLayout,
-    width: usize,
-    y: &mut [f32],
-    u: &mut [f32],
-    v: &mut [f32],
-) {
-    lay.check(width, row.len(), [y.len(), u.len(), v.len()]);
-    #[cfg(target_arch = "x86_64")]
-    if lay.step == 4 && super::simd::use_avx2() {
-        // SAFETY: the CPU has AVX2; the ranges were checked above.
-        unsafe { to_opponent_step4_avx2(row, lay, width, y, u, v) };
-        return;
-    }
-    to_opponent_scalar(row, lay, 0..width, y, u, v);
-}
-
-/// The scalar conversion of pixels `xs` of a row.
-#[inline(always)]
+/// One RGB8 row's pixels `xs` to phase-split opponent rows at full resolution: the
+/// conversion the tests check the others against.
+#[cfg(test)]
 fn to_opponent_scalar(
     row: &[u8],
     lay: PhaseLayout,
@@ -133,76 +111,6 @@ fn from_opponent_scalar(
         px[0] = (r.clamp(0.0, 255.0) + 0.5) as u8;
         px[1] = (g.clamp(0.0, 255.0) + 0.5) as u8;
         px[2] = (b.clamp(0.0, 255.0) + 0.5) as u8;
-    }
-}
-
-/// One half-resolution chroma row from two full-resolution rows `a` and `b` of one opponent
-/// channel (phase-split in `full`, `width` pixels): half pixel `i` is the mean of full pixels
-/// `2i` and `2i + 1` of both rows (the last pixel twice where the width is odd), written in
-/// the `half` layout. Positions no half pixel maps to are left as they are.
-///
-/// Why the mean of four: it is the box filter that halves the noise's standard deviation, so
-/// the half-resolution denoiser runs at sigma / 2 (see `denoise`). This and
-/// [`chroma_full_row`] are always inlined, so they compile into the denoiser's AVX2 copy.
-#[inline(always)]
-pub(crate) fn chroma_half_row(
-    a: &[f32],
-    b: &[f32],
-    full: PhaseLayout,
-    width: usize,
-    half: PhaseLayout,
-    out: &mut [f32],
-) {
-    let hw = width.div_ceil(2);
-    assert!(width <= full.step * full.phase_len && a.len() >= full.row_len);
-    assert!(b.len() >= full.row_len && hw <= half.step * half.phase_len);
-    assert!(out.len() >= half.row_len);
-    if full.step == 4 && half.step == 4 {
-        // Half pixel 4n + h reads full pixels 8n + 2h and 8n + 2h + 1: full phases 2(h % 2)
-        // and 2(h % 2) + 1 at index 2n + h / 2, so every half phase is a stride-2 walk over
-        // two full phases, which the compiler vectorises.
-        let pl = full.phase_len;
-        for h in 0..4 {
-            let n = phase_count(hw, h, 4);
-            let (q, par) = (h % 2, h / 2);
-            let (e, o) = (2 * q * pl + par, (2 * q + 1) * pl + par);
-            let dst = &mut out[h * half.phase_len..h * half.phase_len + n];
-            fn pairs(s: &[f32], at: usize, n: usize) -> impl Iterator<Item = &[f32]> {
-                s[at..at + 2 * n + 2].chunks_exact(2).take(n)
-            }
-            for ((((d, ae), ao), be), bo) in dst
-                .iter_mut()
-                .zip(pairs(a, e, n))
-                .zip(pairs(a, o, n))
-                .zip(pairs(b, e, n))
-                .zip(pairs(b, o, n))
-            {
-                *d = ((ae[0] + ao[0]) + (be[0] + bo[0])) * 0.25;
-            }
-        }
-        if width % 2 == 1 {
-            // The stride walk read the padding beside the last pixel; it pairs with itself.
-            chroma_half_scalar(a, b, full, width, half, hw - 1..hw, out);
-        }
-        return;
-    }
-    chroma_half_scalar(a, b, full, width, half, 0..hw, out);
-}
-
-/// [`chroma_half_row`] for half pixels `is`, one at a time, for any layout.
-#[inline(always)]
-fn chroma_half_scalar(
-    a: &[f32],
-    b: &[f32],
-    full: PhaseLayout,
-    width: usize,
-    half: PhaseLayout,
-    is: std::ops::Range<usize>,
-    out: &mut [f32],
-) {
-    for i in is {
-        let (p0, p1) = (full.at(2 * i), full.at((2 * i + 1).min(width - 1)));
-        out[half.at(i)] = ((a[p0] + a[p1]) + (b[p0] + b[p1])) * 0.25;
     }
 }
 
@@ -325,79 +233,219 @@ const SCATTER_RGB: [i8; 16] = [0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1,
 #[cfg(target_arch = "x86_64")]
 const TRANSPOSE4: [i8; 16] = [0, 4, 8, 12, 1, 5, 9, 13, 2, 6, 10, 14, 3, 7, 11, 15];
 
-/// # Safety
-/// The CPU has AVX2; the argument ranges are as [`to_opponent`] checks.
+/// A block of 32 pixels' bytes with the 4 bytes past it readable: the row itself, or for the
+/// row's last block a copy in `tmp`.
 #[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn block_bytes<'a>(row: &'a [u8], blk: usize, tmp: &'a mut [u8; 100]) -> &'a [u8] {
+    if 96 * blk + 100 <= row.len() {
+        &row[96 * blk..96 * blk + 100]
+    } else {
+        tmp[..96].copy_from_slice(&row[96 * blk..96 * blk + 96]);
+        &tmp[..]
+    }
+}
+
+/// The R, G and B values of a block of 32 pixels (`p` holds at least 100 bytes) as i32
+/// lanes, per colour and phase: `[c][ph]` lane `k` is colour `c` of pixel `4k + ph`.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline]
 #[target_feature(enable = "avx2")]
-// Phases index the three colours' registers at once.
-#[allow(clippy::needless_range_loop)]
-unsafe fn to_opponent_step4_avx2(
-    row: &[u8],
+unsafe fn block_colours(p: &[u8]) -> [[std::arch::x86_64::__m256i; 4]; 3] {
+    use std::arch::x86_64::*;
+    assert!(p.len() >= 100);
+    let gather = _mm_loadu_si128(GATHER_RGB.as_ptr() as *const __m128i);
+    let transpose = _mm256_broadcastsi128_si256(_mm_loadu_si128(TRANSPOSE4.as_ptr() as *const _));
+    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+    // Groups of 4 pixels: x[q] holds the R, G and B bytes of pixels 4q..4q+4.
+    let mut x = [_mm_setzero_si128(); 8];
+    for (q, xq) in x.iter_mut().enumerate() {
+        // SAFETY: 12q + 16 <= 100 bytes of `p`.
+        let raw = unsafe { _mm_loadu_si128(p.as_ptr().add(12 * q) as *const __m128i) };
+        *xq = _mm_shuffle_epi8(raw, gather);
+    }
+    // Lane 0 groups 0..4, lane 1 groups 4..8; then one register per colour whose dword q
+    // holds the colour of pixels 4q..4q+4.
+    let g: [__m256i; 4] = [
+        _mm256_set_m128i(x[4], x[0]),
+        _mm256_set_m128i(x[5], x[1]),
+        _mm256_set_m128i(x[6], x[2]),
+        _mm256_set_m128i(x[7], x[3]),
+    ];
+    let a = _mm256_unpacklo_epi32(g[0], g[1]);
+    let b = _mm256_unpacklo_epi32(g[2], g[3]);
+    let c = _mm256_unpackhi_epi32(g[0], g[1]);
+    let d = _mm256_unpackhi_epi32(g[2], g[3]);
+    let colours = [
+        _mm256_unpacklo_epi64(a, b),
+        _mm256_unpackhi_epi64(a, b),
+        _mm256_unpacklo_epi64(c, d),
+    ];
+    let mut ch = [[_mm256_setzero_si256(); 4]; 3];
+    for (cv, out) in colours.iter().zip(ch.iter_mut()) {
+        let t = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(*cv, transpose), order);
+        let (lo, hi) = (_mm256_castsi256_si128(t), _mm256_extracti128_si256::<1>(t));
+        out[0] = _mm256_cvtepu8_epi32(lo);
+        out[1] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(lo));
+        out[2] = _mm256_cvtepu8_epi32(hi);
+        out[3] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(hi));
+    }
+    ch
+}
+
+/// Two RGB8 rows (`3 * width` bytes each) to their phase-split luma rows `y0` and `y1` (in
+/// `lay`) and one half-resolution row of each chroma channel, `u` and `v` (in `half`): half
+/// pixel `i` is the mean of pixels `2i` and `2i + 1` (the last pixel twice where the width is
+/// odd) of both rows, summed as integers and scaled once. Positions no pixel maps to are left
+/// as they are.
+///
+/// Why the mean of four: it is the box filter that halves the noise's standard deviation, so
+/// the half-resolution denoiser runs at sigma / 2 (see `denoise`). Why here: the sums come
+/// from the bytes the luma conversion has already unpacked, so the full-resolution chroma is
+/// never stored.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn to_opponent_pair(
+    rows: [&[u8]; 2],
     lay: PhaseLayout,
     width: usize,
-    y: &mut [f32],
+    y0: &mut [f32],
+    y1: &mut [f32],
+    half: PhaseLayout,
+    u: &mut [f32],
+    v: &mut [f32],
+) {
+    lay.check(width, rows[0].len(), [y0.len(), y1.len(), lay.row_len]);
+    assert!(rows[1].len() == rows[0].len());
+    let hw = width.div_ceil(2);
+    assert!(hw <= half.step * half.phase_len && half.row_len == half.step * half.phase_len);
+    assert!(u.len() >= half.row_len && v.len() >= half.row_len);
+    #[cfg(target_arch = "x86_64")]
+    if lay.step == 4 && half.step == 4 && super::simd::use_avx2() {
+        // SAFETY: the CPU has AVX2; the ranges were checked above.
+        unsafe { to_opponent_pair_step4_avx2(rows, lay, width, [y0, y1], half, u, v) };
+        return;
+    }
+    to_opponent_pair_scalar(rows, lay, width, 0, [y0, y1], half, u, v);
+}
+
+/// The scalar [`to_opponent_pair`] from pixel `x0` (even) on.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn to_opponent_pair_scalar(
+    rows: [&[u8]; 2],
+    lay: PhaseLayout,
+    width: usize,
+    x0: usize,
+    ys: [&mut [f32]; 2],
+    half: PhaseLayout,
+    u: &mut [f32],
+    v: &mut [f32],
+) {
+    let [y0, y1] = ys;
+    let (_, ku, kv) = factors();
+    let (ku, kv) = (ku * 0.25, kv * 0.25);
+    for (row, y) in rows.iter().zip([y0, y1]) {
+        luma_scalar(row, lay, x0..width, y);
+    }
+    for i in x0 / 2..width.div_ceil(2) {
+        let xs = [2 * i, (2 * i + 1).min(width - 1)];
+        let (mut r, mut g, mut b) = (0i32, 0i32, 0i32);
+        for row in rows {
+            for x in xs {
+                r += row[3 * x] as i32;
+                g += row[3 * x + 1] as i32;
+                b += row[3 * x + 2] as i32;
+            }
+        }
+        let d = half.at(i);
+        u[d] = (r - b) as f32 * ku;
+        v[d] = (r - 2 * g + b) as f32 * kv;
+    }
+}
+
+/// Luma of pixels `xs` of a row, as [`to_opponent_scalar`] computes it.
+#[inline(always)]
+fn luma_scalar(row: &[u8], lay: PhaseLayout, xs: std::ops::Range<usize>, y: &mut [f32]) {
+    let (ky, _, _) = factors();
+    for x in xs {
+        let px = &row[3 * x..3 * x + 3];
+        y[lay.at(x)] = (px[0] as f32 + px[1] as f32 + px[2] as f32) * ky;
+    }
+}
+
+/// # Safety
+/// The CPU has AVX2; the argument ranges are as [`to_opponent_pair`] checks.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn to_opponent_pair_step4_avx2(
+    rows: [&[u8]; 2],
+    lay: PhaseLayout,
+    width: usize,
+    ys: [&mut [f32]; 2],
+    half: PhaseLayout,
     u: &mut [f32],
     v: &mut [f32],
 ) {
     use std::arch::x86_64::*;
     let simd = simd_pixels(width);
-    let gather = _mm_loadu_si128(GATHER_RGB.as_ptr() as *const __m128i);
-    let transpose = _mm256_broadcastsi128_si256(_mm_loadu_si128(TRANSPOSE4.as_ptr() as *const _));
-    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
     let (ky, ku, kv) = factors();
-    let (fy, fu, fv) = (_mm256_set1_ps(ky), _mm256_set1_ps(ku), _mm256_set1_ps(kv));
+    let (fy, fu, fv) = (
+        _mm256_set1_ps(ky),
+        _mm256_set1_ps(ku * 0.25),
+        _mm256_set1_ps(kv * 0.25),
+    );
+    // Even lanes to the low half, odd lanes to the high half.
+    let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
+    let [y0, y1] = ys;
+    let mut tmp = [0u8; 100];
     for blk in 0..simd / 32 {
-        let p = &row[96 * blk..96 * blk + 100];
-        // Groups of 4 pixels: x[q] holds the R, G and B bytes of pixels 4q..4q+4.
-        let mut x = [_mm_setzero_si128(); 8];
-        for (q, xq) in x.iter_mut().enumerate() {
-            // SAFETY: 12q + 16 <= 100 bytes of `p`.
-            let raw = unsafe { _mm_loadu_si128(p.as_ptr().add(12 * q) as *const __m128i) };
-            *xq = _mm_shuffle_epi8(raw, gather);
+        // Per colour, the sums over both rows of the pixel pairs 4k, 4k + 1 (`pair[0]`) and
+        // 4k + 2, 4k + 3 (`pair[1]`), lane k.
+        let mut pair = [[_mm256_setzero_si256(); 3]; 2];
+        for (row, y) in rows.iter().zip([&mut *y0, &mut *y1]) {
+            // SAFETY: the CPU has AVX2.
+            let [r, g, b] = unsafe { block_colours(block_bytes(row, blk, &mut tmp)) };
+            for (ph, ((r, g), b)) in r.iter().zip(&g).zip(&b).enumerate() {
+                let sum = _mm256_add_epi32(_mm256_add_epi32(*r, *g), *b);
+                let at = ph * lay.phase_len + 8 * blk;
+                let dy = &mut y[at..at + 8];
+                // SAFETY: the destination is 8 floats long.
+                unsafe {
+                    _mm256_storeu_ps(dy.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(sum), fy))
+                };
+            }
+            for (q, p) in pair.iter_mut().enumerate() {
+                for (s, c) in p.iter_mut().zip([&r, &g, &b]) {
+                    *s = _mm256_add_epi32(*s, _mm256_add_epi32(c[2 * q], c[2 * q + 1]));
+                }
+            }
         }
-        // Lane 0 groups 0..4, lane 1 groups 4..8; then one register per colour whose dword
-        // q holds the colour of pixels 4q..4q+4.
-        let g: [__m256i; 4] = [
-            _mm256_set_m128i(x[4], x[0]),
-            _mm256_set_m128i(x[5], x[1]),
-            _mm256_set_m128i(x[6], x[2]),
-            _mm256_set_m128i(x[7], x[3]),
-        ];
-        let a = _mm256_unpacklo_epi32(g[0], g[1]);
-        let b = _mm256_unpacklo_epi32(g[2], g[3]);
-        let c = _mm256_unpackhi_epi32(g[0], g[1]);
-        let d = _mm256_unpackhi_epi32(g[2], g[3]);
-        let colours = [
-            _mm256_unpacklo_epi64(a, b),
-            _mm256_unpackhi_epi64(a, b),
-            _mm256_unpacklo_epi64(c, d),
-        ];
-        // Per colour and phase, the 8 groups' values as i32 lanes.
-        let mut ch = [[_mm256_setzero_si256(); 4]; 3];
-        for (cv, out) in colours.iter().zip(ch.iter_mut()) {
-            let t = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(*cv, transpose), order);
-            let (lo, hi) = (_mm256_castsi256_si128(t), _mm256_extracti128_si256::<1>(t));
-            out[0] = _mm256_cvtepu8_epi32(lo);
-            out[1] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(lo));
-            out[2] = _mm256_cvtepu8_epi32(hi);
-            out[3] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(hi));
-        }
-        for ph in 0..4 {
-            let (rr, gg, bb) = (ch[0][ph], ch[1][ph], ch[2][ph]);
-            let sum = _mm256_add_epi32(_mm256_add_epi32(rr, gg), bb);
-            let diff = _mm256_sub_epi32(rr, bb);
-            let v2 = _mm256_add_epi32(_mm256_sub_epi32(rr, _mm256_add_epi32(gg, gg)), bb);
-            let at = ph * lay.phase_len + 8 * blk;
-            let (dy, du, dv) = (&mut y[at..at + 8], &mut u[at..at + 8], &mut v[at..at + 8]);
-            // SAFETY: each destination is 8 floats long.
-            unsafe {
-                _mm256_storeu_ps(dy.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(sum), fy));
-                _mm256_storeu_ps(du.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(diff), fu));
-                _mm256_storeu_ps(dv.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(v2), fv));
+        // Half pixel 2k + q of the block is pair q, lane k; in the half layout, even k go to
+        // phase q and odd k to phase 2 + q, at index 4 * blk + k / 2.
+        for (q, [r, g, b]) in pair.into_iter().enumerate() {
+            let du = _mm256_sub_epi32(r, b);
+            let dv = _mm256_add_epi32(_mm256_sub_epi32(r, _mm256_add_epi32(g, g)), b);
+            for (dst, d, f) in [(&mut *u, du, fu), (&mut *v, dv, fv)] {
+                let x = _mm256_permutevar8x32_ps(_mm256_mul_ps(_mm256_cvtepi32_ps(d), f), split);
+                let (even, odd) = (
+                    q * half.phase_len + 4 * blk,
+                    (2 + q) * half.phase_len + 4 * blk,
+                );
+                // SAFETY: each destination is 4 floats long.
+                unsafe {
+                    _mm_storeu_ps(dst[even..even + 4].as_mut_ptr(), _mm256_castps256_ps128(x));
+                    _mm_storeu_ps(
+                        dst[odd..odd + 4].as_mut_ptr(),
+                        _mm256_extractf128_ps::<1>(x),
+                    );
+                }
             }
         }
     }
-    to_opponent_scalar(row, lay, simd..width, y, u, v);
+    to_opponent_pair_scalar(rows, lay, width, simd, [y0, y1], half, u, v);
 }
 
 /// # Safety
@@ -471,7 +519,13 @@ unsafe fn from_opponent_step4_avx2(
             _mm256_shuffle_epi8(_mm256_unpacklo_epi64(c, d), scatter),
             _mm256_shuffle_epi8(_mm256_unpackhi_epi64(c, d), scatter),
         ];
-        let p = &mut row[96 * blk..96 * blk + 100];
+        let direct = 96 * blk + 100 <= row.len();
+        let mut tmp = [0u8; 100];
+        let p = if direct {
+            &mut row[96 * blk..96 * blk + 100]
+        } else {
+            &mut tmp[..]
+        };
         // In ascending order: each 16-byte store's last 4 bytes are overwritten by the
         // next, the block's last by the next block or the scalar tail.
         for half in 0..2 {
@@ -484,6 +538,9 @@ unsafe fn from_opponent_step4_avx2(
                 // SAFETY: 12 * 7 + 16 <= 100 bytes of `p`.
                 unsafe { _mm_storeu_si128(p.as_mut_ptr().add(12 * (4 * half + q)) as *mut _, v) };
             }
+        }
+        if !direct {
+            row[96 * blk..96 * blk + 96].copy_from_slice(&tmp[..96]);
         }
     }
     from_opponent_scalar(y, u, v, lay, simd..width, row);
@@ -508,43 +565,74 @@ mod tests {
             .collect()
     }
 
-    /// The step-4 chroma resampling against the pixel-at-a-time copies, bit for bit, and
-    /// against the 2x2 mean and bilinear formulas.
+    /// The pair conversion (AVX2 where the CPU has it) against its scalar copy, bit for bit,
+    /// and against the full-resolution conversion: its luma, and the 2x2 means of its chroma.
     #[test]
-    fn chroma_resampling_matches_the_scalar_copies_and_its_formulas() {
+    fn pair_conversion_matches_its_scalar_copy_and_the_means() {
+        for width in [1usize, 2, 7, 31, 32, 33, 63, 64, 65, 97, 130, 333] {
+            for step in [1, 2, 4] {
+                let hw = width.div_ceil(2);
+                let (full, half) = (layout(width, step), layout(hw, step));
+                let rows = [pixels(3 * width, 5), pixels(3 * width, 9)];
+                let rows = [&rows[0][..], &rows[1][..]];
+                let (n, nh) = (full.row_len, half.row_len);
+                let mut got = vec![f32::NAN; 2 * n + 2 * nh];
+                let mut want = got.clone();
+                for (buf, simd) in [(&mut got, true), (&mut want, false)] {
+                    let (y0, rest) = buf.split_at_mut(n);
+                    let (y1, rest) = rest.split_at_mut(n);
+                    let (u, v) = rest.split_at_mut(nh);
+                    if simd {
+                        to_opponent_pair(rows, full, width, y0, y1, half, u, v);
+                    } else {
+                        to_opponent_pair_scalar(rows, full, width, 0, [y0, y1], half, u, v);
+                    }
+                }
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "width {width} step {step}");
+                // The full-resolution conversion of each row.
+                let mut opp = [vec![0f32; 3 * n], vec![0f32; 3 * n]];
+                for (row, o) in rows.iter().zip(opp.iter_mut()) {
+                    let (y, rest) = o.split_at_mut(n);
+                    let (u, v) = rest.split_at_mut(n);
+                    to_opponent_scalar(row, full, 0..width, y, u, v);
+                }
+                for x in 0..width {
+                    let p = full.at(x);
+                    assert_eq!(got[p].to_bits(), opp[0][p].to_bits(), "luma 0, x {x}");
+                    assert_eq!(got[n + p].to_bits(), opp[1][p].to_bits(), "luma 1, x {x}");
+                }
+                for i in 0..hw {
+                    let xs = [2 * i, (2 * i + 1).min(width - 1)];
+                    for c in 1..3 {
+                        let mean: f32 = opp
+                            .iter()
+                            .flat_map(|o| xs.map(|x| o[c * n + full.at(x)]))
+                            .sum::<f32>()
+                            / 4.0;
+                        let g = got[2 * n + (c - 1) * nh + half.at(i)];
+                        assert!((g - mean).abs() < 1e-3, "width {width} chroma {c} half {i}");
+                    }
+                }
+            }
+        }
+    }
+
+    /// The step-4 upsampling against its pixel-at-a-time copy, bit for bit, and against the
+    /// bilinear formula.
+    #[test]
+    fn chroma_upsampling_matches_its_scalar_copy_and_its_formula() {
         for width in [1usize, 2, 3, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 100, 333] {
             let hw = width.div_ceil(2);
             let (full, half) = (layout(width, 4), layout(hw, 4));
-            let row = |seed: u32| -> Vec<f32> {
-                let mut r = vec![f32::NAN; full.row_len];
-                for (x, p) in pixels(width, seed).iter().enumerate() {
-                    r[full.at(x)] = *p as f32 * 0.37 - 20.0;
+            let half_row = |seed: usize| -> Vec<f32> {
+                let mut r = vec![f32::NAN; half.row_len];
+                for i in 0..hw {
+                    r[half.at(i)] = ((i + seed) * 7 % 11) as f32 - 3.0;
                 }
                 r
             };
-            let (a, b) = (row(1), row(2));
-            let mut got = vec![0f32; half.row_len];
-            let mut want = got.clone();
-            chroma_half_row(&a, &b, full, width, half, &mut got);
-            chroma_half_scalar(&a, &b, full, width, half, 0..hw, &mut want);
-            for i in 0..hw {
-                let (g, w) = (got[half.at(i)], want[half.at(i)]);
-                assert_eq!(g.to_bits(), w.to_bits(), "half: width {width} pixel {i}");
-                let x1 = (2 * i + 1).min(width - 1);
-                let m =
-                    (a[full.at(2 * i)] + a[full.at(x1)] + b[full.at(2 * i)] + b[full.at(x1)]) / 4.0;
-                assert!(
-                    (g - m).abs() < 1e-4,
-                    "half: width {width} pixel {i}: {g} vs {m}"
-                );
-            }
-            let (ha, hb) = (got.clone(), {
-                let mut r = vec![f32::NAN; half.row_len];
-                for i in 0..hw {
-                    r[half.at(i)] = (i * 7 % 11) as f32 - 3.0;
-                }
-                r
-            });
+            let (ha, hb) = (half_row(3), half_row(0));
             let mut plain = vec![0f32; hw + 8 + half.row_len];
             let mut up = vec![0f32; full.row_len];
             let mut up_want = up.clone();
@@ -576,31 +664,20 @@ mod tests {
         }
     }
 
-    /// The dispatched conversions (AVX2 where the CPU has it) against the scalar ones, and the
+    /// The inverse conversion (AVX2 where the CPU has it) against its scalar copy, and the
     /// round trip back to the same bytes.
     #[test]
-    fn conversions_match_the_scalar_copy_and_round_trip() {
+    fn inverse_conversion_matches_its_scalar_copy_and_round_trips() {
         for width in [1, 7, 31, 32, 33, 34, 64, 65, 97, 130, 333] {
             for step in [1, 2, 4] {
                 let lay = layout(width, step);
                 let n = lay.row_len;
                 let src = pixels(3 * width, width as u32);
                 let mut got = vec![0f32; 3 * n];
-                let mut want = got.clone();
                 {
                     let (y, rest) = got.split_at_mut(n);
                     let (u, v) = rest.split_at_mut(n);
-                    to_opponent(&src, lay, width, y, u, v);
-                    let (y, rest) = want.split_at_mut(n);
-                    let (u, v) = rest.split_at_mut(n);
                     to_opponent_scalar(&src, lay, 0..width, y, u, v);
-                }
-                for (i, (a, b)) in got.iter().zip(&want).enumerate() {
-                    assert_eq!(
-                        a.to_bits(),
-                        b.to_bits(),
-                        "width {width} step {step} float {i}"
-                    );
                 }
                 let (y, rest) = got.split_at(n);
                 let (u, v) = rest.split_at(n);
