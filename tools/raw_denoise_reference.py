@@ -13,6 +13,10 @@ d=5 and sigmaSpace=5 as in ../shared/bench/opencv_isp.py, sigmaColor swept and t
  - `chain`: the same chain's output of the noise-free frame: the noise the denoiser can remove;
  - `ideal`: the noise-free render, which also counts demosaic and sampling error (at low gain
    that error dominates, and blurring it away scores too).
+The denoiser keeps chroma at half resolution, which also removes the demosaic's false colour
+along the chessboard's edges: that moves the chain's output towards `ideal` and away from
+`chain`. The tool prints what the chroma resampling alone does to the noise-free chain output,
+the ceiling of the `chain` column.
 
 Usage: pip install opencv-python-headless numpy
        python3 tools/raw_denoise_reference.py [--pinhole target/release/pinhole] [--gains 1,4,16]
@@ -43,6 +47,26 @@ def develop(pinhole, dng, png, mode):
     return cv2.imread(png), (sigma[0] if sigma else "")
 
 
+def half_chroma(img):
+    """The denoiser's chroma resampling alone: opponent chroma to 2x2 means and back up
+    bilinearly (half pixel i centred between pixels 2i and 2i + 1), luma untouched."""
+    x = img.astype(np.float64)
+    b, g, r = x[..., 0], x[..., 1], x[..., 2]
+    y, u, v = (r + g + b) / np.sqrt(3), (r - b) / np.sqrt(2), (r - 2 * g + b) / np.sqrt(6)
+    h, w = u.shape
+
+    def resample(c):
+        p = np.pad(c, ((0, h % 2), (0, w % 2)), mode="edge")
+        m = p.reshape(p.shape[0] // 2, 2, p.shape[1] // 2, 2).mean(axis=(1, 3))
+        return cv2.resize(m, (w, h), interpolation=cv2.INTER_LINEAR)[:h, :w]
+
+    u, v = resample(u), resample(v)
+    out = np.stack([y / np.sqrt(3) - u / np.sqrt(2) + v / np.sqrt(6),
+                    y / np.sqrt(3) - 2 * v / np.sqrt(6),
+                    y / np.sqrt(3) + u / np.sqrt(2) + v / np.sqrt(6)], axis=-1)
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
 def render(pinhole, out, gain, read_noise):
     if not os.path.exists(os.path.join(out, "frame_000.dng")):
         run([pinhole, "synth", "--out", out, "--frames", "1", "--gain", str(gain),
@@ -66,6 +90,10 @@ def main():
     ideal = cv2.imread(os.path.join(work, "clean", "ideal_000.png"))
     chain, _ = develop(a.pinhole, clean_dng, os.path.join(work, "clean.png"), "off")
     print(f"noise-free chain output against the ideal render: {psnr(chain, ideal):.2f} dB")
+    resampled = half_chroma(chain)
+    print(f"the same with its chroma at half resolution and back: {psnr(resampled, ideal):.2f} dB "
+          f"against the ideal render, {psnr(resampled, chain):.2f} dB against itself (the "
+          f"ceiling of the chain column)")
     fixed = ["4", "6", "9", "12", "16", "20", "24", "28", "32"]
     print(f"{'gain':>5} {'ref':>6} {'noisy':>7} {'auto':>7} {'(sigma)':>8} {'best fixed':>11} "
           f"{'(sigma)':>8} {'bilateral best':>15} {'(sigmaColor)':>13}")

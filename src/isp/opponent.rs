@@ -1,4 +1,5 @@
-//! RGB8 rows to and from the denoiser's phase-split opponent planes.
+//! RGB8 rows to and from the denoiser's phase-split opponent planes: luma at full resolution,
+//! chroma at half resolution (2x2 means in, bilinear out), as the denoiser works on them.
 //!
 //! The denoiser keeps each opponent channel (Y = (R+G+B)/sqrt3, U = (R-B)/sqrt2,
 //! V = (R-2G+B)/sqrt6) split by column phase: pixel `x` of a row lives at
