@@ -3,8 +3,9 @@
 //! peer script is at hand, runs it in the same command so the two are compared side by side.
 //!
 //! Two numbers: `median_ms` is one frame through every stage in turn, each stage split into
-//! bands over `--threads` (the latency, and what the peer measures); `fps` is the throughput of
-//! the pipelined graph, where stages of consecutive frames overlap. `--rounds` alternates
+//! bands over `--threads` (the latency, and what the peer measures); `fps` is the steady-state
+//! throughput of the pipelined graph, where stages of consecutive frames overlap (between the
+//! first and the last frame out; `fps_whole_run` also counts the graph's start-up). `--rounds` alternates
 //! pinhole's frames with a run of the peer, so a host whose speed drifts (a shared VM's second
 //! core comes and goes) slows both alike; each round's ratio is printed.
 
@@ -157,18 +158,46 @@ pub fn run(a: Args) -> Result<()> {
     drop(pool);
     let median_ms = median(&mut totals);
 
-    // Throughput: the pipelined graph on the same frame.
+    // Throughput: the pipelined graph on the same frame. Steady state is measured between the
+    // first and the last frame out: the run's start also allocates the graph's buffer pools and
+    // scratch, which the first frames touch for the first time, and pays one full latency
+    // before any frame overlaps another.
     let sink_len = plan.output_len();
+    let commits = Arc::new(std::sync::Mutex::new(Vec::with_capacity(
+        a.frames.clamp(1, 4096) as usize,
+    )));
+    let on_commit = Arc::clone(&commits);
+    let graph_start = Instant::now();
     let report = pipeline::run(
         Arc::clone(&plan),
         Box::new(RepeatSource::new(Arc::clone(&frame), a.frames.max(1))),
-        Box::new(move || Ok(Box::new(LocalSink::discard(sink_len)))),
+        Box::new(move || {
+            Ok(Box::new(LocalSink::discard(sink_len).with_callback(
+                move |_, _| {
+                    if let Ok(mut t) = on_commit.lock() {
+                        t.push(Instant::now());
+                    }
+                },
+            )))
+        }),
         &GraphOptions {
             queue_depth: cfg.graph.queue_depth,
             ..GraphOptions::default()
         },
         Arc::new(AtomicBool::new(false)),
     )?;
+
+    let commits = commits.lock().map(|t| t.clone()).unwrap_or_default();
+    let steady_fps = match (commits.first(), commits.last()) {
+        (Some(first), Some(last)) if commits.len() >= 3 && last > first => {
+            (commits.len() - 1) as f64 / (*last - *first).as_secs_f64()
+        }
+        // Too few frames for a steady state: the whole run's figure.
+        _ => report.fps(),
+    };
+    let first_out_ms = commits
+        .first()
+        .map(|t| (*t - graph_start).as_secs_f64() * 1e3);
 
     let stages: Vec<serde_json::Value> = per_stage
         .iter_mut()
@@ -184,7 +213,9 @@ pub fn run(a: Args) -> Result<()> {
         "denoise": plan.denoise_enabled(),
         "undistort": plan.rectification.is_some(),
         "median_ms": round3(median_ms),
-        "fps": round3(report.fps()),
+        "fps": round3(steady_fps),
+        "fps_whole_run": round3(report.fps()),
+        "first_frame_out_ms": first_out_ms.map(round3),
         "latency_fps": round3(1000.0 / median_ms),
         "stages": stages,
         "pipelined": report.to_json(),
@@ -212,11 +243,13 @@ pub fn run(a: Args) -> Result<()> {
     }
     println!(
         "{label}, {threads} threads, demosaic {}: median {:.3} ms/frame ({:.1} fps latency-bound), \
-         pipelined {:.1} fps",
+         pipelined {:.1} fps steady ({:.1} over the whole run, first frame out after {:.0} ms)",
         plan.demosaic.name(),
         median_ms,
         1000.0 / median_ms,
-        report.fps()
+        steady_fps,
+        report.fps(),
+        first_out_ms.unwrap_or(f64::NAN)
     );
     for (n, v) in &mut per_stage {
         println!("  {:<10} {:>8.3} ms", n, median(v));
