@@ -1666,9 +1666,17 @@ mod tests {
     #[test]
     fn kernel_matches_the_obvious_implementation() {
         // Odd sizes exercise the flush column and row; widths over 32 several lane groups.
-        // (8, 8), (9, 150) and (37, 15) have no half-resolution chroma patch, (37, 16) one row
-        // of them.
-        for (w, h) in [(45, 23), (70, 81), (8, 8), (9, 150), (37, 15), (37, 16)] {
+        // (8, 8), (9, 150) and (37, 14) have no half-resolution chroma patch; (37, 15), whose
+        // last row pairs with itself, and (37, 16) have one row of them.
+        for (w, h) in [
+            (45, 23),
+            (70, 81),
+            (8, 8),
+            (9, 150),
+            (37, 14),
+            (37, 15),
+            (37, 16),
+        ] {
             for mode in [DenoiseMode::Fast, DenoiseMode::Quality, DenoiseMode::Best] {
                 let sigma = 20.0;
                 let src = test_image(w, h, sigma);
@@ -1693,6 +1701,36 @@ mod tests {
                 assert!(
                     ones * 100 <= got.len(),
                     "{w}x{h} {mode:?}: {ones} values differ"
+                );
+            }
+        }
+    }
+
+    /// Banded output is bit-identical to one band on odd sizes too, with bands of one row and
+    /// bands that start on odd rows (the half-resolution chroma sweep starts and ends inside a
+    /// pair of rows there).
+    #[test]
+    fn odd_sizes_band_like_one_band() {
+        for (w, h) in [(45, 23), (37, 15), (37, 14), (70, 81)] {
+            for mode in [DenoiseMode::Fast, DenoiseMode::Quality] {
+                let sigma = 12.0;
+                let src = test_image(w, h, sigma);
+                let dn = Denoiser::with_mode(w, h, 2, mode);
+                let mut whole = vec![0u8; src.len()];
+                dn.denoise_frame(&src, sigma, &mut whole).unwrap();
+                let mut cuts: Vec<usize> = vec![0, 1, 2, 5, 6, 9, h / 2, h / 2 + 1, h - 1, h];
+                cuts.sort_unstable();
+                cuts.dedup();
+                let mut banded = vec![0u8; src.len()];
+                let mut scratch = dn.scratches();
+                for (i, pair) in cuts.windows(2).enumerate() {
+                    let s = &mut scratch[i % 2];
+                    dn.denoise_rows(&src, w, h, sigma, pair[0], pair[1], &mut banded, s)
+                        .unwrap();
+                }
+                assert!(
+                    banded == whole,
+                    "{w}x{h} {mode:?}: bands differ from one band"
                 );
             }
         }
