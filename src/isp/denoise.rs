@@ -823,7 +823,8 @@ pub struct DenoiseScratch {
     /// One output row's chroma at full resolution (U then V), and the upsampling's scratch.
     chroma_up: Vec<f32>,
     chroma_plain: Vec<f32>,
-    /// Vertical DCTs of one grid row of the noisy plane and of the pilot.
+    /// Vertical DCTs of one grid row of the noisy plane and of the pilot. This and the grid-row
+    /// buffers below serve the half-resolution chroma sweep too, whose rows are shorter.
     col_noisy: Vec<f32>,
     col_pilot: Vec<f32>,
     /// The 2D coefficients of the last [`LUMA_COLS`] pass-one luma grid rows (a [`BLOCK`] per
