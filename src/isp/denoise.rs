@@ -1076,6 +1076,8 @@ impl Denoiser {
             var[c] = sigma * sigma * s * s;
         }
         let mut chroma = ChromaSweep::new(y0, y1, width, height, step);
+        let (half, hl) = (self.half.layout(), self.half.row_len);
+        let plane = RING * hl;
         // Input rows below `loaded` are converted (pairs of rows at once for chroma, so it
         // starts even); pilot rows below `pilot_done` and output rows below `emitted` are
         // final.
@@ -1155,12 +1157,7 @@ impl Denoiser {
             while emitted < done {
                 let (a, b, wa, wb) = chroma_taps(emitted, chroma.height);
                 self.chroma_until::<L>(&mut chroma, b + 1, src, height, &mut loaded, &thr_half, s);
-                let (half, hl, plane) = (
-                    self.half.layout(),
-                    self.half.row_len,
-                    RING * self.half.row_len,
-                );
-                // Without patches (a frame under 16 pixels on a side) the half-resolution
+                // Without patches (a frame 14 pixels or less on a side) the half-resolution
                 // means are the chroma estimate.
                 let est = if chroma.patches {
                     &s.chroma_out

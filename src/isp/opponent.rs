@@ -29,7 +29,7 @@ impl PhaseLayout {
     }
 
     /// The ranges both conversions (and their AVX2 copies) rely on.
-    fn check(&self, width: usize, row_bytes: usize, planes: [usize; 3]) {
+    fn check(&self, width: usize, row_bytes: usize, planes: &[usize]) {
         assert!(width <= self.phase_len * self.step && self.row_len == self.step * self.phase_len);
         assert!(row_bytes == 3 * width);
         assert!(planes.iter().all(|&n| n >= self.row_len));
@@ -80,7 +80,7 @@ pub(crate) fn from_opponent(
     width: usize,
     row: &mut [u8],
 ) {
-    lay.check(width, row.len(), [y.len(), u.len(), v.len()]);
+    lay.check(width, row.len(), &[y.len(), u.len(), v.len()]);
     #[cfg(target_arch = "x86_64")]
     if lay.step == 4 && super::simd::use_avx2() {
         // SAFETY: the CPU has AVX2; the ranges were checked above.
@@ -318,7 +318,7 @@ pub(crate) fn to_opponent_pair(
     u: &mut [f32],
     v: &mut [f32],
 ) {
-    lay.check(width, rows[0].len(), [y0.len(), y1.len(), lay.row_len]);
+    lay.check(width, rows[0].len(), &[y0.len(), y1.len()]);
     assert!(rows[1].len() == rows[0].len());
     let hw = width.div_ceil(2);
     assert!(hw <= half.step * half.phase_len && half.row_len == half.step * half.phase_len);
@@ -466,6 +466,8 @@ unsafe fn from_opponent_step4_avx2(
     use std::arch::x86_64::*;
     let (ky, ku, kv) = factors();
     let simd = simd_pixels(width);
+    // A row's last block is stored here first: its 4 bytes of overshoot would leave the row.
+    let mut tmp = [0u8; 100];
     let scatter = _mm256_broadcastsi128_si256(_mm_loadu_si128(SCATTER_RGB.as_ptr() as *const _));
     let transpose = _mm256_broadcastsi128_si256(_mm_loadu_si128(TRANSPOSE4.as_ptr() as *const _));
     let (fy, fu, fv) = (_mm256_set1_ps(ky), _mm256_set1_ps(ku), _mm256_set1_ps(kv));
@@ -521,7 +523,6 @@ unsafe fn from_opponent_step4_avx2(
             _mm256_shuffle_epi8(_mm256_unpackhi_epi64(c, d), scatter),
         ];
         let direct = 96 * blk + 100 <= row.len();
-        let mut tmp = [0u8; 100];
         let p = if direct {
             &mut row[96 * blk..96 * blk + 100]
         } else {
