@@ -10,7 +10,7 @@
 //! core comes and goes) slows both alike; each round's ratio is printed.
 
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 
@@ -163,9 +163,9 @@ pub fn run(a: Args) -> Result<()> {
     // scratch, which the first frames touch for the first time, and pays one full latency
     // before any frame overlaps another.
     let sink_len = plan.output_len();
-    let commits = Arc::new(std::sync::Mutex::new(Vec::with_capacity(
-        a.frames.clamp(1, 4096) as usize,
-    )));
+    // Nanoseconds from `graph_start` to the first and the last frame out, and the count: the
+    // sink's callback runs on the last stage's thread, so it only stores, no lock.
+    let commits: Arc<[AtomicU64; 3]> = Arc::new(Default::default());
     let on_commit = Arc::clone(&commits);
     let graph_start = Instant::now();
     let report = pipeline::run(
@@ -174,9 +174,12 @@ pub fn run(a: Args) -> Result<()> {
         Box::new(move || {
             Ok(Box::new(LocalSink::discard(sink_len).with_callback(
                 move |_, _| {
-                    if let Ok(mut t) = on_commit.lock() {
-                        t.push(Instant::now());
+                    let ns = graph_start.elapsed().as_nanos() as u64;
+                    let [first, last, count] = &*on_commit;
+                    if count.fetch_add(1, Ordering::Relaxed) == 0 {
+                        first.store(ns, Ordering::Relaxed);
                     }
+                    last.store(ns, Ordering::Relaxed);
                 },
             )))
         }),
@@ -187,17 +190,18 @@ pub fn run(a: Args) -> Result<()> {
         Arc::new(AtomicBool::new(false)),
     )?;
 
-    let commits = commits.lock().map(|t| t.clone()).unwrap_or_default();
-    let steady_fps = match (commits.first(), commits.last()) {
-        (Some(first), Some(last)) if commits.len() >= 3 && last > first => {
-            (commits.len() - 1) as f64 / (*last - *first).as_secs_f64()
-        }
+    // The graph's threads are joined: their stores are visible here.
+    let [first, last, count] = commits
+        .as_ref()
+        .each_ref()
+        .map(|a| a.load(Ordering::Relaxed));
+    let steady_fps = if count >= 3 && last > first {
+        (count - 1) as f64 / ((last - first) as f64 * 1e-9)
+    } else {
         // Too few frames for a steady state: the whole run's figure.
-        _ => report.fps(),
+        report.fps()
     };
-    let first_out_ms = commits
-        .first()
-        .map(|t| (*t - graph_start).as_secs_f64() * 1e3);
+    let first_out_ms = (count > 0).then_some(first as f64 * 1e-6);
 
     let stages: Vec<serde_json::Value> = per_stage
         .iter_mut()
