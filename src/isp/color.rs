@@ -262,9 +262,11 @@ fn apply_row_impl(m: &[[f32; 3]; 3], rgb: &mut [f32]) {
 pub fn apply_planes(m: &Mat3, [r, g, b]: [&[f32]; 3], out: [&mut [f32]; 3]) {
     for (c, plane) in out.into_iter().enumerate() {
         let n = plane.len();
-        let (r, g, b) = (&r[..n], &g[..n], &b[..n]);
-        for (i, v) in plane.iter_mut().enumerate() {
-            *v = mix(&m[c], r[i], g[i], b[i]);
+        // Zipped, not indexed: indexed, the vectoriser kept a scalar epilogue of up to 16
+        // pixels, a quarter of a 64-pixel block, and the matrix cost 4x what it should.
+        let pixels = plane.iter_mut().zip(&r[..n]).zip(&g[..n]).zip(&b[..n]);
+        for (((v, &r), &g), &b) in pixels {
+            *v = mix(&m[c], r, g, b);
         }
     }
 }
