@@ -35,6 +35,12 @@ const PLANE_BLOCK: usize = 64;
 /// Table steps over [0, 1]; the table has one entry more, for x = 1.
 pub const LUT_STEPS: usize = 8192;
 
+/// Entries the table is padded to (with the value for x = 1): a power of two, so that a lookup
+/// masks its index instead of clamping it, one instruction where the clamp took two, on a
+/// loop bound by its loads and stores.
+const TABLE_LEN: usize = 16_384;
+const _: () = assert!(TABLE_LEN > LUT_STEPS && TABLE_LEN.is_power_of_two());
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Curve {
     Srgb,
@@ -70,7 +76,8 @@ pub fn srgb_decode(v: f64) -> f64 {
 
 impl ToneLut {
     pub fn srgb() -> ToneLut {
-        let table = (0..=LUT_STEPS)
+        let table = (0..TABLE_LEN)
+            .map(|i| i.min(LUT_STEPS))
             .map(|i| {
                 // The step [i, i+1) / LUT_STEPS is sampled at its centre; the top entry only
                 // ever sees x = 1.
@@ -86,6 +93,14 @@ impl ToneLut {
             curve: Curve::Srgb,
             table,
         }
+    }
+
+    /// The padded sRGB table (only called for that curve).
+    #[inline(always)]
+    fn srgb_table(&self) -> &[u8; TABLE_LEN] {
+        self.table[..]
+            .try_into()
+            .expect("the sRGB table is built with TABLE_LEN entries")
     }
 
     pub fn linear() -> ToneLut {
@@ -146,18 +161,45 @@ impl ToneLut {
                     }
                 }
                 Curve::Srgb => {
-                    let table: &[u8; LUT_STEPS + 1] = self.table[..]
-                        .try_into()
-                        .expect("the sRGB table is built with LUT_STEPS + 1 entries");
+                    let table = self.srgb_table();
+                    let look = |i: u16| u64::from(table[usize::from(i) & (TABLE_LEN - 1)]);
                     let mut idx = [[0u16; PLANE_BLOCK]; 3];
                     for (ix, plane) in idx.iter_mut().zip(&planes) {
                         for (i, &x) in ix[..len].iter_mut().zip(&plane[k0..k0 + len]) {
                             *i = srgb_index(x);
                         }
                     }
-                    for (i, px) in o.chunks_exact_mut(3).enumerate() {
+                    // Eight pixels are 24 bytes, stored as three words assembled in
+                    // registers: one byte store per sample had bound this loop on the
+                    // store port, and it was a quarter of the develop stage.
+                    let whole = len / 8;
+                    let [ir, ig, ib] = &idx;
+                    let octets = o[..24 * whole].chunks_exact_mut(24).zip(
+                        ir.chunks_exact(8)
+                            .zip(ig.chunks_exact(8))
+                            .zip(ib.chunks_exact(8)),
+                    );
+                    for (dst, ((r, g), b)) in octets {
+                        let (r, g, b): (&[u16; 8], &[u16; 8], &[u16; 8]) = (
+                            r.try_into().expect("chunks of 8"),
+                            g.try_into().expect("chunks of 8"),
+                            b.try_into().expect("chunks of 8"),
+                        );
+                        // Pixel p as 24 bits, red lowest; three of them to a word, split
+                        // where a word ends.
+                        let px = |p: usize| look(r[p]) | look(g[p]) << 8 | look(b[p]) << 16;
+                        let words = [
+                            px(0) | px(1) << 24 | px(2) << 48,
+                            px(2) >> 16 | px(3) << 8 | px(4) << 32 | px(5) << 56,
+                            px(5) >> 8 | px(6) << 16 | px(7) << 40,
+                        ];
+                        for (d, w) in dst.chunks_exact_mut(8).zip(words) {
+                            d.copy_from_slice(&w.to_le_bytes());
+                        }
+                    }
+                    for i in 8 * whole..len {
                         for c in 0..3 {
-                            px[c] = table[usize::from(idx[c][i]).min(LUT_STEPS)];
+                            o[3 * i + c] = look(idx[c][i]) as u8;
                         }
                     }
                 }
@@ -174,9 +216,7 @@ impl ToneLut {
                 }
             }
             Curve::Srgb => {
-                let table: &[u8; LUT_STEPS + 1] = self.table[..]
-                    .try_into()
-                    .expect("the sRGB table is built with LUT_STEPS + 1 entries");
+                let table = self.srgb_table();
                 // Two passes per block: the index arithmetic is a straight map that the
                 // compiler vectorises, the lookups a plain gather. Interleaved in one loop
                 // with a checked cast, nothing is vectorised: 19 ms per 1080p frame on one
@@ -189,8 +229,8 @@ impl ToneLut {
                         *i = srgb_index(x);
                     }
                     for (o, &i) in os.iter_mut().zip(idx.iter()) {
-                        // At most LUT_STEPS, so the lookup needs no bounds check.
-                        *o = table[usize::from(i).min(LUT_STEPS)];
+                        // The mask keeps the lookup free of a bounds check.
+                        *o = table[usize::from(i) & (TABLE_LEN - 1)];
                     }
                 }
             }
