@@ -255,25 +255,9 @@ fn apply_row_impl(m: &[[f32; 3]; 3], rgb: &mut [f32]) {
     }
 }
 
-/// The matrix on planes: `out[c][i]` from `rgb[0..3][i]`, for the first `out[c].len()` pixels
-/// (at most the planes' length). The same value as [`apply_row`] gives; inlined into the
-/// caller's loop.
-#[inline(always)]
-pub fn apply_planes(m: &Mat3, [r, g, b]: [&[f32]; 3], out: [&mut [f32]; 3]) {
-    for (c, plane) in out.into_iter().enumerate() {
-        let n = plane.len();
-        // Zipped, not indexed: indexed, the vectoriser kept a scalar epilogue of up to 16
-        // pixels, a quarter of a 64-pixel block, and the matrix cost 4x what it should.
-        let pixels = plane.iter_mut().zip(&r[..n]).zip(&g[..n]).zip(&b[..n]);
-        for (((v, &r), &g), &b) in pixels {
-            *v = mix(&m[c], r, g, b);
-        }
-    }
-}
-
 /// One output channel: a matrix row times a pixel, summed in channel order.
 #[inline(always)]
-fn mix(row: &[f32; 3], r: f32, g: f32, b: f32) -> f32 {
+pub(crate) fn mix(row: &[f32; 3], r: f32, g: f32, b: f32) -> f32 {
     row[0] * r + row[1] * g + row[2] * b
 }
 

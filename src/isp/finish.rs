@@ -5,15 +5,12 @@
 //! multiplies and six adds over contiguous lanes, where interleaved pixels need shuffles
 //! (1.9 ms of a 22 ms high-quality develop at 1080p went to the interleaved matrix), and the
 //! f32 RGB rows are never written out. Each value is computed by the same expression as
-//! [`color::apply_row`] and [`ToneLut::apply_row`] (they share their per-value functions), so
+//! [`super::color::apply_row`] and [`ToneLut::apply_row`] (they share their per-value functions), so
 //! the bytes are the same.
 
-use super::color::{self, Mat3};
+use super::color::Mat3;
 use super::demosaic::RowSink;
 use super::gamma::ToneLut;
-
-/// Pixels a block of the finish keeps on the stack between the matrix and the curve.
-const BLOCK: usize = 64;
 
 /// A [`RowSink`] writing finished RGB8 rows of `width` pixels into `out`.
 pub struct Finish<'a> {
@@ -47,24 +44,7 @@ impl RowSink for Finish<'_> {
         let n = r.len();
         let (g, b) = (&g[..n], &b[..n]);
         let out = &mut self.out[(j * self.width + x0) * 3..][..n * 3];
-        let Some(m) = self.matrix else {
-            self.tone.apply_planes([r, g, b], out);
-            return;
-        };
-        let mut lin = [[0f32; BLOCK]; 3];
-        for (k, o) in out.chunks_mut(BLOCK * 3).enumerate() {
-            let k0 = k * BLOCK;
-            let len = o.len() / 3;
-            let [lr, lg, lb] = &mut lin;
-            color::apply_planes(
-                m,
-                [&r[k0..], &g[k0..], &b[k0..]],
-                [&mut lr[..len], &mut lg[..len], &mut lb[..len]],
-            );
-            let [lr, lg, lb] = &lin;
-            self.tone
-                .apply_planes([&lr[..len], &lg[..len], &lb[..len]], o);
-        }
+        self.tone.apply_planes(self.matrix, [r, g, b], out);
     }
 }
 
@@ -72,6 +52,7 @@ impl RowSink for Finish<'_> {
 mod tests {
     use super::*;
     use crate::frame::BayerPattern;
+    use crate::isp::color;
     use crate::isp::demosaic::{self, Cfa, Method, Scratch};
 
     /// Finishing the planes gives the bytes of the interleaved path (demosaic to RGB f32, the

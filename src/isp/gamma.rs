@@ -8,6 +8,8 @@
 //! Linear output is computed directly, not through the table, so that `v / 255` comes back
 //! as exactly `v`, which the 8-bit quality protocols depend on.
 
+use super::color::{self, Mat3};
+
 /// The linear curve's 8-bit value of `x` (clipped to [0, 1], NaN as 0), by rounding.
 #[inline(always)]
 fn linear_byte(x: f32) -> u8 {
@@ -137,13 +139,18 @@ impl ToneLut {
         crate::isp::simd::dispatch!(self.apply_row_impl(linear_rgb, out))
     }
 
-    /// [`ToneLut::apply_row`] of three planes into interleaved RGB: `out[3 i + c]` from
-    /// `planes[c][i]`. Inlined into the caller's loop (the demosaic's, with its vector width).
+    /// [`ToneLut::apply_row`] of three planes into interleaved RGB, through a colour matrix
+    /// first if there is one: `out[3 i + c]` from `planes[c][i]`, or from row `c` of `matrix`
+    /// times the pixel (the value [`color::apply_row`] gives). Inlined into the caller's loop
+    /// (the demosaic's, with its vector width).
+    ///
+    /// Why the matrix is here: applied as the index is computed, the matrixed planes are
+    /// never stored and read back.
     ///
     /// # Panics
     /// If the planes are not `out.len() / 3` long.
     #[inline(always)]
-    pub fn apply_planes(&self, planes: [&[f32]; 3], out: &mut [u8]) {
+    pub fn apply_planes(&self, matrix: Option<&Mat3>, planes: [&[f32]; 3], out: &mut [u8]) {
         let n = out.len() / 3;
         assert!(
             planes.iter().all(|p| p.len() == n),
@@ -152,11 +159,22 @@ impl ToneLut {
         for (k, o) in out.chunks_mut(3 * PLANE_BLOCK).enumerate() {
             let k0 = k * PLANE_BLOCK;
             let len = o.len() / 3;
+            let [r, g, b] = planes.map(|p| &p[k0..k0 + len]);
             match self.curve {
                 Curve::Linear => {
-                    for (c, plane) in planes.iter().enumerate() {
-                        for (i, &x) in plane[k0..k0 + len].iter().enumerate() {
-                            o[3 * i + c] = linear_byte(x);
+                    for c in 0..3 {
+                        let at = |i: usize| 3 * i + c;
+                        match matrix {
+                            None => {
+                                for (i, &x) in planes[c][k0..k0 + len].iter().enumerate() {
+                                    o[at(i)] = linear_byte(x);
+                                }
+                            }
+                            Some(m) => {
+                                for (i, ((&r, &g), &b)) in r.iter().zip(g).zip(b).enumerate() {
+                                    o[at(i)] = linear_byte(color::mix(&m[c], r, g, b));
+                                }
+                            }
                         }
                     }
                 }
@@ -164,9 +182,19 @@ impl ToneLut {
                     let table = self.srgb_table();
                     let look = |i: u16| u64::from(table[usize::from(i) & (TABLE_LEN - 1)]);
                     let mut idx = [[0u16; PLANE_BLOCK]; 3];
-                    for (ix, plane) in idx.iter_mut().zip(&planes) {
-                        for (i, &x) in ix[..len].iter_mut().zip(&plane[k0..k0 + len]) {
-                            *i = srgb_index(x);
+                    for (c, ix) in idx.iter_mut().enumerate() {
+                        let ix = &mut ix[..len];
+                        match matrix {
+                            None => {
+                                for (i, &x) in ix.iter_mut().zip(&planes[c][k0..k0 + len]) {
+                                    *i = srgb_index(x);
+                                }
+                            }
+                            Some(m) => {
+                                for (((i, &r), &g), &b) in ix.iter_mut().zip(r).zip(g).zip(b) {
+                                    *i = srgb_index(color::mix(&m[c], r, g, b));
+                                }
+                            }
                         }
                     }
                     // Eight pixels are 24 bytes, stored as three words assembled in
