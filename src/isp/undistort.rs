@@ -349,7 +349,6 @@ mod avx2 {
         let last = _mm256_set1_epi32(src.len() as i32 - 8);
         let round = _mm256_set1_epi32(1 << 15);
         let w256 = _mm256_set1_epi32(256);
-        let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
         let mut g = 0;
         while g < n {
             // Byte offsets of the top-left pixels and of the pixels below them (the same
@@ -384,9 +383,25 @@ mod avx2 {
             ));
             // The 16-bit weight pair (256 - fx, fx) of each pixel as one 32-bit lane.
             let wx = _mm256_add_epi32(_mm256_sub_epi32(_mm256_slli_epi32::<16>(fxs), fxs), w256);
+            // Register j holds pixel j in its low half and pixel j + 4 in its high half, so
+            // each pixel's weights are a broadcast within its half (a cheap in-lane shuffle
+            // where a cross-lane permute cost three times the micro-ops on Zen 1), and the
+            // packs below leave the pixels in order.
+            let wxs = [
+                _mm256_shuffle_epi32::<0x00>(wx),
+                _mm256_shuffle_epi32::<0x55>(wx),
+                _mm256_shuffle_epi32::<0xAA>(wx),
+                _mm256_shuffle_epi32::<0xFF>(wx),
+            ];
+            let fy4 = [
+                _mm256_shuffle_epi32::<0x00>(fys),
+                _mm256_shuffle_epi32::<0x55>(fys),
+                _mm256_shuffle_epi32::<0xAA>(fys),
+                _mm256_shuffle_epi32::<0xFF>(fys),
+            ];
             let mut v = [_mm256_setzero_si256(); 4];
             for (j, v) in v.iter_mut().enumerate() {
-                let (a, b) = (2 * j, 2 * j + 1);
+                let (a, b) = (j, j + 4);
                 let load = |o: i32| _mm_loadl_epi64(sp.add(o as usize).cast());
                 let t = _mm256_inserti128_si256::<1>(
                     _mm256_castsi128_si256(load(offs[a])),
@@ -396,11 +411,7 @@ mod avx2 {
                     _mm256_castsi128_si256(load(offs[8 + a])),
                     load(offs[8 + b]),
                 );
-                let lanes = _mm256_setr_epi32(
-                    a as i32, a as i32, a as i32, a as i32, b as i32, b as i32, b as i32, b as i32,
-                );
-                let w = _mm256_permutevar8x32_epi32(wx, lanes);
-                let fy = _mm256_permutevar8x32_epi32(fys, lanes);
+                let (w, fy) = (wxs[j], fy4[j]);
                 // Horizontal sums, at most 255 * 256 each.
                 let ht = _mm256_madd_epi16(_mm256_shuffle_epi8(t, pairs), w);
                 let hb = _mm256_madd_epi16(_mm256_shuffle_epi8(u, pairs), w);
@@ -410,13 +421,13 @@ mod avx2 {
                 );
                 *v = _mm256_srli_epi32::<16>(_mm256_add_epi32(s, round));
             }
-            // Values are at most 255: the saturating packs are exact. The packs work per
-            // 128-bit half, which leaves the pixels in the order 0 2 4 6 | 1 3 5 7.
+            // Values are at most 255: the saturating packs are exact. Per 128-bit half they
+            // give pixels 0 1 2 3 | 4 5 6 7.
             let p = _mm256_packus_epi16(
                 _mm256_packus_epi32(v[0], v[1]),
                 _mm256_packus_epi32(v[2], v[3]),
             );
-            let p = _mm256_shuffle_epi8(_mm256_permutevar8x32_epi32(p, order), pack);
+            let p = _mm256_shuffle_epi8(p, pack);
             let mut bytes = [0u8; 32];
             _mm256_storeu_si256(bytes.as_mut_ptr().cast(), p);
             let o = &mut out[3 * g..3 * g + 24];
