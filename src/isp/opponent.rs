@@ -161,12 +161,8 @@ pub(crate) fn chroma_full_row(
             *d = wa * x + wb * y;
         }
         let hp = |p: usize| &mixed[p * half.phase_len..p * half.phase_len + m];
-        for (pe, (x, y)) in e[1..].chunks_exact_mut(2).zip(hp(0).iter().zip(hp(2))) {
-            (pe[0], pe[1]) = (*x, *y);
-        }
-        for (po, (x, y)) in o[1..].chunks_exact_mut(2).zip(hp(1).iter().zip(hp(3))) {
-            (po[0], po[1]) = (*x, *y);
-        }
+        interleave(hp(0), hp(2), &mut e[1..]);
+        interleave(hp(1), hp(3), &mut o[1..]);
         o[0] = c(0);
         // c(hw), the clamped edge, sits at E or O index hw / 2 + 1.
         if hw.is_multiple_of(2) {
@@ -188,6 +184,38 @@ pub(crate) fn chroma_full_row(
         return;
     }
     chroma_full_scalar(a, b, (wa, wb), half, full, width, out);
+}
+
+/// `out[2 i] = x[i]` and `out[2 i + 1] = y[i]` for every `i` of `x` (and `y`, as long).
+/// Pair by pair the compiler left it scalar, a fifth of the upsampling's time; on x86-64 four
+/// pairs go through SSE2's unpacks (the baseline, no run-time check).
+#[inline(always)]
+fn interleave(x: &[f32], y: &[f32], out: &mut [f32]) {
+    let n = x.len();
+    let (x, y, out) = (&x[..n], &y[..n], &mut out[..2 * n]);
+    #[cfg(not(target_arch = "x86_64"))]
+    let done = 0;
+    #[cfg(target_arch = "x86_64")]
+    let done = {
+        use std::arch::x86_64::*;
+        let quads = out
+            .chunks_exact_mut(8)
+            .zip(x.chunks_exact(4).zip(y.chunks_exact(4)));
+        for (d, (x, y)) in quads {
+            // SAFETY: SSE2 is part of x86-64; each load reads 4 floats of a 4-float chunk and
+            // each store writes 4 of the 8-float chunk.
+            unsafe {
+                let (vx, vy) = (_mm_loadu_ps(x.as_ptr()), _mm_loadu_ps(y.as_ptr()));
+                _mm_storeu_ps(d.as_mut_ptr(), _mm_unpacklo_ps(vx, vy));
+                _mm_storeu_ps(d.as_mut_ptr().add(4), _mm_unpackhi_ps(vx, vy));
+            }
+        }
+        n / 4 * 4
+    };
+    for i in done..n {
+        out[2 * i] = x[i];
+        out[2 * i + 1] = y[i];
+    }
 }
 
 /// Half pixel `i` of the rows `a` and `b` weighed `wa` and `wb`, `i` clamped to the row.
