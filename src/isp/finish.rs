@@ -5,8 +5,8 @@
 //! multiplies and six adds over contiguous lanes, where interleaved pixels need shuffles
 //! (1.9 ms of a 22 ms high-quality develop at 1080p went to the interleaved matrix), and the
 //! f32 RGB rows are never written out. Each value is computed by the same expression as
-//! [`super::color::apply_row`] and [`ToneLut::apply_row`] (they share their per-value functions), so
-//! the bytes are the same.
+//! [`super::color::apply_row`] and [`ToneLut::apply_row`] (they share their per-value
+//! functions), so the bytes are the same.
 
 use super::color::Mat3;
 use super::demosaic::RowSink;

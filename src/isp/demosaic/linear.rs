@@ -211,3 +211,76 @@ fn colour_site<const MALVAR: bool>(w: &[&[f32]; 5], x: usize) -> (f32, f32, f32)
     let b = (6.0 * ctr + 2.0 * diag - 1.5 * far) * 0.125;
     (ctr, g, b)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Collects what the block path puts, interleaved.
+    struct Collect {
+        out: Vec<f32>,
+        width: usize,
+    }
+
+    impl RowSink for Collect {
+        fn put(&mut self, j: usize, x0: usize, [r, g, b]: [&[f32]; 3]) {
+            for (i, ((&r, &g), &b)) in r.iter().zip(g).zip(b).enumerate() {
+                let o = (j * self.width + x0 + i) * 3;
+                self.out[o..o + 3].copy_from_slice(&[r, g, b]);
+            }
+        }
+    }
+
+    /// The block path (full blocks with their constant-count copy of the filters, a partial
+    /// last block, the odd-width tail) gives `pair`'s values bit for bit, for both methods and
+    /// every row layout.
+    fn blocks_match_pairs<const MALVAR: bool>() {
+        let pad = 2;
+        for width in [2 * BLOCK + 22, BLOCK, 2 * BLOCK + 23] {
+            let tw = width + 2 * pad + 2;
+            let mut seed = 11u32;
+            let tile: Vec<f32> = (0..tw * 5)
+                .map(|_| {
+                    seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                    (seed >> 8) as f32 / (1 << 24) as f32
+                })
+                .collect();
+            let rows5: Win = std::array::from_fn(|k| &tile[k * tw..(k + 1) * tw]);
+            type Pair = fn(&Win, usize) -> [f32; 6];
+            type Row = fn(&Win, usize, usize, usize, &mut Collect);
+            let layouts: [(Row, Pair); 4] = [
+                (row::<MALVAR, true, 0, Collect>, pair::<MALVAR, true, 0>),
+                (row::<MALVAR, true, 2, Collect>, pair::<MALVAR, true, 2>),
+                (row::<MALVAR, false, 0, Collect>, pair::<MALVAR, false, 0>),
+                (row::<MALVAR, false, 2, Collect>, pair::<MALVAR, false, 2>),
+            ];
+            for (n, (blocks, pairs)) in layouts.into_iter().enumerate() {
+                let mut sink = Collect {
+                    out: vec![f32::NAN; width * 3],
+                    width,
+                };
+                blocks(&rows5, pad, width, 0, &mut sink);
+                for p in 0..width.div_ceil(2) {
+                    let want = pairs(&rows5, pad + 2 * p);
+                    let sites = (width - 2 * p).min(2) * 3;
+                    let got = &sink.out[6 * p..6 * p + sites];
+                    let same = got
+                        .iter()
+                        .zip(&want)
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(same, "malvar {MALVAR} width {width} layout {n} pair {p}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn blocks_match_pairs_bilinear() {
+        blocks_match_pairs::<false>();
+    }
+
+    #[test]
+    fn blocks_match_pairs_malvar() {
+        blocks_match_pairs::<true>();
+    }
+}
