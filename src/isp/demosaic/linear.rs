@@ -54,15 +54,29 @@ fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize, S: RowSink>(
     while done < 2 * pairs {
         let n = (2 * pairs - done).min(BLOCK);
         let x0 = pad + done;
-        // Full blocks get a copy of the filters with the count and the slices' lengths
-        // constant: with them only known at run time the vectoriser kept a scalar epilogue
-        // of up to 8 columns per block.
-        if n == BLOCK {
-            let w = [u2, u1, m, d1, d2].map(|r| &r[x0 - 2..x0 + BLOCK + 2]);
-            filters::<MALVAR>(w, BLOCK, &mut f);
-        } else {
-            let w = [u2, u1, m, d1, d2].map(|r| &r[x0 - 2..x0 + n + 2]);
-            filters::<MALVAR>(w, n, &mut f);
+        for k in 0..n {
+            let x = x0 + k;
+            let ctr = m[x];
+            let we = m[x - 1] + m[x + 1];
+            let ns = u1[x] + d1[x];
+            let diag = u1[x - 1] + u1[x + 1] + d1[x - 1] + d1[x + 1];
+            let cross = m[x - 1] + m[x + 1] + u1[x] + d1[x];
+            f.ctr[k] = ctr;
+            if MALVAR {
+                let wwee = m[x - 2] + m[x + 2];
+                let nnss = u2[x] + d2[x];
+                let far = m[x - 2] + m[x + 2] + u2[x] + d2[x];
+                let common = 5.0 * ctr - diag;
+                f.ga[k] = (common + 4.0 * we - wwee + 0.5 * nnss) * 0.125;
+                f.gb[k] = (common + 4.0 * ns - nnss + 0.5 * wwee) * 0.125;
+                f.cg[k] = (4.0 * ctr + 2.0 * cross - far) * 0.125;
+                f.cb[k] = (6.0 * ctr + 2.0 * diag - 1.5 * far) * 0.125;
+            } else {
+                f.ga[k] = 0.5 * we;
+                f.gb[k] = 0.5 * ns;
+                f.cg[k] = 0.25 * cross;
+                f.cb[k] = 0.25 * diag;
+            }
         }
         let b = 2 - A;
         for i in 0..n / 2 {
@@ -86,45 +100,6 @@ fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize, S: RowSink>(
         // Odd width: the pad leaves room for a whole pair past the last pixel.
         let px = pair::<MALVAR, GREEN_FIRST, A>(rows5, pad + 2 * pairs);
         out.put(j, 2 * pairs, [&px[0..1], &px[1..2], &px[2..3]]);
-    }
-}
-
-/// Every filter at the first `n` columns of a block, from the five rows' columns `x0 - 2 ..
-/// x0 + n + 2` (`w[k][c + 2]` is column `x0 + c`).
-#[inline(always)]
-fn filters<const MALVAR: bool>(w: [&[f32]; 5], n: usize, f: &mut Filters) {
-    let [u2, u1, m, d1, d2] = w;
-    let (u2, u1, m, d1, d2) = (
-        &u2[..n + 4],
-        &u1[..n + 4],
-        &m[..n + 4],
-        &d1[..n + 4],
-        &d2[..n + 4],
-    );
-    for k in 0..n {
-        // Column x0 + k.
-        let x = k + 2;
-        let ctr = m[x];
-        let we = m[x - 1] + m[x + 1];
-        let ns = u1[x] + d1[x];
-        let diag = u1[x - 1] + u1[x + 1] + d1[x - 1] + d1[x + 1];
-        let cross = m[x - 1] + m[x + 1] + u1[x] + d1[x];
-        f.ctr[k] = ctr;
-        if MALVAR {
-            let wwee = m[x - 2] + m[x + 2];
-            let nnss = u2[x] + d2[x];
-            let far = m[x - 2] + m[x + 2] + u2[x] + d2[x];
-            let common = 5.0 * ctr - diag;
-            f.ga[k] = (common + 4.0 * we - wwee + 0.5 * nnss) * 0.125;
-            f.gb[k] = (common + 4.0 * ns - nnss + 0.5 * wwee) * 0.125;
-            f.cg[k] = (4.0 * ctr + 2.0 * cross - far) * 0.125;
-            f.cb[k] = (6.0 * ctr + 2.0 * diag - 1.5 * far) * 0.125;
-        } else {
-            f.ga[k] = 0.5 * we;
-            f.gb[k] = 0.5 * ns;
-            f.cg[k] = 0.25 * cross;
-            f.cb[k] = 0.25 * diag;
-        }
     }
 }
 
