@@ -43,6 +43,13 @@ pub const LUT_STEPS: usize = 8192;
 const TABLE_LEN: usize = 16_384;
 const _: () = assert!(TABLE_LEN > LUT_STEPS && TABLE_LEN.is_power_of_two());
 
+/// The table entry of index `i` (at most `LUT_STEPS` from [`srgb_index`]); the mask keeps
+/// the lookup free of a bounds check.
+#[inline(always)]
+fn lookup(table: &[u8; TABLE_LEN], i: u16) -> u8 {
+    table[usize::from(i) & (TABLE_LEN - 1)]
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Curve {
     Srgb,
@@ -166,7 +173,7 @@ impl ToneLut {
                         let at = |i: usize| 3 * i + c;
                         match matrix {
                             None => {
-                                for (i, &x) in planes[c][k0..k0 + len].iter().enumerate() {
+                                for (i, &x) in [r, g, b][c].iter().enumerate() {
                                     o[at(i)] = linear_byte(x);
                                 }
                             }
@@ -180,13 +187,13 @@ impl ToneLut {
                 }
                 Curve::Srgb => {
                     let table = self.srgb_table();
-                    let look = |i: u16| u64::from(table[usize::from(i) & (TABLE_LEN - 1)]);
+                    let look = |i: u16| u64::from(lookup(table, i));
                     let mut idx = [[0u16; PLANE_BLOCK]; 3];
                     for (c, ix) in idx.iter_mut().enumerate() {
                         let ix = &mut ix[..len];
                         match matrix {
                             None => {
-                                for (i, &x) in ix.iter_mut().zip(&planes[c][k0..k0 + len]) {
+                                for (i, &x) in ix.iter_mut().zip([r, g, b][c]) {
                                     *i = srgb_index(x);
                                 }
                             }
@@ -227,7 +234,7 @@ impl ToneLut {
                     }
                     for i in 8 * whole..len {
                         for c in 0..3 {
-                            o[3 * i + c] = look(idx[c][i]) as u8;
+                            o[3 * i + c] = lookup(table, idx[c][i]);
                         }
                     }
                 }
@@ -257,8 +264,7 @@ impl ToneLut {
                         *i = srgb_index(x);
                     }
                     for (o, &i) in os.iter_mut().zip(idx.iter()) {
-                        // The mask keeps the lookup free of a bounds check.
-                        *o = table[usize::from(i) & (TABLE_LEN - 1)];
+                        *o = lookup(table, i);
                     }
                 }
             }
