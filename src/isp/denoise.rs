@@ -586,6 +586,39 @@ fn vertical_inverse<L: Lanes>(
     acc: &mut [f32],
     wsum: &mut [f32],
 ) {
+    // Away from a span's ends at step 4 every grid row has the same uses. Passing them as a
+    // constant lets the compiler drop the per-row branches and the stack traffic they cost
+    // (they had been a quarter of this loop's instructions).
+    if *uses == STEP4_INTERIOR {
+        vertical_inverse_with::<L>(colacc, wrow, row_len, &STEP4_INTERIOR, rows, acc, wsum);
+    } else {
+        vertical_inverse_with::<L>(colacc, wrow, row_len, uses, rows, acc, wsum);
+    }
+}
+
+/// The uses of a grid row's rows inside a span at step 4: the upper four rows get their
+/// second and last patches, the lower four their first.
+const STEP4_INTERIOR: [RowUse; PATCH] = {
+    let mut u = [RowUse::First; PATCH];
+    let mut r = 0;
+    while r < PATCH / 2 {
+        u[r] = RowUse::Last { first: false };
+        r += 1;
+    }
+    u
+};
+
+/// [`vertical_inverse`] for given uses.
+#[inline(always)]
+fn vertical_inverse_with<L: Lanes>(
+    colacc: &mut [f32],
+    wrow: &mut [f32],
+    row_len: usize,
+    uses: &[RowUse; PATCH],
+    rows: &[usize; PATCH],
+    acc: &mut [f32],
+    wsum: &mut [f32],
+) {
     for (u, &r) in uses.iter().zip(rows) {
         assert!(*u == RowUse::Skip || (r + row_len <= acc.len() && r + row_len <= wsum.len()));
     }
