@@ -383,7 +383,8 @@ unsafe fn load_columns<L: Lanes>(
 
 /// Pass one on a lane group: the horizontal DCT of eight patches from the vertical
 /// coefficients, hard-thresholded as it is stored into `blk` (the DC coefficient, the patch
-/// mean, is always kept). Returns the count of retained coefficients per lane, and which rows
+/// mean, is always kept), and all of them into `save` when given; both descaled ([`DESCALE`]).
+/// Returns the count of retained coefficients per lane, and which rows
 /// of vertical frequency kept coefficients in any lane ([`Rows`]).
 ///
 /// # Safety
@@ -406,27 +407,33 @@ unsafe fn group_hard<L: Lanes>(
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let t = fdct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
+        // Descaled before the threshold's mask, which gives the same bits, so that pass two
+        // reuses the descaled coefficients and saves a multiplication.
+        let mut d = t;
+        for (l, v) in d.iter_mut().enumerate() {
+            *v = v.scale(DESCALE[PATCH * k + l]);
+        }
         if let Some(save) = save.as_deref_mut() {
-            for (l, v) in t.iter().enumerate() {
+            for (l, v) in d.iter().enumerate() {
                 v.store(save, (PATCH * k + l) * LANES);
             }
         }
         // Horizontal frequencies 1..8 first: whether the row kept any of those decides
         // whether its inverse is more than a constant.
         let mut row = zero;
-        for (l, &v) in t.iter().enumerate().skip(1) {
+        for l in 1..PATCH {
             let c = PATCH * k + l;
-            let keep = v.abs_ge(L::splat(thr[c]));
-            v.and(keep).scale(DESCALE[c]).store(blk, c * LANES);
+            let keep = t[l].abs_ge(L::splat(thr[c]));
+            d[l].and(keep).store(blk, c * LANES);
             row = row.add_i32(keep);
         }
         ac |= u8::from(row.any()) << k;
         let c = PATCH * k;
         if k == 0 {
-            t[0].scale(DESCALE[0]).store(blk, 0);
+            d[0].store(blk, 0);
         } else {
             let keep = t[0].abs_ge(L::splat(thr[c]));
-            t[0].and(keep).scale(DESCALE[c]).store(blk, c * LANES);
+            d[0].and(keep).store(blk, c * LANES);
             row = row.add_i32(keep);
         }
         rows |= u8::from(row.any()) << k;
@@ -452,9 +459,9 @@ impl Rows {
 }
 
 /// Pass two on a lane group: the horizontal DCTs of the noisy and the pilot patches, each
-/// noisy coefficient stored into `blk` times its empirical Wiener gain P^2 / (P^2 + var).
-/// The noisy coefficients are `saved` (pass one's, one group's [`BLOCK`]) when given, else
-/// transformed from `col_noisy`. Returns the sum of squared gains per lane.
+/// noisy coefficient stored into `blk` (descaled) times its empirical Wiener gain
+/// P^2 / (P^2 + var). The noisy coefficients are `saved` (pass one's, one group's [`BLOCK`],
+/// descaled) when given, else transformed from `col_noisy`. Returns the sum of squared gains per lane.
 ///
 /// # Safety
 /// As [`load_columns`], for `col_pilot` and (without `saved`) `col_noisy`.
@@ -478,9 +485,16 @@ unsafe fn group_wiener<L: Lanes>(
             g[l] = p2.div(p2.add(L::splat(var[PATCH * k + l])));
             energy = energy.add(g[l].mul(g[l]));
         }
+        // The noisy coefficients descaled, as pass one saves them.
         let t = match saved {
-            // SAFETY: the caller's contract.
-            None => fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) }),
+            None => {
+                // SAFETY: the caller's contract.
+                let mut t = fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
+                for (l, v) in t.iter_mut().enumerate() {
+                    *v = v.scale(DESCALE[PATCH * k + l]);
+                }
+                t
+            }
             Some(c) => {
                 // A loop, not `array::from_fn`, which out of line would lose AVX2.
                 let mut t = [L::splat(0.0); 8];
@@ -491,8 +505,7 @@ unsafe fn group_wiener<L: Lanes>(
             }
         };
         for l in 0..PATCH {
-            let c = PATCH * k + l;
-            t[l].mul(g[l].scale(DESCALE[c])).store(blk, c * LANES);
+            t[l].mul(g[l]).store(blk, (PATCH * k + l) * LANES);
         }
     }
     energy
@@ -665,7 +678,7 @@ fn vertical_inverse_with<L: Lanes>(
 /// What a grid row does with its 2D coefficients besides shrinking them.
 enum Saved<'a> {
     None,
-    /// Pass one: keep them, group `g` at `g * BLOCK`.
+    /// Pass one: keep them (descaled), group `g` at `g * BLOCK`.
     Keep(&'a mut [f32]),
     /// Pass two: read them from here instead of transforming the noisy columns again.
     Reuse(&'a [f32]),
