@@ -479,14 +479,10 @@ unsafe fn group_wiener<L: Lanes>(
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let p = fdct8(&unsafe { load_columns::<L>(col_pilot, row_len, k, offs) });
-        let mut g = [L::splat(0.0); 8];
-        for l in 0..PATCH {
-            let p2 = p[l].mul(p[l]);
-            g[l] = p2.div(p2.add(L::splat(var[PATCH * k + l])));
-            energy = energy.add(g[l].mul(g[l]));
-        }
-        // The noisy coefficients descaled, as pass one saves them.
-        let t = match saved {
+        // The noisy coefficients descaled, as pass one saves them. Saved ones are loaded one
+        // at a time below: holding a row of them as well as the pilot's and the gains had
+        // spilled registers.
+        let fresh = match saved {
             None => {
                 // SAFETY: the caller's contract.
                 let mut t = fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
@@ -495,17 +491,18 @@ unsafe fn group_wiener<L: Lanes>(
                 }
                 t
             }
-            Some(c) => {
-                // A loop, not `array::from_fn`, which out of line would lose AVX2.
-                let mut t = [L::splat(0.0); 8];
-                for (l, v) in t.iter_mut().enumerate() {
-                    *v = L::load(c, (PATCH * k + l) * LANES);
-                }
-                t
-            }
+            Some(_) => [L::splat(0.0); 8],
         };
         for l in 0..PATCH {
-            t[l].mul(g[l]).store(blk, (PATCH * k + l) * LANES);
+            let c = PATCH * k + l;
+            let p2 = p[l].mul(p[l]);
+            let g = p2.div(p2.add(L::splat(var[c])));
+            energy = energy.add(g.mul(g));
+            let t = match saved {
+                None => fresh[l],
+                Some(s) => L::load(s, c * LANES),
+            };
+            t.mul(g).store(blk, c * LANES);
         }
     }
     energy
