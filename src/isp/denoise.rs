@@ -409,31 +409,30 @@ unsafe fn group_hard<L: Lanes>(
         let t = fdct8(&unsafe { load_columns::<L>(col, row_len, k, offs) });
         // Descaled before the threshold's mask, which gives the same bits, so that pass two
         // reuses the descaled coefficients and saves a multiplication.
-        let mut d = t;
-        for (l, v) in d.iter_mut().enumerate() {
-            *v = v.scale(DESCALE[PATCH * k + l]);
-        }
-        if let Some(save) = save.as_deref_mut() {
-            for (l, v) in d.iter().enumerate() {
-                v.store(save, (PATCH * k + l) * LANES);
+        let mut descaled = |l: usize| {
+            let c = PATCH * k + l;
+            let d = t[l].scale(DESCALE[c]);
+            if let Some(save) = save.as_deref_mut() {
+                d.store(save, c * LANES);
             }
-        }
+            d
+        };
         // Horizontal frequencies 1..8 first: whether the row kept any of those decides
         // whether its inverse is more than a constant.
         let mut row = zero;
         for l in 1..PATCH {
             let c = PATCH * k + l;
             let keep = t[l].abs_ge(L::splat(thr[c]));
-            d[l].and(keep).store(blk, c * LANES);
+            descaled(l).and(keep).store(blk, c * LANES);
             row = row.add_i32(keep);
         }
         ac |= u8::from(row.any()) << k;
         let c = PATCH * k;
         if k == 0 {
-            d[0].store(blk, 0);
+            descaled(0).store(blk, 0);
         } else {
             let keep = t[0].abs_ge(L::splat(thr[c]));
-            d[0].and(keep).store(blk, c * LANES);
+            descaled(0).and(keep).store(blk, c * LANES);
             row = row.add_i32(keep);
         }
         rows |= u8::from(row.any()) << k;
