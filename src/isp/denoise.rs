@@ -420,9 +420,11 @@ unsafe fn group_hard<L: Lanes>(
         // Horizontal frequencies 1..8 first: whether the row kept any of those decides
         // whether its inverse is more than a constant.
         let mut row = zero;
-        for (l, v) in t.iter().enumerate().skip(1) {
+        // Indexed, not iterated: with `t.iter()` here the compiler made pass one 20% slower.
+        #[allow(clippy::needless_range_loop)]
+        for l in 1..PATCH {
             let c = PATCH * k + l;
-            let keep = v.abs_ge(L::splat(thr[c]));
+            let keep = t[l].abs_ge(L::splat(thr[c]));
             descaled(l).and(keep).store(blk, c * LANES);
             row = row.add_i32(keep);
         }
