@@ -383,9 +383,9 @@ unsafe fn load_columns<L: Lanes>(
 
 /// Pass one on a lane group: the horizontal DCT of eight patches from the vertical
 /// coefficients, hard-thresholded as it is stored into `blk` (the DC coefficient, the patch
-/// mean, is always kept), and all of them into `save` when given; both descaled ([`DESCALE`]).
-/// Returns the count of retained coefficients per lane, and which rows
-/// of vertical frequency kept coefficients in any lane ([`Rows`]).
+/// mean, is always kept), and all of them into `save` when given; both descaled
+/// ([`DESCALE`]). Returns the count of retained coefficients per lane, and which rows of
+/// vertical frequency kept coefficients in any lane ([`Rows`]).
 ///
 /// # Safety
 /// As [`load_columns`].
@@ -462,7 +462,8 @@ impl Rows {
 /// Pass two on a lane group: the horizontal DCTs of the noisy and the pilot patches, each
 /// noisy coefficient stored into `blk` (descaled) times its empirical Wiener gain
 /// P^2 / (P^2 + var). The noisy coefficients are `saved` (pass one's, one group's [`BLOCK`],
-/// descaled) when given, else transformed from `col_noisy`. Returns the sum of squared gains per lane.
+/// descaled) when given, else transformed from `col_noisy`. Returns the sum of squared gains
+/// per lane.
 ///
 /// # Safety
 /// As [`load_columns`], for `col_pilot` and (without `saved`) `col_noisy`.
