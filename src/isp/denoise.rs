@@ -534,6 +534,21 @@ unsafe fn group_inverse<L: Lanes>(
     colacc: &mut [f32],
     wrow: &mut [f32],
 ) {
+    // Columns b and b + 4 of a patch land in the same phase one float apart (at step 4), so
+    // the add of column b + 4 reads 28 bytes that column b's store wrote a few stores
+    // before, and such a load cannot take them from the store queue: it waits until the
+    // store reaches the cache. So each row's second half is added a row later, and the
+    // weights' second half at the end, when the first half's stores are done (denoise -2.5%,
+    // in-process A/B). Every sum still gets its terms in the same order.
+    const HALF: usize = PATCH / 2;
+    // SAFETY (the calls): the caller's contract.
+    let add = |sums: &mut [f32], o: usize, v: L| unsafe {
+        L::load_unchecked(sums, o).add(v).store_unchecked(sums, o)
+    };
+    for b in 0..HALF {
+        add(wrow, offs[b], wb[b]);
+    }
+    let mut pending: Option<(usize, [L; HALF])> = None;
     for k in 0..PATCH {
         if rows.any & (1 << k) == 0 {
             continue;
@@ -549,24 +564,27 @@ unsafe fn group_inverse<L: Lanes>(
             }
             idct8(&t)
         };
-        for b in 0..PATCH {
-            let o = k * row_len + offs[b];
-            // SAFETY: the caller's contract.
-            unsafe {
-                L::load_unchecked(colacc, o)
-                    .add(z[b].mul(wb[b]))
-                    .store_unchecked(colacc, o)
-            };
+        for b in 0..HALF {
+            add(colacc, k * row_len + offs[b], z[b].mul(wb[b]));
+        }
+        if let Some((kp, zp)) = pending {
+            for b in HALF..PATCH {
+                add(colacc, kp * row_len + offs[b], zp[b - HALF]);
+            }
+        }
+        let mut second = [L::splat(0.0); HALF];
+        for (i, v) in second.iter_mut().enumerate() {
+            *v = z[HALF + i].mul(wb[HALF + i]);
+        }
+        pending = Some((k, second));
+    }
+    if let Some((kp, zp)) = pending {
+        for b in HALF..PATCH {
+            add(colacc, kp * row_len + offs[b], zp[b - HALF]);
         }
     }
-    for b in 0..PATCH {
-        let o = offs[b];
-        // SAFETY: the caller's contract.
-        unsafe {
-            L::load_unchecked(wrow, o)
-                .add(wb[b])
-                .store_unchecked(wrow, o)
-        };
+    for b in HALF..PATCH {
+        add(wrow, offs[b], wb[b]);
     }
 }
 
