@@ -368,16 +368,14 @@ mod avx2 {
                 _mm_prefetch::<_MM_HINT_T0>(sp.wrapping_add(at).cast());
                 _mm_prefetch::<_MM_HINT_T0>(sp.wrapping_add(at + stride).cast());
             }
-            // The same offsets again in scalar registers, from the map: extracting them from
-            // the vectors took two instructions each, and the undistort stage 13% longer.
-            let mut offs = [0usize; 16];
-            for j in 0..8 {
-                // SAFETY: g + 8 <= n <= index.len().
-                let iv = *index.get_unchecked(g + j);
-                let t = (iv & INDEX_MASK) as usize * 3;
-                offs[j] = t;
-                offs[8 + j] = t + (stride & ((iv as i32 >> 31) as usize ^ usize::MAX));
-            }
+            // The offsets go to scalar registers through memory: extracting each lane took
+            // two instructions on the vector pipes (the compiler's choice for a plain store and
+            // reload, which `black_box` keeps it from making), and recomputing them from the
+            // map in scalar code lost on a busy host.
+            let mut offs = [0i32; 16];
+            _mm256_storeu_si256(offs.as_mut_ptr().cast(), top);
+            _mm256_storeu_si256(offs.as_mut_ptr().add(8).cast(), bot);
+            let offs = std::hint::black_box(offs);
             // Fractions: x in the even bytes, y in the odd ones.
             let f = _mm_loadu_si128(frac.as_ptr().add(g).cast());
             let fxs = _mm256_cvtepu8_epi32(_mm_shuffle_epi8(
@@ -409,7 +407,7 @@ mod avx2 {
             let mut v = [_mm256_setzero_si256(); 4];
             for (j, v) in v.iter_mut().enumerate() {
                 let (a, b) = (j, j + 4);
-                let load = |o: usize| _mm_loadl_epi64(sp.add(o).cast());
+                let load = |o: i32| _mm_loadl_epi64(sp.add(o as usize).cast());
                 let t = _mm256_inserti128_si256::<1>(
                     _mm256_castsi128_si256(load(offs[a])),
                     load(offs[b]),
