@@ -206,9 +206,8 @@ mod tests {
         }
     }
 
-    /// The block path (full blocks with their constant-count copy of the filters, a partial
-    /// last block, the odd-width tail) gives `pair`'s values bit for bit, for both methods and
-    /// every row layout.
+    /// The block path (full blocks, a partial last block, the odd-width tail) gives `pair`'s
+    /// values bit for bit, for both methods and every row layout.
     fn blocks_match_pairs<const MALVAR: bool>() {
         let pad = 2;
         for width in [2 * BLOCK + 22, BLOCK, 2 * BLOCK + 23] {
