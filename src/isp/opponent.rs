@@ -5,11 +5,12 @@
 //! V = (R-2G+B)/sqrt6) split by column phase: pixel `x` of a row lives at
 //! `(x % step) * phase_len + x / step` (see `denoise::Columns`). Written as a plain loop the
 //! conversion is a scatter the compiler leaves scalar, and it took a fifth of the stage; for
-//! the real-time step (4) the AVX2 copy here regroups 32 pixels at a time with byte shuffles.
+//! the real-time step (4) the AVX2 copy here regroups 32 pixels at a time with byte shuffles
+//! and, going in, sums colours with byte multiply-adds.
 //!
 //! Both copies compute every value with the same operations in the same order (the sums are
-//! exact small integers, then one multiply; the inverse rounds half up after clipping), so they
-//! give the same bits and the tests compare them byte for byte.
+//! exact small integers, then one multiply; the inverse clips and rounds to nearest, ties to
+//! even), so they give the same bits and the tests compare them byte for byte.
 
 /// Where a row's pixels sit in a phase-split plane.
 #[derive(Clone, Copy, Debug)]
@@ -71,7 +72,7 @@ fn to_opponent_scalar(
 }
 
 /// Phase-split opponent estimates `y`, `u`, `v` back to one RGB8 row, clipping to 0..=255 and
-/// rounding half up.
+/// rounding to nearest ([`quantise`]).
 pub(crate) fn from_opponent(
     y: &[f32],
     u: &[f32],
@@ -106,13 +107,21 @@ fn from_opponent_scalar(
         let r = y * ky + u * ku + v * kv;
         let g = y * ky - 2.0 * v * kv;
         let b = y * ky - u * ku + v * kv;
-        // Round half up after clipping (`round` is a library call, this is two
-        // instructions; the two differ only on values a hair below one half).
         let px = &mut row[3 * x..3 * x + 3];
-        px[0] = (r.clamp(0.0, 255.0) + 0.5) as u8;
-        px[1] = (g.clamp(0.0, 255.0) + 0.5) as u8;
-        px[2] = (b.clamp(0.0, 255.0) + 0.5) as u8;
+        px[0] = quantise(r);
+        px[1] = quantise(g);
+        px[2] = quantise(b);
     }
+}
+
+/// An estimate to a byte: clipped to 0..=255 (NaN to 0) and rounded to nearest, ties to
+/// even. Why ties to even: it is what the AVX2 conversion instruction does, which then needs
+/// neither the clip below (its packs saturate) nor an added half: two instructions per value
+/// where clip, add and truncate took four (the denoiser -2.3% single-threaded).
+#[inline(always)]
+fn quantise(x: f32) -> u8 {
+    // `max` first: it returns -1 for NaN; the saturating cast takes -1 (and -0) to 0.
+    x.max(-1.0).min(255.0).round_ties_even() as u8
 }
 
 /// Pixels of a row of `n` that sit in phase `p` of `step`.
@@ -252,10 +261,8 @@ fn chroma_full_scalar(
     }
 }
 
-/// Shuffle of 4 RGB pixels (12 bytes) to their R, G and B bytes as three dwords.
-#[cfg(target_arch = "x86_64")]
-const GATHER_RGB: [i8; 16] = [0, 3, 6, 9, 1, 4, 7, 10, 2, 5, 8, 11, -1, -1, -1, -1];
-/// The inverse of [`GATHER_RGB`] (the last four bytes are don't-care).
+/// Shuffle of 4 pixels' R, G and B bytes as three dwords (`r0 r1 r2 r3 g0 ..`) to 4 RGB
+/// pixels (12 bytes; the last four are don't-care).
 #[cfg(target_arch = "x86_64")]
 const SCATTER_RGB: [i8; 16] = [0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11, -1, -1, -1, -1];
 /// Transpose of a 4x4 byte matrix in each 128-bit lane (its own inverse).
@@ -273,56 +280,6 @@ fn block_bytes<'a>(row: &'a [u8], blk: usize, tmp: &'a mut [u8; 100]) -> &'a [u8
         tmp[..96].copy_from_slice(&row[96 * blk..96 * blk + 96]);
         &tmp[..]
     }
-}
-
-/// The R, G and B values of a block of 32 pixels (`p` holds at least 100 bytes) as i32
-/// lanes, per colour and phase: `[c][ph]` lane `k` is colour `c` of pixel `4k + ph`.
-///
-/// # Safety
-/// The CPU has AVX2.
-#[cfg(target_arch = "x86_64")]
-#[inline]
-#[target_feature(enable = "avx2")]
-unsafe fn block_colours(p: &[u8]) -> [[std::arch::x86_64::__m256i; 4]; 3] {
-    use std::arch::x86_64::*;
-    assert!(p.len() >= 100);
-    let gather = _mm_loadu_si128(GATHER_RGB.as_ptr() as *const __m128i);
-    let transpose = _mm256_broadcastsi128_si256(_mm_loadu_si128(TRANSPOSE4.as_ptr() as *const _));
-    let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
-    // Groups of 4 pixels: x[q] holds the R, G and B bytes of pixels 4q..4q+4.
-    let mut x = [_mm_setzero_si128(); 8];
-    for (q, xq) in x.iter_mut().enumerate() {
-        // SAFETY: 12q + 16 <= 100 bytes of `p`.
-        let raw = unsafe { _mm_loadu_si128(p.as_ptr().add(12 * q) as *const __m128i) };
-        *xq = _mm_shuffle_epi8(raw, gather);
-    }
-    // Lane 0 groups 0..4, lane 1 groups 4..8; then one register per colour whose dword q
-    // holds the colour of pixels 4q..4q+4.
-    let g: [__m256i; 4] = [
-        _mm256_set_m128i(x[4], x[0]),
-        _mm256_set_m128i(x[5], x[1]),
-        _mm256_set_m128i(x[6], x[2]),
-        _mm256_set_m128i(x[7], x[3]),
-    ];
-    let a = _mm256_unpacklo_epi32(g[0], g[1]);
-    let b = _mm256_unpacklo_epi32(g[2], g[3]);
-    let c = _mm256_unpackhi_epi32(g[0], g[1]);
-    let d = _mm256_unpackhi_epi32(g[2], g[3]);
-    let colours = [
-        _mm256_unpacklo_epi64(a, b),
-        _mm256_unpackhi_epi64(a, b),
-        _mm256_unpacklo_epi64(c, d),
-    ];
-    let mut ch = [[_mm256_setzero_si256(); 4]; 3];
-    for (cv, out) in colours.iter().zip(ch.iter_mut()) {
-        let t = _mm256_permutevar8x32_epi32(_mm256_shuffle_epi8(*cv, transpose), order);
-        let (lo, hi) = (_mm256_castsi256_si128(t), _mm256_extracti128_si256::<1>(t));
-        out[0] = _mm256_cvtepu8_epi32(lo);
-        out[1] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(lo));
-        out[2] = _mm256_cvtepu8_epi32(hi);
-        out[3] = _mm256_cvtepu8_epi32(_mm_srli_si128::<8>(hi));
-    }
-    ch
 }
 
 /// Two RGB8 rows (`3 * width` bytes each) to their phase-split luma rows `y0` and `y1` (in
@@ -405,6 +362,45 @@ fn luma_scalar(row: &[u8], lay: PhaseLayout, xs: std::ops::Range<usize>, y: &mut
     }
 }
 
+/// Spreads 4 RGB pixels (12 bytes) to one 32-bit lane each, `r g b 0`.
+#[cfg(target_arch = "x86_64")]
+const SPREAD_RGB: [i8; 16] = [0, 1, 2, -1, 3, 4, 5, -1, 6, 7, 8, -1, 9, 10, 11, -1];
+
+/// The pixels of a block of 32 (`p` holds at least 100 bytes) by phase, one pixel `r g b 0`
+/// per 32-bit lane: `[ph]` lane `k` is pixel `4k + ph`.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn block_phases(p: &[u8]) -> [std::arch::x86_64::__m256i; 4] {
+    use std::arch::x86_64::*;
+    assert!(p.len() >= 100);
+    let spread = _mm_loadu_si128(SPREAD_RGB.as_ptr() as *const __m128i);
+    // x[q]: pixels 4q..4q+4, one per lane.
+    let mut x = [_mm_setzero_si128(); 8];
+    for (q, xq) in x.iter_mut().enumerate() {
+        // SAFETY: 12q + 16 <= 100 bytes of `p`.
+        let raw = unsafe { _mm_loadu_si128(p.as_ptr().add(12 * q) as *const __m128i) };
+        *xq = _mm_shuffle_epi8(raw, spread);
+    }
+    // g[q] holds x[q] and x[q + 4]: lane ph of half h is pixel 4 (q + 4h) + ph. A 4x4
+    // transpose in each half then gives lane q of half h = pixel 4 (q + 4h) + ph in
+    // register ph, that is lane k = q + 4h: no lane-crossing shuffle.
+    let g: [__m256i; 4] = std::array::from_fn(|q| _mm256_set_m128i(x[q + 4], x[q]));
+    let a = _mm256_unpacklo_epi32(g[0], g[1]);
+    let b = _mm256_unpacklo_epi32(g[2], g[3]);
+    let c = _mm256_unpackhi_epi32(g[0], g[1]);
+    let d = _mm256_unpackhi_epi32(g[2], g[3]);
+    [
+        _mm256_unpacklo_epi64(a, b),
+        _mm256_unpackhi_epi64(a, b),
+        _mm256_unpacklo_epi64(c, d),
+        _mm256_unpackhi_epi64(c, d),
+    ]
+}
+
 /// # Safety
 /// The CPU has AVX2; the argument ranges are as [`to_opponent_pair`] checks.
 #[cfg(target_arch = "x86_64")]
@@ -426,37 +422,45 @@ unsafe fn to_opponent_pair_step4_avx2(
         _mm256_set1_ps(ku * 0.25),
         _mm256_set1_ps(kv * 0.25),
     );
+    // Byte weights per pixel lane for the multiply-adds: (r + g, b), (r, -b), (r - 2g, b)
+    // as 16-bit pairs, which one more multiply-add by ones sums into 32 bits.
+    let weights = |w: [i8; 4]| _mm256_set1_epi32(i32::from_le_bytes(w.map(|b| b as u8)));
+    let (wy, wu, wv) = (
+        weights([1, 1, 1, 0]),
+        weights([1, 0, -1, 0]),
+        weights([1, -2, 1, 0]),
+    );
+    let ones = _mm256_set1_epi16(1);
     // Even lanes to the low half, odd lanes to the high half.
     let split = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
     let [y0, y1] = ys;
     let mut tmp = [0u8; 100];
     for blk in 0..simd / 32 {
-        // Per colour, the sums over both rows of the pixel pairs 4k, 4k + 1 (`pair[0]`) and
-        // 4k + 2, 4k + 3 (`pair[1]`), lane k.
-        let mut pair = [[_mm256_setzero_si256(); 3]; 2];
+        // Per phase, the 16-bit pairs of U and V of both rows, summed.
+        let mut pu = [_mm256_setzero_si256(); 4];
+        let mut pv = [_mm256_setzero_si256(); 4];
         for (row, y) in rows.iter().zip([&mut *y0, &mut *y1]) {
             // SAFETY: the CPU has AVX2.
-            let [r, g, b] = unsafe { block_colours(block_bytes(row, blk, &mut tmp)) };
-            for (ph, ((r, g), b)) in r.iter().zip(&g).zip(&b).enumerate() {
-                let sum = _mm256_add_epi32(_mm256_add_epi32(*r, *g), *b);
+            let px = unsafe { block_phases(block_bytes(row, blk, &mut tmp)) };
+            for (ph, p) in px.iter().enumerate() {
+                let sum = _mm256_madd_epi16(_mm256_maddubs_epi16(*p, wy), ones);
                 let at = ph * lay.phase_len + 8 * blk;
                 let dy = &mut y[at..at + 8];
                 // SAFETY: the destination is 8 floats long.
                 unsafe {
                     _mm256_storeu_ps(dy.as_mut_ptr(), _mm256_mul_ps(_mm256_cvtepi32_ps(sum), fy))
                 };
-            }
-            for (q, p) in pair.iter_mut().enumerate() {
-                for (s, c) in p.iter_mut().zip([&r, &g, &b]) {
-                    *s = _mm256_add_epi32(*s, _mm256_add_epi32(c[2 * q], c[2 * q + 1]));
-                }
+                // At most 4 * 510 in magnitude: the 16-bit sums are exact.
+                pu[ph] = _mm256_add_epi16(pu[ph], _mm256_maddubs_epi16(*p, wu));
+                pv[ph] = _mm256_add_epi16(pv[ph], _mm256_maddubs_epi16(*p, wv));
             }
         }
-        // Half pixel 2k + q of the block is pair q, lane k; in the half layout, even k go to
-        // phase q and odd k to phase 2 + q, at index 4 * blk + k / 2.
-        for (q, [r, g, b]) in pair.into_iter().enumerate() {
-            let du = _mm256_sub_epi32(r, b);
-            let dv = _mm256_add_epi32(_mm256_sub_epi32(r, _mm256_add_epi32(g, g)), b);
+        // Half pixel 2k + q of the block is the pixels 4k + 2q and 4k + 2q + 1, lane k; in
+        // the half layout, even k go to phase q and odd k to phase 2 + q, at index
+        // 4 * blk + k / 2.
+        for q in 0..2 {
+            let du = _mm256_madd_epi16(_mm256_add_epi16(pu[2 * q], pu[2 * q + 1]), ones);
+            let dv = _mm256_madd_epi16(_mm256_add_epi16(pv[2 * q], pv[2 * q + 1]), ones);
             for (dst, d, f) in [(&mut *u, du, fu), (&mut *v, dv, fv)] {
                 let x = _mm256_permutevar8x32_ps(_mm256_mul_ps(_mm256_cvtepi32_ps(d), f), split);
                 let (even, odd) = (
@@ -499,19 +503,11 @@ unsafe fn from_opponent_step4_avx2(
     let scatter = _mm256_broadcastsi128_si256(_mm_loadu_si128(SCATTER_RGB.as_ptr() as *const _));
     let transpose = _mm256_broadcastsi128_si256(_mm_loadu_si128(TRANSPOSE4.as_ptr() as *const _));
     let (fy, fu, fv) = (_mm256_set1_ps(ky), _mm256_set1_ps(ku), _mm256_set1_ps(kv));
-    let (two, zero, top, half) = (
-        _mm256_set1_ps(2.0),
-        _mm256_setzero_ps(),
-        _mm256_set1_ps(255.0),
-        _mm256_set1_ps(0.5),
-    );
-    // Clip (NaN to 0, as `clamp` then `as u8` does), round half up, truncate.
-    let quantise = |x: __m256| {
-        _mm256_cvttps_epi32(_mm256_add_ps(
-            _mm256_min_ps(_mm256_max_ps(x, zero), top),
-            half,
-        ))
-    };
+    let top = _mm256_set1_ps(255.0);
+    // Clip above (`top` first: `min` returns its second operand, NaN, for NaN) and round to
+    // nearest even; the saturating packs below clip below, and NaN converts to i32::MIN,
+    // which they make 0.
+    let quantise = |x: __m256| _mm256_cvtps_epi32(_mm256_min_ps(top, x));
     for blk in 0..simd / 32 {
         // Per colour and phase, the 8 groups' values.
         let mut ch = [[_mm256_setzero_si256(); 4]; 3];
@@ -527,8 +523,9 @@ unsafe fn from_opponent_step4_avx2(
                 )
             };
             let vk = _mm256_mul_ps(vv, fv);
+            // 2 v kv as vk + vk: doubling is exact, so this is the scalar's (2 v) kv.
             ch[0][ph] = quantise(_mm256_add_ps(_mm256_add_ps(yy, uu), vk));
-            ch[1][ph] = quantise(_mm256_sub_ps(yy, _mm256_mul_ps(_mm256_mul_ps(two, vv), fv)));
+            ch[1][ph] = quantise(_mm256_sub_ps(yy, _mm256_add_ps(vk, vk)));
             ch[2][ph] = quantise(_mm256_add_ps(_mm256_sub_ps(yy, uu), vk));
         }
         // One register per colour whose dword q holds the colour of pixels 4q..4q+4
@@ -714,11 +711,25 @@ mod tests {
                 let mut same = vec![0u8; src.len()];
                 from_opponent(y, u, v, lay, width, &mut same);
                 assert_eq!(same, src, "width {width} step {step}: round trip");
-                // Perturbed estimates, including values out of range, back to bytes.
+                // Perturbed estimates, including values out of range, ties and values no
+                // estimate takes, back to bytes.
+                let odd = [
+                    f32::NAN,
+                    f32::INFINITY,
+                    -f32::INFINITY,
+                    1e30,
+                    -1e30,
+                    3e4,
+                    -3e4,
+                ];
                 let est: Vec<f32> = got
                     .iter()
                     .enumerate()
-                    .map(|(i, v)| v + (i % 13) as f32 * 7.3 - 40.0)
+                    .map(|(i, v)| match i % 17 {
+                        0 => odd[i / 17 % odd.len()],
+                        1 => (i / 17 % 300) as f32 - 20.5,
+                        _ => v + (i % 13) as f32 * 7.3 - 40.0,
+                    })
                     .collect();
                 let (y, rest) = est.split_at(n);
                 let (u, v) = rest.split_at(n);
@@ -727,6 +738,32 @@ mod tests {
                 from_opponent(y, u, v, lay, width, &mut back);
                 from_opponent_scalar(y, u, v, lay, 0..width, &mut back_want);
                 assert_eq!(back, back_want, "width {width} step {step}");
+                // Grey estimates on exact ties (luma whose R = G = B is k + 1/2): both copies
+                // round them to even.
+                let (ky, _, _) = factors();
+                let mut tie = vec![0f32; 3 * n];
+                let mut want = vec![0u8; src.len()];
+                for x in 0..width {
+                    let k = (x * 37 % 255) as f32;
+                    let mut l = (k + 0.5) / ky;
+                    for _ in 0..64 {
+                        if l * ky == k + 0.5 {
+                            break;
+                        }
+                        l = f32::from_bits(l.to_bits() + 1);
+                    }
+                    if l * ky == k + 0.5 {
+                        tie[lay.at(x)] = l;
+                        want[3 * x..3 * x + 3].fill(k as u8 + (k as u8 & 1));
+                    } else {
+                        tie[lay.at(x)] = k / ky;
+                        want[3 * x..3 * x + 3].fill((k / ky * ky).round() as u8);
+                    }
+                }
+                let (y, rest) = tie.split_at(n);
+                let (u, v) = rest.split_at(n);
+                from_opponent(y, u, v, lay, width, &mut back);
+                assert_eq!(back, want, "width {width} step {step}: ties");
             }
         }
     }
