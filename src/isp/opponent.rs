@@ -120,8 +120,11 @@ fn from_opponent_scalar(
 /// where clip, add and truncate took four (the denoiser -2.3% single-threaded).
 #[inline(always)]
 fn quantise(x: f32) -> u8 {
-    // `max` first: it returns -1 for NaN; the saturating cast takes -1 (and -0) to 0.
-    x.max(-1.0).min(255.0).round_ties_even() as u8
+    // `max` first: it returns -1 for NaN (`clamp` would keep the NaN); the saturating cast
+    // takes -1 (and -0) to 0.
+    #[allow(clippy::manual_clamp)]
+    let x = x.max(-1.0).min(255.0);
+    x.round_ties_even() as u8
 }
 
 /// Pixels of a row of `n` that sit in phase `p` of `step`.
