@@ -52,7 +52,9 @@
 //! band.
 
 use super::lanes::{Lanes, Portable, LANES};
-use super::opponent::{chroma_full_row, from_opponent, to_opponent_pair, PhaseLayout};
+use super::opponent::{
+    chroma_eo, chroma_full_row, eo_len, from_opponent, to_opponent_pair, Chroma, PhaseLayout,
+};
 use crate::error::{Error, Result};
 
 pub use super::noise::{estimate_sigma, sigma_from_raw};
@@ -85,6 +87,9 @@ fn ring_rows(py: usize, row_len: usize) -> [usize; PATCH] {
     }
     rows
 }
+
+/// Half rows of regrouped chroma kept: an output row reads two consecutive ones.
+const EO_SLOTS: usize = 4;
 
 /// Largest frame side accepted: keeps scratch sizes bounded whatever a caller passes.
 pub const MAX_SIDE: usize = 1 << 15;
@@ -883,9 +888,10 @@ pub struct DenoiseScratch {
     /// Rings of the half-resolution chroma sums, then the estimates (U then V).
     chroma_out: Vec<f32>,
     chroma_out_w: Vec<f32>,
-    /// One output row's chroma at full resolution (U then V), and the upsampling's scratch.
+    /// One output row's chroma at full resolution (U then V), at steps other than 4.
     chroma_up: Vec<f32>,
-    chroma_plain: Vec<f32>,
+    /// The last [`EO_SLOTS`] half rows of U, then of V, regrouped for step 4 ([`chroma_eo`]).
+    chroma_eo: Vec<f32>,
     /// Vertical DCTs of one grid row of the noisy plane and of the pilot. This and the grid-row
     /// buffers below serve the half-resolution chroma sweep too, whose rows are shorter.
     col_noisy: Vec<f32>,
@@ -922,7 +928,7 @@ impl DenoiseScratch {
             chroma_out: vec![0.0; 2 * RING * rh],
             chroma_out_w: vec![0.0; 2 * RING * rh],
             chroma_up: vec![0.0; 2 * rl],
-            chroma_plain: vec![0.0; half_len(width) + 8 + rh],
+            chroma_eo: vec![0.0; 2 * EO_SLOTS * 2 * eo_len(width)],
             col_noisy: vec![0.0; PATCH * rl],
             col_pilot: vec![0.0; PATCH * rl],
             coef_luma: vec![0.0; LUMA_COLS * cols.groups() * BLOCK],
@@ -1147,6 +1153,8 @@ impl Denoiser {
         let mut loaded = pos(hard.start).min(2 * chroma.first_row()) & !1;
         let mut pilot_done = p0;
         let mut emitted = y0;
+        // The next half row of chroma to regroup (step 4): the first one row y0 reads.
+        let mut eo_next = chroma_taps(y0, chroma.height).0;
         let mut pilot_span = SpanRows::new(p0, p1);
         let mut out_span = SpanRows::new(y0, y1);
         let mut lh = hard.start;
@@ -1227,30 +1235,36 @@ impl Denoiser {
                 } else {
                     &s.chroma_noisy
                 };
-                let (up_u, up_v) = s.chroma_up.split_at_mut(rl);
-                for (c, up) in [up_u, up_v].into_iter().enumerate() {
-                    let (ra, rb) = (c * plane + ring(a, hl), c * plane + ring(b, hl));
-                    chroma_full_row(
-                        &est[ra..ra + hl],
-                        &est[rb..rb + hl],
-                        (wa, wb),
-                        half,
-                        lay,
-                        width,
-                        &mut s.chroma_plain,
-                        up,
-                    );
-                }
                 let at = ring(emitted, rl);
-                let row = (emitted - base) * stride;
-                from_opponent(
-                    &s.out[at..at + rl],
-                    &s.chroma_up[..rl],
-                    &s.chroma_up[rl..],
-                    lay,
-                    width,
-                    &mut out[row..row + stride],
-                );
+                let row = &mut out[(emitted - base) * stride..(emitted - base + 1) * stride];
+                if step == 4 {
+                    // Each half row is regrouped once, when the first output row reads it.
+                    let n = 2 * eo_len(width);
+                    let slot = |c: usize, q: usize| (c * EO_SLOTS + q % EO_SLOTS) * n;
+                    while eo_next <= b {
+                        for c in 0..2 {
+                            let (r, o) = (c * plane + ring(eo_next, hl), slot(c, eo_next));
+                            chroma_eo(&est[r..r + hl], half, width, &mut s.chroma_eo[o..o + n]);
+                        }
+                        eo_next += 1;
+                    }
+                    let eo = |c: usize, q: usize| &s.chroma_eo[slot(c, q)..slot(c, q) + n];
+                    let chroma = Chroma::Halves {
+                        u: [eo(0, a), eo(0, b)],
+                        v: [eo(1, a), eo(1, b)],
+                        w: (wa, wb),
+                    };
+                    from_opponent(&s.out[at..at + rl], chroma, lay, width, row);
+                } else {
+                    let (up_u, up_v) = s.chroma_up.split_at_mut(rl);
+                    for (c, up) in [up_u, up_v].into_iter().enumerate() {
+                        let (ra, rb) = (c * plane + ring(a, hl), c * plane + ring(b, hl));
+                        let (ha, hb) = (&est[ra..ra + hl], &est[rb..rb + hl]);
+                        chroma_full_row(ha, hb, (wa, wb), half, lay, width, up);
+                    }
+                    let (u, v) = s.chroma_up.split_at(rl);
+                    from_opponent(&s.out[at..at + rl], Chroma::Full { u, v }, lay, width, row);
+                }
                 emitted += 1;
             }
         }

@@ -75,35 +75,35 @@ fn to_opponent_scalar(
 /// rounding to nearest ([`quantise`]).
 pub(crate) fn from_opponent(
     y: &[f32],
-    u: &[f32],
-    v: &[f32],
+    chroma: Chroma,
     lay: PhaseLayout,
     width: usize,
     row: &mut [u8],
 ) {
-    lay.check(width, row.len(), &[y.len(), u.len(), v.len()]);
+    lay.check(width, row.len(), &[y.len()]);
+    chroma.check(lay, width);
     #[cfg(target_arch = "x86_64")]
     if lay.step == 4 && super::simd::use_avx2() {
         // SAFETY: the CPU has AVX2; the ranges were checked above.
-        unsafe { from_opponent_step4_avx2(y, u, v, lay, width, row) };
+        unsafe { from_opponent_step4_avx2(y, chroma, lay, width, row) };
         return;
     }
-    from_opponent_scalar(y, u, v, lay, 0..width, row);
+    from_opponent_scalar(y, chroma, lay, width, 0..width, row);
 }
 
 #[inline(always)]
 fn from_opponent_scalar(
     y: &[f32],
-    u: &[f32],
-    v: &[f32],
+    chroma: Chroma,
     lay: PhaseLayout,
+    width: usize,
     xs: std::ops::Range<usize>,
     row: &mut [u8],
 ) {
     let (ky, ku, kv) = factors();
     for x in xs {
-        let d = (x % lay.step) * lay.phase_len + x / lay.step;
-        let (y, u, v) = (y[d], u[d], v[d]);
+        let y = y[lay.at(x)];
+        let (u, v) = (chroma.at(0, lay, width, x), chroma.at(1, lay, width, x));
         let r = y * ky + u * ku + v * kv;
         let g = y * ky - 2.0 * v * kv;
         let b = y * ky - u * ku + v * kv;
@@ -127,75 +127,112 @@ fn quantise(x: f32) -> u8 {
     x.round_ties_even() as u8
 }
 
-/// Pixels of a row of `n` that sit in phase `p` of `step`.
-fn phase_count(n: usize, p: usize, step: usize) -> usize {
-    if p < n {
-        (n - p).div_ceil(step)
-    } else {
-        0
-    }
-}
-
 /// One full-resolution chroma row from the half-resolution rows `a` and `b` (phase-split in
 /// `half`, `width.div_ceil(2)` pixels) weighed `wa` and `wb`: bilinear, half pixel `i`
-/// centred between full pixels `2i` and `2i + 1`, edges clamped. `plain` is scratch of at
-/// least `width.div_ceil(2) + 8 + half.row_len` floats; the row goes to `out` in the `full`
-/// layout.
-#[allow(clippy::too_many_arguments)]
+/// centred between full pixels `2i` and `2i + 1`, edges clamped; the row goes to `out` in the
+/// `full` layout. For the real-time step the inverse conversion reads the half rows itself
+/// ([`Chroma::Halves`]); this serves the other steps.
 #[inline(always)]
 pub(crate) fn chroma_full_row(
     a: &[f32],
     b: &[f32],
-    (wa, wb): (f32, f32),
+    w: (f32, f32),
     half: PhaseLayout,
     full: PhaseLayout,
     width: usize,
-    plain: &mut [f32],
     out: &mut [f32],
 ) {
     let hw = width.div_ceil(2);
     assert!(width <= full.step * full.phase_len && out.len() >= full.row_len);
     assert!(hw <= half.step * half.phase_len && a.len() >= half.row_len);
     assert!(b.len() >= half.row_len);
-    let c = |i: isize| chroma_mixed(a, b, (wa, wb), half, hw, i);
-    if full.step == 4 && half.step == 4 {
-        // With E[j + 1] = c(2j) and O[j + 1] = c(2j + 1) (O[0] = c(-1), E and O one past the
-        // end hold the clamped edge), full phase p at index j is one of four contiguous
-        // blends of E and O.
-        let m = hw.div_ceil(4);
-        let len = 2 * m + 2;
-        assert!(plain.len() >= 2 * len + half.row_len && width.div_ceil(4) + 2 <= len);
-        let (eo, mixed) = plain.split_at_mut(2 * len);
-        let (e, o) = eo.split_at_mut(len);
-        // The vertical step over the whole row first: contiguous, so it vectorises, where
-        // fused into the interleave below it did not.
-        for (d, (x, y)) in mixed.iter_mut().zip(a.iter().zip(b)).take(half.row_len) {
-            *d = wa * x + wb * y;
-        }
-        let hp = |p: usize| &mixed[p * half.phase_len..p * half.phase_len + m];
-        interleave(hp(0), hp(2), &mut e[1..]);
-        interleave(hp(1), hp(3), &mut o[1..]);
-        o[0] = c(0);
-        // c(hw), the clamped edge, sits at E or O index hw / 2 + 1.
-        if hw.is_multiple_of(2) {
-            e[hw / 2 + 1] = c(hw as isize - 1);
-        } else {
-            o[hw / 2 + 1] = c(hw as isize - 1);
-        }
-        let blend = |main: &[f32], side: &[f32], dst: &mut [f32]| {
-            for ((d, x), y) in dst.iter_mut().zip(main).zip(side) {
-                *d = 0.75 * x + 0.25 * y;
-            }
-        };
-        let pl = full.phase_len;
-        let n = |p: usize| phase_count(width, p, 4);
-        blend(&e[1..], &o[..], &mut out[..n(0)]);
-        blend(&e[1..], &o[1..], &mut out[pl..pl + n(1)]);
-        blend(&o[1..], &e[1..], &mut out[2 * pl..2 * pl + n(2)]);
-        blend(&o[1..], &e[2..], &mut out[3 * pl..3 * pl + n(3)]);
-        return;
+    chroma_full_scalar(a, b, w, half, full, width, out);
+}
+
+/// Floats per half of a [`chroma_eo`] row (E, then O) for a `width`-pixel full row.
+pub(crate) fn eo_len(width: usize) -> usize {
+    2 * width.div_ceil(2).div_ceil(4) + 2
+}
+
+/// One half-resolution chroma row (phase-split in `half`, step 4) regrouped for the step-4
+/// upsampling into `eo`, E then O, [`eo_len`] each: with c(i) the row's half pixel `i`
+/// clamped to the row, E[j + 1] = c(2j), O[j + 1] = c(2j + 1), O[0] = c(-1), and E or O one
+/// past the row's end holds the clamped edge. Full pixel `4j + p` is then a blend of E and O
+/// at j, j + 1 or j + 2 ([`Chroma::Halves`]), contiguous in `j` for every phase.
+///
+/// Why per half row: each half row serves four full rows, and regrouped once it is only mixed
+/// and blended per full row, in registers, where regrouping the mixed row per full row and
+/// storing its blends had been a tenth of the denoiser.
+pub(crate) fn chroma_eo(row: &[f32], half: PhaseLayout, width: usize, eo: &mut [f32]) {
+    let hw = width.div_ceil(2);
+    let len = eo_len(width);
+    let m = hw.div_ceil(4);
+    assert!(half.step == 4 && hw <= 4 * half.phase_len && m <= half.phase_len);
+    assert!(row.len() >= half.row_len && eo.len() >= 2 * len);
+    let (e, o) = eo[..2 * len].split_at_mut(len);
+    let hp = |p: usize| &row[p * half.phase_len..p * half.phase_len + m];
+    interleave(hp(0), hp(2), &mut e[1..]);
+    interleave(hp(1), hp(3), &mut o[1..]);
+    let c = |i: usize| row[half.at(i.min(hw - 1))];
+    o[0] = c(0);
+    // c(hw), the clamped edge, sits at E or O index hw / 2 + 1.
+    if hw.is_multiple_of(2) {
+        e[hw / 2 + 1] = c(hw - 1);
+    } else {
+        o[hw / 2 + 1] = c(hw - 1);
     }
-    chroma_full_scalar(a, b, (wa, wb), half, full, width, out);
+}
+
+/// The chroma the inverse conversion reads.
+#[derive(Clone, Copy)]
+pub(crate) enum Chroma<'a> {
+    /// Full-resolution rows of U and V in the luma's layout.
+    Full { u: &'a [f32], v: &'a [f32] },
+    /// Step 4: the two half rows of U and of V the full row blends, as [`chroma_eo`] gives
+    /// them, weighed `w`.
+    Halves {
+        u: [&'a [f32]; 2],
+        v: [&'a [f32]; 2],
+        w: (f32, f32),
+    },
+}
+
+impl Chroma<'_> {
+    /// The ranges the conversions rely on.
+    fn check(&self, lay: PhaseLayout, width: usize) {
+        match self {
+            Chroma::Full { u, v } => assert!(u.len() >= lay.row_len && v.len() >= lay.row_len),
+            Chroma::Halves { u, v, .. } => {
+                assert!(lay.step == 4);
+                let n = 2 * eo_len(width);
+                assert!(u.iter().chain(v).all(|r| r.len() >= n));
+            }
+        }
+    }
+
+    /// Channel `c` (0 for U, 1 for V) at pixel `x`: for halves, the vertical mix of E or O
+    /// and then the horizontal blend, the same operations as [`chroma_full_scalar`].
+    #[inline(always)]
+    fn at(&self, c: usize, lay: PhaseLayout, width: usize, x: usize) -> f32 {
+        match *self {
+            Chroma::Full { u, v } => [u, v][c][lay.at(x)],
+            Chroma::Halves { u, v, w: (wa, wb) } => {
+                let [a, b] = [u, v][c];
+                let len = eo_len(width);
+                let (e, o) = (0, len);
+                let j = x / 4;
+                // (array, index) of the main and side terms.
+                let (main, side) = match x % 4 {
+                    0 => ((e, j + 1), (o, j)),
+                    1 => ((e, j + 1), (o, j + 1)),
+                    2 => ((o, j + 1), (e, j + 1)),
+                    _ => ((o, j + 1), (e, j + 2)),
+                };
+                let mix = |(h, i): (usize, usize)| wa * a[h + i] + wb * b[h + i];
+                0.75 * mix(main) + 0.25 * mix(side)
+            }
+        }
+    }
 }
 
 /// `out[2 i] = x[i]` and `out[2 i + 1] = y[i]` for every `i` of `x` (and `y`, as long).
@@ -484,6 +521,40 @@ unsafe fn to_opponent_pair_step4_avx2(
     to_opponent_pair_scalar(rows, lay, width, simd, [y0, y1], half, u, v);
 }
 
+/// One channel of a block of 32 pixels from its two regrouped half rows `[a, b]` (E at 0,
+/// O at `o`) weighed `w`, per phase, as [`Chroma::at`] computes it: the vertical mix, then
+/// the blend. `j` is the block's first index in each phase.
+///
+/// # Safety
+/// The CPU has AVX2.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn halves_block(
+    [a, b]: [&[f32]; 2],
+    (wa, wb): (f32, f32),
+    o: usize,
+    j: usize,
+) -> [std::arch::x86_64::__m256; 4] {
+    use std::arch::x86_64::*;
+    let (a, b) = (&a[j..o + j + 9], &b[j..o + j + 9]);
+    let (wa, wb) = (_mm256_set1_ps(wa), _mm256_set1_ps(wb));
+    let mix = |i: usize| {
+        // SAFETY: i + 8 <= o + 9, the length of both.
+        let (x, y) = unsafe {
+            (
+                _mm256_loadu_ps(a.as_ptr().add(i)),
+                _mm256_loadu_ps(b.as_ptr().add(i)),
+            )
+        };
+        _mm256_add_ps(_mm256_mul_ps(wa, x), _mm256_mul_ps(wb, y))
+    };
+    let (e1, e2, o0, o1) = (mix(1), mix(2), mix(o), mix(o + 1));
+    let (q3, q1) = (_mm256_set1_ps(0.75), _mm256_set1_ps(0.25));
+    let blend = |x: __m256, y: __m256| _mm256_add_ps(_mm256_mul_ps(q3, x), _mm256_mul_ps(q1, y));
+    [blend(e1, o0), blend(e1, o1), blend(o1, e1), blend(o1, e2)]
+}
+
 /// # Safety
 /// The CPU has AVX2; the argument ranges are as [`from_opponent`] checks.
 #[cfg(target_arch = "x86_64")]
@@ -492,8 +563,7 @@ unsafe fn to_opponent_pair_step4_avx2(
 #[allow(clippy::needless_range_loop)]
 unsafe fn from_opponent_step4_avx2(
     y: &[f32],
-    u: &[f32],
-    v: &[f32],
+    chroma: Chroma,
     lay: PhaseLayout,
     width: usize,
     row: &mut [u8],
@@ -511,20 +581,44 @@ unsafe fn from_opponent_step4_avx2(
     // nearest even; the saturating packs below clip below, and NaN converts to i32::MIN,
     // which they make 0.
     let quantise = |x: __m256| _mm256_cvtps_epi32(_mm256_min_ps(top, x));
+    let load = |s: &[f32], at: usize| {
+        let s = &s[at..at + 8];
+        // SAFETY: the slice is 8 floats long.
+        unsafe { _mm256_loadu_ps(s.as_ptr()) }
+    };
     for blk in 0..simd / 32 {
+        // U and V of the block's pixels, per phase.
+        let (us, vs) = match chroma {
+            Chroma::Full { u, v } => {
+                let at = |ph: usize| ph * lay.phase_len + 8 * blk;
+                (
+                    [
+                        load(u, at(0)),
+                        load(u, at(1)),
+                        load(u, at(2)),
+                        load(u, at(3)),
+                    ],
+                    [
+                        load(v, at(0)),
+                        load(v, at(1)),
+                        load(v, at(2)),
+                        load(v, at(3)),
+                    ],
+                )
+            }
+            // SAFETY (both): the CPU has AVX2.
+            Chroma::Halves { u, v, w } => unsafe {
+                (
+                    halves_block(u, w, eo_len(width), 8 * blk),
+                    halves_block(v, w, eo_len(width), 8 * blk),
+                )
+            },
+        };
         // Per colour and phase, the 8 groups' values.
         let mut ch = [[_mm256_setzero_si256(); 4]; 3];
         for ph in 0..4 {
-            let at = ph * lay.phase_len + 8 * blk;
-            let (sy, su, sv) = (&y[at..at + 8], &u[at..at + 8], &v[at..at + 8]);
-            // SAFETY: each source is 8 floats long.
-            let (yy, uu, vv) = unsafe {
-                (
-                    _mm256_mul_ps(_mm256_loadu_ps(sy.as_ptr()), fy),
-                    _mm256_mul_ps(_mm256_loadu_ps(su.as_ptr()), fu),
-                    _mm256_loadu_ps(sv.as_ptr()),
-                )
-            };
+            let yy = _mm256_mul_ps(load(y, ph * lay.phase_len + 8 * blk), fy);
+            let (uu, vv) = (_mm256_mul_ps(us[ph], fu), vs[ph]);
             let vk = _mm256_mul_ps(vv, fv);
             // 2 v kv as vk + vk: doubling is exact, so this is the scalar's (2 v) kv.
             ch[0][ph] = quantise(_mm256_add_ps(_mm256_add_ps(yy, uu), vk));
@@ -573,7 +667,7 @@ unsafe fn from_opponent_step4_avx2(
             row[96 * blk..96 * blk + 96].copy_from_slice(&tmp[..96]);
         }
     }
-    from_opponent_scalar(y, u, v, lay, simd..width, row);
+    from_opponent_scalar(y, chroma, lay, width, simd..width, row);
 }
 
 #[cfg(test)]
@@ -648,11 +742,14 @@ mod tests {
         }
     }
 
-    /// The step-4 upsampling against its pixel-at-a-time copy, bit for bit, and against the
-    /// bilinear formula.
+    /// The step-4 upsampling from regrouped half rows against the pixel-at-a-time one, bit
+    /// for bit, and against the bilinear formula; and the inverse conversion from them (AVX2
+    /// where the CPU has it) against the conversion from that full-resolution row.
     #[test]
     fn chroma_upsampling_matches_its_scalar_copy_and_its_formula() {
-        for width in [1usize, 2, 3, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 100, 333] {
+        for width in [
+            1usize, 2, 3, 7, 8, 9, 15, 16, 17, 31, 32, 33, 63, 64, 65, 100, 333,
+        ] {
             let hw = width.div_ceil(2);
             let (full, half) = (layout(width, 4), layout(hw, 4));
             let half_row = |seed: usize| -> Vec<f32> {
@@ -662,25 +759,33 @@ mod tests {
                 }
                 r
             };
-            let (ha, hb) = (half_row(3), half_row(0));
-            let mut plain = vec![0f32; hw + 8 + half.row_len];
-            let mut up = vec![0f32; full.row_len];
-            let mut up_want = up.clone();
-            chroma_full_row(
-                &ha,
-                &hb,
-                (0.25, 0.75),
-                half,
-                full,
-                width,
-                &mut plain,
-                &mut up,
-            );
-            chroma_full_scalar(&ha, &hb, (0.25, 0.75), half, full, width, &mut up_want);
+            let w = (0.25, 0.75);
+            let rows = [half_row(3), half_row(0), half_row(5), half_row(8)];
+            let eo: Vec<Vec<f32>> = rows
+                .iter()
+                .map(|r| {
+                    let mut eo = vec![f32::NAN; 2 * eo_len(width)];
+                    chroma_eo(r, half, width, &mut eo);
+                    eo
+                })
+                .collect();
+            let halves = Chroma::Halves {
+                u: [&eo[0], &eo[1]],
+                v: [&eo[2], &eo[3]],
+                w,
+            };
+            let mut up = [vec![0f32; full.row_len], vec![0f32; full.row_len]];
+            for (c, up) in up.iter_mut().enumerate() {
+                chroma_full_row(&rows[2 * c], &rows[2 * c + 1], w, half, full, width, up);
+            }
+            let (ha, hb) = (&rows[0], &rows[1]);
             for x in 0..width {
-                let (g, w) = (up[full.at(x)], up_want[full.at(x)]);
-                assert_eq!(g.to_bits(), w.to_bits(), "full: width {width} pixel {x}");
+                for (c, up) in up.iter().enumerate() {
+                    let (g, want) = (halves.at(c, full, width, x), up[full.at(x)]);
+                    assert_eq!(g.to_bits(), want.to_bits(), "width {width} pixel {x}");
+                }
                 // Half pixel i sits at full coordinate 2i + 0.5.
+                let g = up[0][full.at(x)];
                 let t = (x as f32 - 0.5) / 2.0;
                 let (i0, f) = (t.floor(), t - t.floor());
                 let at = |i: f32| half.at((i.max(0.0) as usize).min(hw - 1));
@@ -691,6 +796,20 @@ mod tests {
                     "full: width {width} pixel {x}: {g} vs {w2}"
                 );
             }
+            // Luma around mid-grey so that the chroma moves the bytes both ways.
+            let y: Vec<f32> = (0..full.row_len).map(|i| 200.0 + (i % 9) as f32).collect();
+            let full_chroma = Chroma::Full {
+                u: &up[0],
+                v: &up[1],
+            };
+            let mut got = vec![0u8; 3 * width];
+            let mut want = got.clone();
+            let mut scalar = got.clone();
+            from_opponent(&y, halves, full, width, &mut got);
+            from_opponent(&y, full_chroma, full, width, &mut want);
+            from_opponent_scalar(&y, halves, full, width, 0..width, &mut scalar);
+            assert_eq!(got, want, "width {width}: bytes from halves");
+            assert_eq!(scalar, want, "width {width}: scalar bytes from halves");
         }
     }
 
@@ -712,7 +831,7 @@ mod tests {
                 let (y, rest) = got.split_at(n);
                 let (u, v) = rest.split_at(n);
                 let mut same = vec![0u8; src.len()];
-                from_opponent(y, u, v, lay, width, &mut same);
+                from_opponent(y, Chroma::Full { u, v }, lay, width, &mut same);
                 assert_eq!(same, src, "width {width} step {step}: round trip");
                 // Perturbed estimates, including values out of range, ties and values no
                 // estimate takes, back to bytes.
@@ -738,8 +857,9 @@ mod tests {
                 let (u, v) = rest.split_at(n);
                 let mut back = vec![0u8; src.len()];
                 let mut back_want = vec![0u8; src.len()];
-                from_opponent(y, u, v, lay, width, &mut back);
-                from_opponent_scalar(y, u, v, lay, 0..width, &mut back_want);
+                from_opponent(y, Chroma::Full { u, v }, lay, width, &mut back);
+                let full = Chroma::Full { u, v };
+                from_opponent_scalar(y, full, lay, width, 0..width, &mut back_want);
                 assert_eq!(back, back_want, "width {width} step {step}");
                 // Grey estimates on exact ties (luma whose R = G = B is k + 1/2): both copies
                 // round them to even.
@@ -765,7 +885,7 @@ mod tests {
                 }
                 let (y, rest) = tie.split_at(n);
                 let (u, v) = rest.split_at(n);
-                from_opponent(y, u, v, lay, width, &mut back);
+                from_opponent(y, Chroma::Full { u, v }, lay, width, &mut back);
                 assert_eq!(back, want, "width {width} step {step}: ties");
             }
         }
