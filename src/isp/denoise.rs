@@ -483,33 +483,41 @@ unsafe fn group_wiener<L: Lanes>(
     blk: &mut [f32],
 ) -> L {
     let mut energy = L::splat(0.0);
+    if let Some(saved) = saved {
+        // Two sweeps: the pilot's transform, its squares parked in `blk`, then the gains. The
+        // divisions, the slowest instructions here, then run as one stream of independent
+        // work rather than between the transforms' rows (denoise -1.2 to -2.6% single-
+        // threaded, in-process A/B, 5 runs; the same operations, so the same bits).
+        for k in 0..PATCH {
+            // SAFETY: the caller's contract.
+            let p = fdct8(&unsafe { load_columns::<L>(col_pilot, row_len, k, offs) });
+            for (l, p) in p.iter().enumerate() {
+                p.mul(*p).store(blk, (PATCH * k + l) * LANES);
+            }
+        }
+        for (c, &var) in var.iter().enumerate() {
+            let p2 = L::load(blk, c * LANES);
+            let g = p2.div(p2.add(L::splat(var)));
+            energy = energy.add(g.mul(g));
+            L::load(saved, c * LANES).mul(g).store(blk, c * LANES);
+        }
+        return energy;
+    }
     for k in 0..PATCH {
         // SAFETY: the caller's contract.
         let p = fdct8(&unsafe { load_columns::<L>(col_pilot, row_len, k, offs) });
-        // The noisy coefficients descaled, as pass one saves them. Saved ones are loaded one
-        // at a time below: holding a row of them as well as the pilot's and the gains had
-        // spilled registers.
-        let fresh = match saved {
-            None => {
-                // SAFETY: the caller's contract.
-                let mut t = fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
-                for (l, v) in t.iter_mut().enumerate() {
-                    *v = v.scale(DESCALE[PATCH * k + l]);
-                }
-                t
-            }
-            Some(_) => [L::splat(0.0); 8],
-        };
+        // The noisy coefficients, descaled as pass one saves them.
+        // SAFETY: the caller's contract.
+        let mut t = fdct8(&unsafe { load_columns::<L>(col_noisy, row_len, k, offs) });
+        for (l, v) in t.iter_mut().enumerate() {
+            *v = v.scale(DESCALE[PATCH * k + l]);
+        }
         for l in 0..PATCH {
             let c = PATCH * k + l;
             let p2 = p[l].mul(p[l]);
             let g = p2.div(p2.add(L::splat(var[c])));
             energy = energy.add(g.mul(g));
-            let t = match saved {
-                None => fresh[l],
-                Some(s) => L::load(s, c * LANES),
-            };
-            t.mul(g).store(blk, c * LANES);
+            t[l].mul(g).store(blk, c * LANES);
         }
     }
     energy
