@@ -161,8 +161,8 @@ pub(crate) fn eo_len(width: usize) -> usize {
 /// at j, j + 1 or j + 2 ([`Chroma::Halves`]), contiguous in `j` for every phase.
 ///
 /// Why per half row: each half row serves four full rows, and regrouped once it is only mixed
-/// and blended per full row, in registers, where regrouping the mixed row per full row and
-/// storing its blends had been a tenth of the denoiser.
+/// and blended per full row, in registers. Regrouping the mixed row for every full row and
+/// storing its blends for the inverse conversion to read back had been 5% of the denoiser.
 pub(crate) fn chroma_eo(row: &[f32], half: PhaseLayout, width: usize, eo: &mut [f32]) {
     let hw = width.div_ceil(2);
     let len = eo_len(width);
