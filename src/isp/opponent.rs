@@ -130,8 +130,8 @@ fn quantise(x: f32) -> u8 {
 /// One full-resolution chroma row from the half-resolution rows `a` and `b` (phase-split in
 /// `half`, `width.div_ceil(2)` pixels) weighed `wa` and `wb`: bilinear, half pixel `i`
 /// centred between full pixels `2i` and `2i + 1`, edges clamped; the row goes to `out` in the
-/// `full` layout. For the real-time step the inverse conversion reads the half rows itself
-/// ([`Chroma::Halves`]); this serves the other steps.
+/// `full` layout, one pixel at a time for any layout. For the real-time step the inverse
+/// conversion reads the half rows itself ([`Chroma::Halves`]); this serves the other steps.
 #[inline(always)]
 pub(crate) fn chroma_full_row(
     a: &[f32],
@@ -146,7 +146,12 @@ pub(crate) fn chroma_full_row(
     assert!(width <= full.step * full.phase_len && out.len() >= full.row_len);
     assert!(hw <= half.step * half.phase_len && a.len() >= half.row_len);
     assert!(b.len() >= half.row_len);
-    chroma_full_scalar(a, b, w, half, full, width, out);
+    for x in 0..width {
+        // Even full pixels lean to their left half neighbour, odd ones to their right.
+        let (i, side) = ((x / 2) as isize, if x % 2 == 0 { -1 } else { 1 });
+        out[full.at(x)] = 0.75 * chroma_mixed(a, b, w, half, hw, i)
+            + 0.25 * chroma_mixed(a, b, w, half, hw, i + side);
+    }
 }
 
 /// Floats per half of a [`chroma_eo`] row (E, then O) for a `width`-pixel full row.
@@ -211,7 +216,7 @@ impl Chroma<'_> {
     }
 
     /// Channel `c` (0 for U, 1 for V) at pixel `x`: for halves, the vertical mix of E or O
-    /// and then the horizontal blend, the same operations as [`chroma_full_scalar`].
+    /// and then the horizontal blend, the same operations as [`chroma_full_row`].
     #[inline(always)]
     fn at(&self, c: usize, lay: PhaseLayout, width: usize, x: usize) -> f32 {
         match *self {
@@ -279,26 +284,6 @@ fn chroma_mixed(
 ) -> f32 {
     let p = half.at(i.clamp(0, hw as isize - 1) as usize);
     wa * a[p] + wb * b[p]
-}
-
-/// [`chroma_full_row`] one pixel at a time, for any layout.
-#[inline(always)]
-fn chroma_full_scalar(
-    a: &[f32],
-    b: &[f32],
-    w: (f32, f32),
-    half: PhaseLayout,
-    full: PhaseLayout,
-    width: usize,
-    out: &mut [f32],
-) {
-    let hw = width.div_ceil(2);
-    for x in 0..width {
-        // Even full pixels lean to their left half neighbour, odd ones to their right.
-        let (i, side) = ((x / 2) as isize, if x % 2 == 0 { -1 } else { 1 });
-        out[full.at(x)] = 0.75 * chroma_mixed(a, b, w, half, hw, i)
-            + 0.25 * chroma_mixed(a, b, w, half, hw, i + side);
-    }
 }
 
 /// Shuffle of 4 pixels' R, G and B bytes as three dwords (`r0 r1 r2 r3 g0 ..`) to 4 RGB
