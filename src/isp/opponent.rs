@@ -12,6 +12,8 @@
 //! exact small integers, then one multiply; the inverse clips and rounds to nearest, ties to
 //! even), so they give the same bits and the tests compare them byte for byte.
 
+use super::simd::interleave;
+
 /// Where a row's pixels sit in a phase-split plane.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct PhaseLayout {
@@ -237,38 +239,6 @@ impl Chroma<'_> {
                 0.75 * mix(main) + 0.25 * mix(side)
             }
         }
-    }
-}
-
-/// `out[2 i] = x[i]` and `out[2 i + 1] = y[i]` for every `i` of `x` (and `y`, as long).
-/// Pair by pair the compiler left it scalar, a fifth of the upsampling's time; on x86-64 four
-/// pairs go through SSE2's unpacks (the baseline, no run-time check).
-#[inline(always)]
-fn interleave(x: &[f32], y: &[f32], out: &mut [f32]) {
-    let n = x.len();
-    let (x, y, out) = (&x[..n], &y[..n], &mut out[..2 * n]);
-    #[cfg(not(target_arch = "x86_64"))]
-    let done = 0;
-    #[cfg(target_arch = "x86_64")]
-    let done = {
-        use std::arch::x86_64::*;
-        let quads = out
-            .chunks_exact_mut(8)
-            .zip(x.chunks_exact(4).zip(y.chunks_exact(4)));
-        for (d, (x, y)) in quads {
-            // SAFETY: SSE2 is part of x86-64; each load reads 4 floats of a 4-float chunk and
-            // each store writes 4 of the 8-float chunk.
-            unsafe {
-                let (vx, vy) = (_mm_loadu_ps(x.as_ptr()), _mm_loadu_ps(y.as_ptr()));
-                _mm_storeu_ps(d.as_mut_ptr(), _mm_unpacklo_ps(vx, vy));
-                _mm_storeu_ps(d.as_mut_ptr().add(4), _mm_unpackhi_ps(vx, vy));
-            }
-        }
-        n / 4 * 4
-    };
-    for i in done..n {
-        out[2 * i] = x[i];
-        out[2 * i + 1] = y[i];
     }
 }
 

@@ -1,5 +1,5 @@
 //! Menon, Andriani, Calvagno, "Demosaicing With Directional Filtering and a posteriori
-//! Decision", IEEE TIP 16(1), 2007 — without the optional refining step.
+//! Decision", IEEE TIP 16(1), 2007, with and without its refining step.
 //!
 //! Green at red/blue sites is estimated twice, horizontally and vertically, each with the
 //! 5-tap filter [-1/4, 1/2, 1/2, 1/2, -1/4] (average of the two greens plus a Laplacian of the
@@ -15,48 +15,124 @@
 //! CFA's own same-colour gradients with the classifier's stencil: where the chosen colour
 //! difference varies as much as the colours themselves, the site blends towards bilinear.
 //!
-//! Stages are whole-plane passes over the band's padded tile; each pass covers only the rows
-//! and columns later passes read, and is written over every pixel (green sites included) so
-//! the loops stay contiguous and branch-free. The values it computes at the wrong sites are
-//! either zeroed right after or never read. Planes only hold colour *differences*
-//! (`K = c - G`), from which green and the other colours follow.
+//! Schedule: stages are whole-plane passes over the band's padded tile, each covering only the
+//! rows and columns later passes read. Every quantity lives at one kind of site: the colour
+//! differences, their gradients, the decision and the bilinear weight at red/blue sites,
+//! delta and the edge-aware means at green sites. So every plane, the tile included, is
+//! stored split by column parity ([`Split`]): a tile row is its even columns, then its odd
+//! ones. In a row the red/blue sites are then one contiguous half and the green sites the
+//! other, each stage runs over the half it needs with contiguous loads, and the stencils keep
+//! their shape (a step of two columns is one index; a step of one is the other half, at the
+//! same index or one off). Computed over whole rows, half of every stage's work was at sites
+//! that never read it, and the output computed both site kinds at every pixel; the split
+//! form does each once (`menon_reference`, the whole-row form, is the test oracle it matches
+//! bit for bit). Planes hold colour *differences* (`K = c - G`), from which green and the
+//! other colours follow.
 
 // Stencils read neighbours at fixed offsets from the loop index; index form says that best.
 #![allow(clippy::needless_range_loop)]
 
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
+use crate::isp::simd::{deinterleave, interleave};
 
 /// Mirrored margin: the decision needs colour-difference gradients two rows further than
 /// its own 5x5 window, which in turn need the 5-tap green estimates (6 in all), the refining
 /// step two more; 10 also keeps the columns clear of the odd-width tail.
 pub(super) const PAD: usize = 10;
 
+/// Where a tile position lives in a parity-split plane: row `r`'s columns of parity `h` are
+/// the `hw` floats from `(2 r + h) * hw`, column `x` at index `x / 2`.
+#[derive(Clone, Copy)]
+struct Split {
+    hw: usize,
+}
+
+impl Split {
+    fn new(tw: usize) -> Split {
+        Split { hw: tw.div_ceil(2) }
+    }
+
+    #[inline(always)]
+    fn base(self, r: usize, h: usize) -> usize {
+        (2 * r + h) * self.hw
+    }
+}
+
+/// `n` values of half `h` of row `r` from index `i0`. Loops index these windows from 0, so
+/// every access is provably in bounds and the loop vectorises.
+#[inline(always)]
+fn win(pl: &[f32], s: Split, r: usize, h: usize, i0: isize, n: usize) -> &[f32] {
+    &pl[s.base(r, h).wrapping_add_signed(i0)..][..n]
+}
+
+#[inline(always)]
+fn win_mut(pl: &mut [f32], s: Split, r: usize, h: usize, i0: usize, n: usize) -> &mut [f32] {
+    &mut pl[s.base(r, h) + i0..][..n]
+}
+
+/// The indices of half `h` whose columns `2 i + h` lie in `xa..xb` (`xa >= 1`): first, count.
+#[inline(always)]
+fn span(xa: usize, xb: usize, h: usize) -> (usize, usize) {
+    let (i0, i1) = ((xa + 1 - h) / 2, (xb + 1 - h) / 2);
+    (i0, i1.saturating_sub(i0))
+}
+
+/// Column parity of the red/blue sites of tile row `r` (the green sites have the other).
+#[inline(always)]
+fn colour_parity(pat: BayerPattern, r: usize) -> usize {
+    usize::from(row_kind(pat, r & 1).green_first)
+}
+
+/// A site's neighbours one column away are in the other half: for index `i` of half `h`,
+/// column `x + 1` is index `i + h` of half `1 - h` and column `x - 1` index `i + h - 1`.
+/// These give the window starts for a span from `i0`.
+#[inline(always)]
+fn right_of(i0: usize, h: usize) -> isize {
+    (i0 + h) as isize
+}
+
+#[inline(always)]
+fn left_of(i0: usize, h: usize) -> isize {
+    (i0 + h) as isize - 1
+}
+
 #[derive(Default)]
 pub(super) struct Planes {
-    /// Horizontal colour difference c - G_h at red/blue sites, 0 at green sites.
+    /// The tile, split.
+    t: Vec<f32>,
+    /// Horizontal colour difference c - G_h at red/blue sites; with refining, later the
+    /// refined K.
     ch: Vec<f32>,
-    /// Vertical colour difference c - G_v, 0 at green sites.
+    /// Vertical colour difference c - G_v at red/blue sites; with refining, the second delta
+    /// at green sites.
     cv: Vec<f32>,
-    /// |ch(x) - ch(x+2)|, later reused for the refinement term `delta`.
+    /// |ch(x) - ch(x+2)| at red/blue sites; delta at green sites.
     dh: Vec<f32>,
-    /// |cv(y) - cv(y+2)|.
+    /// |cv(y) - cv(y+2)| at red/blue sites.
     dv: Vec<f32>,
     /// The decision at red/blue sites: 1 = horizontal, 0 = vertical.
     flag: Vec<f32>,
-    /// The chosen colour difference: c - G at red/blue sites, 0 at green sites.
+    /// The chosen colour difference c - G at red/blue sites.
     k: Vec<f32>,
-    /// Adaptive only: |c(x) - c(x+2)| of the CFA itself (same colour), horizontally.
+    /// Adaptive only: |c(x) - c(x+2)| of the CFA itself (same colour) at red/blue sites; the
+    /// edge-aware row mean of K at green sites.
     rh: Vec<f32>,
-    /// Adaptive only: |c(y) - c(y+2)|.
+    /// Adaptive only: |c(y) - c(y+2)| at red/blue sites; the column mean of K at green sites.
     rv: Vec<f32>,
-    /// Adaptive only: at red/blue sites, how far the output leans to Malvar (0 = Menon).
+    /// Adaptive only: at red/blue sites, how far the output leans to bilinear (0 = Menon).
     wgt: Vec<f32>,
+    /// One output row: three colours' halves of each parity, then the three interleaved.
+    out: Vec<f32>,
 }
 
 impl Planes {
-    pub(super) fn reserve(&mut self, len: usize) {
+    /// Room for a tile of `th` rows of `tw` columns.
+    pub(super) fn reserve(&mut self, th: usize, tw: usize) {
+        let s = Split::new(tw);
+        let len = s.base(th, 0);
         for p in [
+            &mut self.t,
             &mut self.ch,
             &mut self.cv,
             &mut self.dh,
@@ -70,6 +146,10 @@ impl Planes {
             if p.len() < len {
                 p.resize(len, 0.0);
             }
+        }
+        let out = 6 * s.hw + 3 * tw;
+        if self.out.len() < out {
+            self.out.resize(out, 0.0);
         }
     }
 }
@@ -85,8 +165,10 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
     planes: &mut Planes,
 ) {
     let th = rows + 2 * PAD;
-    let n = tw * th;
+    let s = Split::new(tw);
+    let len = s.base(th, 0);
     let Planes {
+        t,
         ch,
         cv,
         dh,
@@ -96,76 +178,100 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
         rh,
         rv,
         wgt,
+        out: orow,
     } = planes;
-    let (rh, rv, wgt) = (&mut rh[..n], &mut rv[..n], &mut wgt[..n]);
-    let (ch, cv, dh, dv, flag, k) = (
-        &mut ch[..n],
-        &mut cv[..n],
-        &mut dh[..n],
-        &mut dv[..n],
-        &mut flag[..n],
-        &mut k[..n],
+    let (t, rh, rv, wgt) = (
+        &mut t[..len],
+        &mut rh[..len],
+        &mut rv[..len],
+        &mut wgt[..len],
     );
+    let (ch, cv, dh, dv, flag, k) = (
+        &mut ch[..len],
+        &mut cv[..len],
+        &mut dh[..len],
+        &mut dv[..len],
+        &mut flag[..len],
+        &mut k[..len],
+    );
+    for r in 0..th {
+        let (even, odd) = t[s.base(r, 0)..s.base(r + 1, 0)].split_at_mut(s.hw);
+        deinterleave(&tile[r * tw..][..tw], even, odd);
+    }
+    let t = &*t;
     // Output rows are PAD..PAD+rows; each stage's row range is what the next one reads.
     let p = PAD;
     let (r_end, c_end) = (p + rows, tw);
     // Refining reads the decision stage's output two rows further out.
     let e = if REFINE { 2 } else { 0 };
 
-    // 1. Directional green estimates, kept as colour differences.
+    // 1. Directional green estimates, kept as colour differences, at red/blue sites.
     for r in p - 4 - e..r_end + 4 + e {
-        let t = |dr: isize| &tile[((r as isize + dr) as usize) * tw..][..tw];
-        let (u2, u1, m, d1, d2) = (t(-2), t(-1), t(0), t(1), t(2));
-        let chr = &mut ch[r * tw..][..tw];
-        let cvr = &mut cv[r * tw..][..tw];
-        for x in 2..c_end - 2 {
-            let c = m[x];
-            let gh = 0.5 * (m[x - 1] + m[x + 1]) + 0.25 * (2.0 * c - m[x - 2] - m[x + 2]);
-            let gv = 0.5 * (u1[x] + d1[x]) + 0.25 * (2.0 * c - u2[x] - d2[x]);
-            chr[x] = c - gh;
-            cvr[x] = c - gv;
-        }
-        let first_green = if row_kind(pat, r & 1).green_first {
-            0
-        } else {
-            1
-        };
-        for x in (first_green..tw).step_by(2) {
-            chr[x] = 0.0;
-            cvr[x] = 0.0;
+        let (h, g) = (colour_parity(pat, r), 1 - colour_parity(pat, r));
+        let (i0, n) = span(2, c_end - 2, h);
+        let at =
+            |dr: isize, half: usize, i: isize| win(t, s, r.wrapping_add_signed(dr), half, i, n);
+        let c0 = i0 as isize;
+        let (m, l1, r1, l2, r2) = (
+            at(0, h, c0),
+            at(0, g, left_of(i0, h)),
+            at(0, g, right_of(i0, h)),
+            at(0, h, c0 - 1),
+            at(0, h, c0 + 1),
+        );
+        let (u1, d1, u2, d2) = (at(-1, h, c0), at(1, h, c0), at(-2, h, c0), at(2, h, c0));
+        let chr = win_mut(ch, s, r, h, i0, n);
+        let cvr = win_mut(cv, s, r, h, i0, n);
+        for i in 0..n {
+            let c = m[i];
+            let gh = 0.5 * (l1[i] + r1[i]) + 0.25 * (2.0 * c - l2[i] - r2[i]);
+            let gv = 0.5 * (u1[i] + d1[i]) + 0.25 * (2.0 * c - u2[i] - d2[i]);
+            chr[i] = c - gh;
+            cvr[i] = c - gv;
         }
     }
 
     // 2. Gradients of the colour differences, two samples apart (same colour).
     let (rows_h, rows_v) = (p - 4 - e..r_end + 4 + e, p - 4 - e..r_end + 2 + e);
-    gradients(ch, cv, tw, c_end, rows_h.clone(), rows_v.clone(), dh, dv);
+    gradients(
+        ch,
+        cv,
+        s,
+        pat,
+        c_end,
+        rows_h.clone(),
+        rows_v.clone(),
+        dh,
+        dv,
+    );
 
     // 2b. Adaptive: the same gradients of the CFA samples themselves (each colour against
     //     itself), the yardstick for how smooth the colour differences are.
     if ADAPT {
-        gradients(tile, tile, tw, c_end, rows_h, rows_v, rh, rv);
+        gradients(t, t, s, pat, c_end, rows_h, rows_v, rh, rv);
     }
 
-    // 3. Decision: weighted sums of the gradients over the 5x5 window (the paper's
-    //    classifier), pick the direction with the smaller total. Adaptive: the same sums over
-    //    the CFA's own gradients say how much smoother than the colours the chosen colour
-    //    difference is; where it is not, the site leans towards bilinear.
-    let (x0, n) = (4, c_end - 8);
+    // 3. Decision at red/blue sites: weighted sums of the gradients over the 5x5 window (the
+    //    paper's classifier), pick the direction with the smaller total. Adaptive: the same
+    //    sums over the CFA's own gradients say how much smoother than the colours the chosen
+    //    colour difference is; where it is not, the site leans towards bilinear.
     for r in p - 2 - e..r_end + 2 + e {
-        let (h, v) = (taps_h(dh, tw, r, x0, n), taps_v(dv, tw, r, x0, n));
+        let h = colour_parity(pat, r);
+        let (i0, n) = span(4, c_end - 4, h);
+        let (hs, vs) = (taps_h(dh, s, r, h, i0, n), taps_v(dv, s, r, h, i0, n));
         let (qh, qv) = if ADAPT {
-            (taps_h(rh, tw, r, x0, n), taps_v(rv, tw, r, x0, n))
+            (taps_h(rh, s, r, h, i0, n), taps_v(rv, s, r, h, i0, n))
         } else {
-            (h, v)
+            (hs, vs)
         };
-        let chr = win(ch, tw, r, x0, 0, n);
-        let cvr = win(cv, tw, r, x0, 0, n);
-        let kr = &mut k[r * tw + x0..][..n];
-        let fr = &mut flag[r * tw + x0..][..n];
-        let wr = &mut wgt[r * tw + x0..][..n];
+        let chr = win(ch, s, r, h, i0 as isize, n);
+        let cvr = win(cv, s, r, h, i0 as isize, n);
+        let kr = win_mut(k, s, r, h, i0, n);
+        let fr = win_mut(flag, s, r, h, i0, n);
+        let wr = win_mut(wgt, s, r, h, i0, n);
         for i in 0..n {
-            let sh = sum_taps(&h, i);
-            let sv = sum_taps(&v, i);
+            let sh = sum_taps(&hs, i);
+            let sv = sum_taps(&vs, i);
             let horizontal = sv >= sh;
             kr[i] = pick(horizontal, chr[i], cvr[i]);
             fr[i] = if horizontal { 1.0 } else { 0.0 };
@@ -182,7 +288,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
     }
     // 4. At green sites, delta = (vertical mean of K) - (horizontal mean of K): the difference
     //    between the two non-green colours there, which red/blue sites interpolate next.
-    delta_rows::<ADAPT>(tile, k, tw, p - 1..r_end + 1, 5, c_end, dh, rh, rv);
+    delta_rows::<ADAPT>(t, k, s, pat, p - 1..r_end + 1, 5, c_end, dh, rh, rv);
 
     // 4b. Refining (the paper's section IV): green at red/blue sites again, from a 3-tap mean
     //     of the colour difference along the chosen direction, now that the neighbouring
@@ -190,58 +296,90 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
     if REFINE {
         let k2 = &mut *ch;
         for r in p - 2..r_end + 2 {
-            let (x0, n) = (6, c_end - 12);
-            let (u2, d2) = (win(k, tw, r - 2, x0, 0, n), win(k, tw, r + 2, x0, 0, n));
+            let h = colour_parity(pat, r);
+            let (i0, n) = span(6, c_end - 6, h);
+            let c0 = i0 as isize;
+            let (u2, d2) = (win(k, s, r - 2, h, c0, n), win(k, s, r + 2, h, c0, n));
             let (l2, m, r2) = (
-                win(k, tw, r, x0, -2, n),
-                win(k, tw, r, x0, 0, n),
-                win(k, tw, r, x0, 2, n),
+                win(k, s, r, h, c0 - 1, n),
+                win(k, s, r, h, c0, n),
+                win(k, s, r, h, c0 + 1, n),
             );
-            let fr = win(flag, tw, r, x0, 0, n);
-            let out = &mut k2[r * tw + x0..][..n];
+            let fr = win(flag, s, r, h, c0, n);
+            let out = win_mut(k2, s, r, h, i0, n);
             for i in 0..n {
                 let side = pick(fr[i] > 0.5, l2[i] + r2[i], u2[i] + d2[i]);
                 // Neighbour differences are themselves means of K: (K + K(+-2)) / 2.
                 out[i] = (2.0 * m[i] + 0.5 * side) * (1.0 / 3.0);
             }
         }
-        delta_rows::<ADAPT>(tile, k2, tw, p - 1..r_end + 1, 7, c_end, cv, rh, rv);
+        delta_rows::<ADAPT>(t, k2, s, pat, p - 1..r_end + 1, 7, c_end, cv, rh, rv);
     }
 
     // 5. Output. With refining, green and the colours at green sites use the refined K,
     //    and the opposite colour at red/blue sites is a 3-tap mean of its old estimate and
     //    the two refined neighbours.
     let (kk, d2): (&[f32], &[f32]) = if REFINE { (&*ch, &*cv) } else { (&*k, &*dh) };
+    let src = Sources {
+        t,
+        kk,
+        d: dh,
+        d2,
+        hm: rh,
+        vm: rv,
+        flag,
+        wgt,
+        s,
+    };
+    let (halves, full) = orow.split_at_mut(6 * s.hw);
+    let (ba, rest) = full.split_at_mut(width);
+    let (bg, rest) = rest.split_at_mut(width);
+    let bb = &mut rest[..width];
     for j in 0..rows {
         let r = j + p;
-        let ri = r as isize;
-        let src = OutRows {
-            hm: row_at(rh, ri, tw),
-            vm: row_at(rv, ri, tw),
-            tu: row_at(tile, ri - 1, tw),
-            td: row_at(tile, ri + 1, tw),
-            t: &tile[r * tw..][..tw],
-            wu: row_at(wgt, ri - 1, tw),
-            w0: row_at(wgt, ri, tw),
-            wd: row_at(wgt, ri + 1, tw),
-            du: row_at(dh, ri - 1, tw),
-            d0: row_at(dh, ri, tw),
-            dd: row_at(dh, ri + 1, tw),
-            flag: row_at(flag, ri, tw),
-            ku: row_at(kk, ri - 1, tw),
-            k0: row_at(kk, ri, tw),
-            kd: row_at(kk, ri + 1, tw),
-            d2u: row_at(d2, ri - 1, tw),
-            d20: row_at(d2, ri, tw),
-            d2d: row_at(d2, ri + 1, tw),
-        };
         let kind: RowKind = row_kind(pat, r & 1);
-        // Tile column parity of the row's green sites (PAD is even).
-        let green_parity = usize::from(!kind.green_first);
-        let (ba, rest) = dv.split_at_mut(width);
-        let (bg, rest) = rest.split_at_mut(width);
-        let bb = &mut rest[..width];
-        out_planes::<REFINE, ADAPT>(&src, width, green_parity, [ba, bg, bb]);
+        let h = colour_parity(pat, r);
+        let g = 1 - h;
+        // Output column o is tile column PAD + o, of the same parity (PAD is even).
+        let (gi0, gn) = span(p, p + width, g);
+        let (ci0, cn) = span(p, p + width, h);
+        let (green_out, colour_out) = halves.split_at_mut(3 * s.hw);
+        {
+            let (o0, rest) = green_out.split_at_mut(s.hw);
+            let (o1, o2) = rest.split_at_mut(s.hw);
+            green_sites::<ADAPT>(
+                &src,
+                r,
+                g,
+                gi0,
+                [&mut o0[..gn], &mut o1[..gn], &mut o2[..gn]],
+            );
+        }
+        {
+            let (o0, rest) = colour_out.split_at_mut(s.hw);
+            let (o1, o2) = rest.split_at_mut(s.hw);
+            colour_sites::<REFINE, ADAPT>(
+                &src,
+                r,
+                h,
+                ci0,
+                [&mut o0[..cn], &mut o1[..cn], &mut o2[..cn]],
+            );
+        }
+        // The even output columns are the green sites' when their parity is 0.
+        let (even, odd) = if g == 0 {
+            (&*green_out, &*colour_out)
+        } else {
+            (&*colour_out, &*green_out)
+        };
+        let (ne, no) = (width.div_ceil(2), width / 2);
+        for (c, o) in [&mut *ba, &mut *bg, &mut *bb].into_iter().enumerate() {
+            let (e, d) = (&even[c * s.hw..][..ne], &odd[c * s.hw..][..no]);
+            interleave(&e[..no], d, &mut o[..2 * no]);
+            if ne > no {
+                o[2 * no] = e[no];
+            }
+        }
         if kind.a == crate::frame::RED {
             out.put(j, 0, [&*ba, &*bg, &*bb]);
         } else {
@@ -260,42 +398,40 @@ const RHO_EPS: f32 = 0.1;
 /// smooth areas the two neighbours count about equally.
 const SIDE_EPS: f32 = 0.1;
 
-/// `n` values of row `r` of a plane from column `x0 + dx`. Loops index these windows from 0,
-/// so every access is provably in bounds and the loop vectorises.
+/// The eight taps of the classifier's horizontal sum around red/blue site row `r` (rows
+/// r-2..=r+2, columns x-2..=x), as windows of the span from `i0` of half `h`, in
+/// [`sum_taps`]'s order. The rows one off hold the other colour at columns one off.
 #[inline(always)]
-fn win(plane: &[f32], tw: usize, r: usize, x0: usize, dx: isize, n: usize) -> &[f32] {
-    &plane[(r * tw + x0).wrapping_add_signed(dx)..][..n]
-}
-
-/// The eight taps of the classifier's horizontal sum around row `r` (rows r-2..=r+2), as
-/// windows in [`sum_taps`]'s order.
-#[inline(always)]
-fn taps_h(pl: &[f32], tw: usize, r: usize, x0: usize, n: usize) -> [&[f32]; 8] {
+fn taps_h(pl: &[f32], s: Split, r: usize, h: usize, i0: usize, n: usize) -> [&[f32]; 8] {
+    let (c0, l) = (i0 as isize, left_of(i0, h));
+    let g = 1 - h;
     [
-        win(pl, tw, r, x0, 0, n),
-        win(pl, tw, r, x0, -2, n),
-        win(pl, tw, r - 1, x0, -1, n),
-        win(pl, tw, r + 1, x0, -1, n),
-        win(pl, tw, r - 2, x0, 0, n),
-        win(pl, tw, r - 2, x0, -2, n),
-        win(pl, tw, r + 2, x0, 0, n),
-        win(pl, tw, r + 2, x0, -2, n),
+        win(pl, s, r, h, c0, n),
+        win(pl, s, r, h, c0 - 1, n),
+        win(pl, s, r - 1, g, l, n),
+        win(pl, s, r + 1, g, l, n),
+        win(pl, s, r - 2, h, c0, n),
+        win(pl, s, r - 2, h, c0 - 1, n),
+        win(pl, s, r + 2, h, c0, n),
+        win(pl, s, r + 2, h, c0 - 1, n),
     ]
 }
 
 /// The eight taps of the classifier's vertical sum (rows r-2..=r of a plane whose row y holds
 /// the gradient between y and y+2), in [`sum_taps`]'s order.
 #[inline(always)]
-fn taps_v(pl: &[f32], tw: usize, r: usize, x0: usize, n: usize) -> [&[f32]; 8] {
+fn taps_v(pl: &[f32], s: Split, r: usize, h: usize, i0: usize, n: usize) -> [&[f32]; 8] {
+    let c0 = i0 as isize;
+    let g = 1 - h;
     [
-        win(pl, tw, r, x0, 0, n),
-        win(pl, tw, r - 2, x0, 0, n),
-        win(pl, tw, r - 1, x0, -1, n),
-        win(pl, tw, r - 1, x0, 1, n),
-        win(pl, tw, r, x0, -2, n),
-        win(pl, tw, r - 2, x0, -2, n),
-        win(pl, tw, r, x0, 2, n),
-        win(pl, tw, r - 2, x0, 2, n),
+        win(pl, s, r, h, c0, n),
+        win(pl, s, r - 2, h, c0, n),
+        win(pl, s, r - 1, g, left_of(i0, h), n),
+        win(pl, s, r - 1, g, right_of(i0, h), n),
+        win(pl, s, r, h, c0 - 1, n),
+        win(pl, s, r - 2, h, c0 - 1, n),
+        win(pl, s, r, h, c0 + 1, n),
+        win(pl, s, r - 2, h, c0 + 1, n),
     ]
 }
 
@@ -324,14 +460,15 @@ fn side(g0: f32, g1: f32, g2: f32) -> f32 {
     e1 / (e1 + e2)
 }
 
-/// |h(x) - h(x + 2)| over rows `rows_h` into `out_h` and |v(r) - v(r + 2)| over rows `rows_v`
-/// into `out_v`: gradients between same-colour samples, horizontally and vertically.
+/// At the red/blue sites of each row: |h(x) - h(x + 2)| over rows `rows_h` into `out_h` and
+/// |v(r) - v(r + 2)| over rows `rows_v` into `out_v`, gradients between same-colour samples.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn gradients(
-    h: &[f32],
-    v: &[f32],
-    tw: usize,
+    hp: &[f32],
+    vp: &[f32],
+    s: Split,
+    pat: BayerPattern,
     c_end: usize,
     rows_h: std::ops::Range<usize>,
     rows_v: std::ops::Range<usize>,
@@ -339,31 +476,42 @@ fn gradients(
     out_v: &mut [f32],
 ) {
     for r in rows_h {
-        let a = &h[r * tw..][..tw];
-        let o = &mut out_h[r * tw..][..tw];
-        for x in 2..c_end - 4 {
-            o[x] = (a[x] - a[x + 2]).abs();
+        let h = colour_parity(pat, r);
+        let (i0, n) = span(2, c_end - 4, h);
+        let (a, b) = (
+            win(hp, s, r, h, i0 as isize, n),
+            win(hp, s, r, h, i0 as isize + 1, n),
+        );
+        let o = win_mut(out_h, s, r, h, i0, n);
+        for i in 0..n {
+            o[i] = (a[i] - b[i]).abs();
         }
     }
     for r in rows_v {
-        let a = &v[r * tw..][..tw];
-        let b = &v[(r + 2) * tw..][..tw];
-        let o = &mut out_v[r * tw..][..tw];
-        for x in 2..c_end - 2 {
-            o[x] = (a[x] - b[x]).abs();
+        let h = colour_parity(pat, r);
+        let (i0, n) = span(2, c_end - 2, h);
+        let (a, b) = (
+            win(vp, s, r, h, i0 as isize, n),
+            win(vp, s, r + 2, h, i0 as isize, n),
+        );
+        let o = win_mut(out_v, s, r, h, i0, n);
+        for i in 0..n {
+            o[i] = (a[i] - b[i]).abs();
         }
     }
 }
 
-/// Step 4 over tile rows `rows`: at green sites, delta = (vertical mean of K) - (horizontal
-/// mean of K) into `out`, from column `margin` to `c_end - margin`; edge-aware when `ADAPT`
-/// (which also leaves the row and column means in `rh`, `rv`).
+/// Step 4 over tile rows `rows`, at green sites: delta = (vertical mean of K) - (horizontal
+/// mean of K) into `out`, for columns `margin..c_end - margin`; edge-aware when `ADAPT`
+/// (which also leaves the row and column means in `rh`, `rv`: the colours a green site takes
+/// from its row and its column).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn delta_rows<const ADAPT: bool>(
-    tile: &[f32],
+    t: &[f32],
     k: &[f32],
-    tw: usize,
+    s: Split,
+    pat: BayerPattern,
     rows: std::ops::Range<usize>,
     margin: usize,
     c_end: usize,
@@ -372,162 +520,162 @@ fn delta_rows<const ADAPT: bool>(
     rv: &mut [f32],
 ) {
     for r in rows {
-        let (u, m, d) = (
-            &k[(r - 1) * tw..][..tw],
-            &k[r * tw..][..tw],
-            &k[(r + 1) * tw..][..tw],
+        // The green sites' half; their row neighbours are red/blue sites of this row, their
+        // column neighbours red/blue sites of the rows above and below (at the same index).
+        let g = 1 - colour_parity(pat, r);
+        let h = 1 - g;
+        let (j0, n) = span(margin, c_end - margin, g);
+        let c0 = j0 as isize;
+        let (kl, kr) = (
+            win(k, s, r, h, left_of(j0, g), n),
+            win(k, s, r, h, right_of(j0, g), n),
         );
-        let del = &mut out[r * tw..][..tw];
+        let (ku, kd) = (win(k, s, r - 1, g, c0, n), win(k, s, r + 1, g, c0, n));
+        let del = win_mut(out, s, r, g, j0, n);
         if ADAPT {
-            let t = |dr: usize| &tile[(r + dr - 1) * tw..][..tw];
-            let (hm, vm) = (&mut rh[r * tw..][..tw], &mut rv[r * tw..][..tw]);
-            edge_aware_delta(
-                [t(0), t(1), t(2)],
-                [u, m, d],
-                margin,
-                &mut del[..c_end - margin],
-                hm,
-                vm,
+            let tm = win(t, s, r, g, c0, n);
+            let (tl, tr) = (
+                win(t, s, r, h, left_of(j0, g), n),
+                win(t, s, r, h, right_of(j0, g), n),
             );
+            let (tu, td) = (win(t, s, r - 1, g, c0, n), win(t, s, r + 1, g, c0, n));
+            let hm = win_mut(rh, s, r, g, j0, n);
+            let vm = win_mut(rv, s, r, g, j0, n);
+            for i in 0..n {
+                let gr = tm[i];
+                let wl = side(gr, tl[i] - kl[i], tr[i] - kr[i]);
+                let wu = side(gr, tu[i] - ku[i], td[i] - kd[i]);
+                let (hh, vv) = (kr[i] + wl * (kl[i] - kr[i]), kd[i] + wu * (ku[i] - kd[i]));
+                hm[i] = hh;
+                vm[i] = vv;
+                del[i] = vv - hh;
+            }
         } else {
-            for x in margin..c_end - margin {
-                del[x] = 0.5 * (u[x] + d[x]) - 0.5 * (m[x - 1] + m[x + 1]);
+            for i in 0..n {
+                del[i] = 0.5 * (ku[i] + kd[i]) - 0.5 * (kl[i] + kr[i]);
             }
         }
     }
 }
 
-/// Delta at green sites (vertical minus horizontal mean of K), each mean weighted by
-/// [`side`]. `t*` are the tile rows above, at and below; `u, m, d` the K rows. Writes
-/// columns `x0..` of `out`, and the two means into `hm`, `vm` (the colours a green site
-/// takes from its row and its column); values at red/blue sites are not read.
-#[inline(always)]
-fn edge_aware_delta(
-    [tu, tm, td]: [&[f32]; 3],
-    [u, m, d]: [&[f32]; 3],
-    x0: usize,
-    out: &mut [f32],
-    hm: &mut [f32],
-    vm: &mut [f32],
-) {
-    let n = out.len();
-    for x in x0..n {
-        let g = tm[x];
-        let (kl, kr) = (m[x - 1], m[x + 1]);
-        let wl = side(g, tm[x - 1] - kl, tm[x + 1] - kr);
-        let (ku, kd) = (u[x], d[x]);
-        let wu = side(g, tu[x] - ku, td[x] - kd);
-        let (h, v) = (kr + wl * (kl - kr), kd + wu * (ku - kd));
-        hm[x] = h;
-        vm[x] = v;
-        out[x] = v - h;
-    }
-}
-
-/// Row `r` of a plane; the stage bounds above keep `r` in range.
-#[inline(always)]
-fn row_at(plane: &[f32], r: isize, tw: usize) -> &[f32] {
-    &plane[r as usize * tw..][..tw]
-}
-
-struct OutRows<'a> {
+/// The planes the output reads.
+struct Sources<'a> {
+    /// The tile.
+    t: &'a [f32],
+    /// K at red/blue sites (refined, with refining).
+    kk: &'a [f32],
+    /// Delta at green sites, and with refining the second delta.
+    d: &'a [f32],
+    d2: &'a [f32],
     /// Adaptive: the edge-aware row and column means of K at green sites.
     hm: &'a [f32],
     vm: &'a [f32],
-    /// Tile rows above and below.
-    tu: &'a [f32],
-    td: &'a [f32],
-    t: &'a [f32],
-    wu: &'a [f32],
-    w0: &'a [f32],
-    wd: &'a [f32],
-    ku: &'a [f32],
-    k0: &'a [f32],
-    kd: &'a [f32],
-    du: &'a [f32],
-    d0: &'a [f32],
-    dd: &'a [f32],
     flag: &'a [f32],
-    d2u: &'a [f32],
-    d20: &'a [f32],
-    d2d: &'a [f32],
+    wgt: &'a [f32],
+    s: Split,
 }
 
-/// `n` values of a row from column `x0 + dx`.
+/// The output at the green sites of tile row `r` (half `g`, the span of `o`'s length from
+/// `j0`): the row's own colour `a`, green, and the other colour `b`.
 #[inline(always)]
-fn at(row: &[f32], x0: usize, dx: isize, n: usize) -> &[f32] {
-    &row[x0.wrapping_add_signed(dx)..][..n]
-}
-
-/// One output row as three planes: the row's own colour `a`, green, and the other colour `b`.
-/// Every column is computed both as a green site and as a colour site, and the one it is
-/// picked by its parity (`green_parity`): whole-row loops over contiguous columns vectorise,
-/// pixel pairs with interleaved output do not.
-#[inline(always)]
-fn out_planes<const REFINE: bool, const ADAPT: bool>(
-    rows: &OutRows,
-    n: usize,
-    green_parity: usize,
+fn green_sites<const ADAPT: bool>(
+    src: &Sources,
+    r: usize,
+    g: usize,
+    j0: usize,
     [oa, og, ob]: [&mut [f32]; 3],
 ) {
-    let (oa, og, ob) = (&mut oa[..n], &mut og[..n], &mut ob[..n]);
-    let x0 = PAD;
-    let (t, tl, tr) = (
-        at(rows.t, x0, 0, n),
-        at(rows.t, x0, -1, n),
-        at(rows.t, x0, 1, n),
+    let n = oa.len();
+    let (og, ob) = (&mut og[..n], &mut ob[..n]);
+    let (s, h) = (src.s, 1 - g);
+    let (c0, l, rt) = (j0 as isize, left_of(j0, g), right_of(j0, g));
+    let v = win(src.t, s, r, g, c0, n);
+    let (tl, tr) = (win(src.t, s, r, h, l, n), win(src.t, s, r, h, rt, n));
+    let (tu, td) = (
+        win(src.t, s, r - 1, g, c0, n),
+        win(src.t, s, r + 1, g, c0, n),
     );
-    let (tu, td) = (at(rows.tu, x0, 0, n), at(rows.td, x0, 0, n));
-    let (tul, tur, tdl, tdr) = (
-        at(rows.tu, x0, -1, n),
-        at(rows.tu, x0, 1, n),
-        at(rows.td, x0, -1, n),
-        at(rows.td, x0, 1, n),
-    );
-    let (hm, vm) = (at(rows.hm, x0, 0, n), at(rows.vm, x0, 0, n));
-    let (w0, wl, wr, wu, wd) = (
-        at(rows.w0, x0, 0, n),
-        at(rows.w0, x0, -1, n),
-        at(rows.w0, x0, 1, n),
-        at(rows.wu, x0, 0, n),
-        at(rows.wd, x0, 0, n),
-    );
-    let (k0, kl, kr, ku, kd) = (
-        at(rows.k0, x0, 0, n),
-        at(rows.k0, x0, -1, n),
-        at(rows.k0, x0, 1, n),
-        at(rows.ku, x0, 0, n),
-        at(rows.kd, x0, 0, n),
-    );
-    let (dl, dr, du, dd) = (
-        at(rows.d0, x0, -1, n),
-        at(rows.d0, x0, 1, n),
-        at(rows.du, x0, 0, n),
-        at(rows.dd, x0, 0, n),
-    );
-    let (d2l, d2r, d2u, d2d) = (
-        at(rows.d20, x0, -1, n),
-        at(rows.d20, x0, 1, n),
-        at(rows.d2u, x0, 0, n),
-        at(rows.d2d, x0, 0, n),
-    );
-    let flag = at(rows.flag, x0, 0, n);
-    for i in 0..n {
-        let green = (i & 1) == green_parity;
-        let v = t[i];
-        let horizontal = flag[i] > 0.5;
-        // As a green site: the row colour from its row neighbours' differences, the other
-        // from the column's.
-        let (ga, gb) = if ADAPT {
+    if ADAPT {
+        let (hm, vm) = (win(src.hm, s, r, g, c0, n), win(src.vm, s, r, g, c0, n));
+        let (wl, wr) = (win(src.wgt, s, r, h, l, n), win(src.wgt, s, r, h, rt, n));
+        let (wu, wd) = (
+            win(src.wgt, s, r - 1, g, c0, n),
+            win(src.wgt, s, r + 1, g, c0, n),
+        );
+        for i in 0..n {
+            let v = v[i];
             // Edge-aware: each neighbour's colour difference counts by how close its green
             // is to this site's, so a colour edge beside the site does not bleed across it.
-            (v + hm[i], v + vm[i])
-        } else {
-            (v + 0.5 * (kl[i] + kr[i]), v + 0.5 * (ku[i] + kd[i]))
-        };
-        // As a colour site: green from the chosen difference, the opposite colour from delta
-        // along the chosen direction (delta changes sign between rows: a-rows hold b - a,
-        // b-rows a - b).
+            let (ga, gb) = (v + hm[i], v + vm[i]);
+            // Bilinear, the fallback where the colours are locally uncorrelated.
+            let (bilg_a, bilg_b) = (0.5 * (tl[i] + tr[i]), 0.5 * (tu[i] + td[i]));
+            let wt = 0.25 * ((wl[i] + wr[i]) + (wu[i] + wd[i]));
+            oa[i] = ga + wt * (bilg_a - ga);
+            // The site's own sample blended with itself, not `v`: the same bits as blending
+            // every channel (a -0.0 sample comes out +0.0), as the whole-row form did.
+            #[allow(clippy::eq_op)]
+            {
+                og[i] = v + wt * (v - v);
+            }
+            ob[i] = gb + wt * (bilg_b - gb);
+        }
+    } else {
+        let (kl, kr) = (win(src.kk, s, r, h, l, n), win(src.kk, s, r, h, rt, n));
+        let (ku, kd) = (
+            win(src.kk, s, r - 1, g, c0, n),
+            win(src.kk, s, r + 1, g, c0, n),
+        );
+        for i in 0..n {
+            let v = v[i];
+            // The row colour from the row neighbours' differences, the other from the
+            // column's.
+            oa[i] = v + 0.5 * (kl[i] + kr[i]);
+            og[i] = v;
+            ob[i] = v + 0.5 * (ku[i] + kd[i]);
+        }
+    }
+}
+
+/// The output at the red/blue sites of tile row `r` (half `h`, the span of `o`'s length from
+/// `i0`): the row's own colour `a`, green, and the other colour `b`.
+#[inline(always)]
+fn colour_sites<const REFINE: bool, const ADAPT: bool>(
+    src: &Sources,
+    r: usize,
+    h: usize,
+    i0: usize,
+    [oa, og, ob]: [&mut [f32]; 3],
+) {
+    let n = oa.len();
+    let (og, ob) = (&mut og[..n], &mut ob[..n]);
+    let (s, g) = (src.s, 1 - h);
+    let (c0, l, rt) = (i0 as isize, left_of(i0, h), right_of(i0, h));
+    let t = src.t;
+    let v = win(t, s, r, h, c0, n);
+    let (tl, tr) = (win(t, s, r, g, l, n), win(t, s, r, g, rt, n));
+    let (tu, td) = (win(t, s, r - 1, h, c0, n), win(t, s, r + 1, h, c0, n));
+    let (tul, tur) = (win(t, s, r - 1, g, l, n), win(t, s, r - 1, g, rt, n));
+    let (tdl, tdr) = (win(t, s, r + 1, g, l, n), win(t, s, r + 1, g, rt, n));
+    let k0 = win(src.kk, s, r, h, c0, n);
+    let flag = win(src.flag, s, r, h, c0, n);
+    let w0 = win(src.wgt, s, r, h, c0, n);
+    // Delta lives at the green sites around: this row's at columns one off, the rows above
+    // and below at this column.
+    let (dl, dr) = (win(src.d, s, r, g, l, n), win(src.d, s, r, g, rt, n));
+    let (du, dd) = (
+        win(src.d, s, r - 1, h, c0, n),
+        win(src.d, s, r + 1, h, c0, n),
+    );
+    let (d2l, d2r) = (win(src.d2, s, r, g, l, n), win(src.d2, s, r, g, rt, n));
+    let (d2u, d2d) = (
+        win(src.d2, s, r - 1, h, c0, n),
+        win(src.d2, s, r + 1, h, c0, n),
+    );
+    for i in 0..n {
+        let v = v[i];
+        let horizontal = flag[i] > 0.5;
+        // Green from the chosen difference, the opposite colour from delta along the chosen
+        // direction (delta changes sign between rows: a-rows hold b - a, b-rows a - b).
         let cg = v - k0[i];
         let diff = if ADAPT {
             let (n1, n2) = (
@@ -570,28 +718,116 @@ fn out_planes<const REFINE: bool, const ADAPT: bool>(
             diff
         };
         let cb = v + diff;
-        let (pa, pg, pb) = if green { (ga, v, gb) } else { (v, cg, cb) };
         if ADAPT {
-            // Bilinear at both sites, the fallback where the colours are locally
-            // uncorrelated.
-            let lr = tl[i] + tr[i];
-            let ud = tu[i] + td[i];
-            let (bilg_a, bilg_b) = (0.5 * lr, 0.5 * ud);
+            // Bilinear, the fallback where the colours are locally uncorrelated.
+            let (lr, ud) = (tl[i] + tr[i], tu[i] + td[i]);
             let bilc_g = 0.25 * (lr + ud);
             let bilc_b = 0.25 * ((tul[i] + tur[i]) + (tdl[i] + tdr[i]));
-            let wg = 0.25 * ((wl[i] + wr[i]) + (wu[i] + wd[i]));
-            let (ba, bg, bb, wt) = if green {
-                (bilg_a, v, bilg_b, wg)
-            } else {
-                (v, bilc_g, bilc_b, w0[i])
-            };
-            oa[i] = pa + wt * (ba - pa);
-            og[i] = pg + wt * (bg - pg);
-            ob[i] = pb + wt * (bb - pb);
+            let wt = w0[i];
+            // As at green sites: the sample blended with itself, for the same bits.
+            #[allow(clippy::eq_op)]
+            {
+                oa[i] = v + wt * (v - v);
+            }
+            og[i] = cg + wt * (bilc_g - cg);
+            ob[i] = cb + wt * (bilc_b - cb);
         } else {
-            oa[i] = pa;
-            og[i] = pg;
-            ob[i] = pb;
+            oa[i] = v;
+            og[i] = cg;
+            ob[i] = cb;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::menon_reference as reference;
+    use super::*;
+
+    /// Rows as the sink gets them, bit patterns.
+    struct Collect {
+        width: usize,
+        rows: Vec<u32>,
+    }
+
+    impl RowSink for Collect {
+        fn put(&mut self, j: usize, x0: usize, rgb: [&[f32]; 3]) {
+            for (c, plane) in rgb.iter().enumerate() {
+                for (i, v) in plane.iter().enumerate() {
+                    self.rows[((j * self.width) + x0 + i) * 3 + c] = v.to_bits();
+                }
+            }
+        }
+    }
+
+    fn tile(tw: usize, th: usize, seed: u64) -> Vec<f32> {
+        // A smooth field with edges and noise, so every branch (both directions, blends
+        // between 0 and 1) is taken.
+        let mut x = seed;
+        (0..tw * th)
+            .map(|i| {
+                x = x
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let noise = (x >> 40) as f32 / (1u64 << 24) as f32;
+                let (c, r) = ((i % tw) as f32, (i / tw) as f32);
+                let edge = if (c * 0.37 + r * 0.61).sin() > 0.3 {
+                    0.6
+                } else {
+                    0.1
+                };
+                (edge + 0.2 * noise + 0.1 * ((c + 2.0 * r) * 0.9).cos()).max(0.0)
+            })
+            .collect()
+    }
+
+    fn run_both<const REFINE: bool, const ADAPT: bool>(width: usize, rows: usize, seed: u64) {
+        let (tw, th) = (width + 2 * PAD, rows + 2 * PAD);
+        let t = tile(tw, th, seed);
+        for pat in BayerPattern::ALL {
+            let mut a = Collect {
+                width,
+                rows: vec![0; width * rows * 3],
+            };
+            let mut b = Collect {
+                width,
+                rows: vec![1; width * rows * 3],
+            };
+            let mut planes = Planes::default();
+            planes.reserve(th, tw);
+            run::<REFINE, ADAPT, _>(&t, tw, width, rows, pat, &mut a, &mut planes);
+            let mut old = reference::Planes::default();
+            old.reserve(tw * th);
+            reference::run::<REFINE, ADAPT, _>(&t, tw, width, rows, pat, &mut b, &mut old);
+            if let Some(i) = (0..a.rows.len()).find(|&i| a.rows[i] != b.rows[i]) {
+                panic!(
+                    "{pat:?} {width}x{rows} refine={REFINE} adapt={ADAPT}: value {i} (row {}, \
+                     column {}, channel {}) is {} against {}",
+                    i / 3 / width,
+                    i / 3 % width,
+                    i % 3,
+                    f32::from_bits(a.rows[i]),
+                    f32::from_bits(b.rows[i])
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn split_form_matches_the_whole_row_form_bit_for_bit() {
+        for (w, rows) in [
+            (2, 1),
+            (3, 2),
+            (5, 3),
+            (8, 4),
+            (13, 7),
+            (32, 5),
+            (33, 6),
+            (64, 32),
+        ] {
+            run_both::<false, false>(w, rows, w as u64);
+            run_both::<true, false>(w, rows, w as u64 + 1);
+            run_both::<true, true>(w, rows, w as u64 + 2);
         }
     }
 }

@@ -28,6 +28,8 @@
 
 mod linear;
 mod menon;
+#[cfg(test)]
+mod menon_reference;
 
 use crate::frame::BayerPattern;
 use crate::isp::levels::Levels;
@@ -180,7 +182,7 @@ impl Scratch {
             method,
             Method::Menon | Method::MenonRefine | Method::MenonAdaptive
         ) {
-            self.planes.reserve(len);
+            self.planes.reserve(rows + 2 * p, width + 2 * p);
         }
     }
 }
