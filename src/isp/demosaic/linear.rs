@@ -1,17 +1,20 @@
-//! Bilinear and Malvar-He-Cutler: fixed linear filters, so they are written as one kernel per
-//! pair of CFA sites. Each output row has one fixed colour layout (green and `a` alternating),
-//! the layout is chosen once per row through const generics, and the loop body over
-//! `chunks_exact(6)` has no branches, which lets LLVM keep it in registers and vectorise.
+//! Bilinear and Malvar-He-Cutler: fixed linear filters, evaluated only where they apply.
+//!
+//! A green site needs its row's colour and its column's colour; a red/blue site needs green
+//! and the opposite colour. On the parity-split tile ([`super::split`]) each kind of site of
+//! a row is one contiguous run, so each filter runs over just its sites in unit-stride
+//! loops that vectorise. (Over interleaved rows this kernel used to evaluate all four
+//! filters at every column and throw half of them away.) The expressions are `green_site`'s
+//! and `colour_site`'s term for term, so the values are bit-identical to the pair kernel the
+//! tests keep.
 
+use super::split::{colour_parity, left_of, merge, right_of, span, win, Split};
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
-/// Five tile rows centred on the output row, each starting two columns before the pair.
-type Win<'a> = [&'a [f32]; 5];
-
 #[inline(always)]
 pub(super) fn run<const MALVAR: bool, S: RowSink>(
-    tile: &[f32],
+    t: &[f32],
     tw: usize,
     width: usize,
     rows: usize,
@@ -19,116 +22,141 @@ pub(super) fn run<const MALVAR: bool, S: RowSink>(
     pat: BayerPattern,
     out: &mut S,
 ) {
+    let s = Split::new(tw);
     for j in 0..rows {
         let r = j + pad;
-        let rows5: Win = std::array::from_fn(|k| &tile[(r + k - 2) * tw..(r + k - 1) * tw]);
         let kind: RowKind = row_kind(pat, r & 1);
-        match (kind.green_first, kind.a == crate::frame::RED) {
-            (true, true) => row::<MALVAR, true, 0, S>(&rows5, pad, width, j, out),
-            (true, false) => row::<MALVAR, true, 2, S>(&rows5, pad, width, j, out),
-            (false, true) => row::<MALVAR, false, 0, S>(&rows5, pad, width, j, out),
-            (false, false) => row::<MALVAR, false, 2, S>(&rows5, pad, width, j, out),
-        }
-    }
-}
-
-#[inline(always)]
-fn row<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize, S: RowSink>(
-    rows5: &Win,
-    pad: usize,
-    width: usize,
-    j: usize,
-    out: &mut S,
-) {
-    let pairs = width / 2;
-    // Blocks of columns: every filter is first evaluated at every column of the block in
-    // straight unit-stride loops (which vectorise; half of each result is not needed), then
-    // the pairs pick what their two sites need into the block's planes. The expressions are
-    // those of `green_site` and `colour_site`, term for term, so the values are
-    // bit-identical to `pair`.
-    let [u2, u1, m, d1, d2] = *rows5;
-    let mut done = 0;
-    // Made once per row: each block writes the first `n` columns before it reads them.
-    let mut f = Filters::default();
-    let mut planes = [[0f32; BLOCK]; 3];
-    while done < 2 * pairs {
-        let n = (2 * pairs - done).min(BLOCK);
-        let x0 = pad + done;
-        for k in 0..n {
-            let x = x0 + k;
-            let ctr = m[x];
-            let we = m[x - 1] + m[x + 1];
-            let ns = u1[x] + d1[x];
-            let diag = u1[x - 1] + u1[x + 1] + d1[x - 1] + d1[x + 1];
-            let cross = m[x - 1] + m[x + 1] + u1[x] + d1[x];
-            f.ctr[k] = ctr;
-            if MALVAR {
-                let wwee = m[x - 2] + m[x + 2];
-                let nnss = u2[x] + d2[x];
-                let far = m[x - 2] + m[x + 2] + u2[x] + d2[x];
-                let common = 5.0 * ctr - diag;
-                f.ga[k] = (common + 4.0 * we - wwee + 0.5 * nnss) * 0.125;
-                f.gb[k] = (common + 4.0 * ns - nnss + 0.5 * wwee) * 0.125;
-                f.cg[k] = (4.0 * ctr + 2.0 * cross - far) * 0.125;
-                f.cb[k] = (6.0 * ctr + 2.0 * diag - 1.5 * far) * 0.125;
-            } else {
-                f.ga[k] = 0.5 * we;
-                f.gb[k] = 0.5 * ns;
-                f.cg[k] = 0.25 * cross;
-                f.cb[k] = 0.25 * diag;
+        let a_is_red = kind.a == crate::frame::RED;
+        let h = colour_parity(pat, r);
+        let g = 1 - h;
+        // Blocks of columns, so that the halves and the merged planes stay on the stack.
+        let mut o0 = 0;
+        while o0 < width {
+            let n = (width - o0).min(BLOCK);
+            // Output column o is tile column pad + o, of the same parity (pad is even).
+            let (xa, xb) = (pad + o0, pad + o0 + n);
+            let (gj0, gn) = span(xa, xb, g);
+            let (ci0, cn) = span(xa, xb, h);
+            // (the row's colour, green, the other colour) at either kind of site.
+            let mut gs = [[0f32; BLOCK / 2]; 3];
+            let mut cs = [[0f32; BLOCK / 2]; 3];
+            green_sites::<MALVAR>(t, s, r, g, gj0, gn, &mut gs);
+            colour_sites::<MALVAR>(t, s, r, h, ci0, cn, &mut cs);
+            let (even, odd) = if g == 0 { (&gs, &cs) } else { (&cs, &gs) };
+            let mut planes = [[0f32; BLOCK]; 3];
+            {
+                let [pa, pg, pb] = &mut planes;
+                merge(
+                    [&even[0][..], &even[1][..], &even[2][..]],
+                    [&odd[0][..], &odd[1][..], &odd[2][..]],
+                    n,
+                    [&mut pa[..], &mut pg[..], &mut pb[..]],
+                );
             }
-        }
-        let b = 2 - A;
-        for i in 0..n / 2 {
-            let (g, a) = if GREEN_FIRST {
-                (2 * i, 2 * i + 1)
+            let [pa, pg, pb] = &planes;
+            let (pa, pg, pb) = (&pa[..n], &pg[..n], &pb[..n]);
+            if a_is_red {
+                out.put(j, o0, [pa, pg, pb]);
             } else {
-                (2 * i + 1, 2 * i)
-            };
-            planes[A][g] = f.ga[g];
-            planes[1][g] = f.ctr[g];
-            planes[b][g] = f.gb[g];
-            planes[A][a] = f.ctr[a];
-            planes[1][a] = f.cg[a];
-            planes[b][a] = f.cb[a];
-        }
-        let [r, g, bl] = &planes;
-        out.put(j, done, [&r[..n], &g[..n], &bl[..n]]);
-        done += n;
-    }
-    if width % 2 == 1 {
-        // Odd width: the pad leaves room for a whole pair past the last pixel.
-        let px = pair::<MALVAR, GREEN_FIRST, A>(rows5, pad + 2 * pairs);
-        out.put(j, 2 * pairs, [&px[0..1], &px[1..2], &px[2..3]]);
-    }
-}
-
-/// Columns per block of [`row`] (even, so blocks hold whole pairs).
-const BLOCK: usize = 64;
-
-/// Every filter of a block, at every column.
-struct Filters {
-    ctr: [f32; BLOCK],
-    /// Green site: the row's colour, the column's colour.
-    ga: [f32; BLOCK],
-    gb: [f32; BLOCK],
-    /// Colour site: green, the opposite colour.
-    cg: [f32; BLOCK],
-    cb: [f32; BLOCK],
-}
-
-impl Default for Filters {
-    fn default() -> Self {
-        Self {
-            ctr: [0.0; BLOCK],
-            ga: [0.0; BLOCK],
-            gb: [0.0; BLOCK],
-            cg: [0.0; BLOCK],
-            cb: [0.0; BLOCK],
+                out.put(j, o0, [pb, pg, pa]);
+            }
+            o0 += n;
         }
     }
 }
 
+/// Output columns per block of [`run`] (even, so a block's halves are its two parities).
+const BLOCK: usize = 256;
+
+/// At the green sites of tile row `r` (half `g`, `n` from `j0`): the row's colour `a` from
+/// the row neighbours, green, and the column's colour `b` from the column neighbours.
+#[inline(always)]
+fn green_sites<const MALVAR: bool>(
+    t: &[f32],
+    s: Split,
+    r: usize,
+    g: usize,
+    j0: usize,
+    n: usize,
+    [oa, og, ob]: &mut [[f32; BLOCK / 2]; 3],
+) {
+    let (oa, og, ob) = (&mut oa[..n], &mut og[..n], &mut ob[..n]);
+    let h = 1 - g;
+    let (c0, l, rt) = (j0 as isize, left_of(j0, g), right_of(j0, g));
+    let ctr = win(t, s, r, g, c0, n);
+    let (ml, mr) = (win(t, s, r, h, l, n), win(t, s, r, h, rt, n));
+    let (u1, d1) = (win(t, s, r - 1, g, c0, n), win(t, s, r + 1, g, c0, n));
+    if MALVAR {
+        let (mll, mrr) = (win(t, s, r, g, c0 - 1, n), win(t, s, r, g, c0 + 1, n));
+        let (u2, d2) = (win(t, s, r - 2, g, c0, n), win(t, s, r + 2, g, c0, n));
+        let (u1l, u1r) = (win(t, s, r - 1, h, l, n), win(t, s, r - 1, h, rt, n));
+        let (d1l, d1r) = (win(t, s, r + 1, h, l, n), win(t, s, r + 1, h, rt, n));
+        for i in 0..n {
+            let c = ctr[i];
+            let (we, ns) = (ml[i] + mr[i], u1[i] + d1[i]);
+            let (wwee, nnss) = (mll[i] + mrr[i], u2[i] + d2[i]);
+            let diag = u1l[i] + u1r[i] + d1l[i] + d1r[i];
+            // Malvar's 5x5 filters scaled by 1/8; the shared part (5 ctr - diag) once.
+            let common = 5.0 * c - diag;
+            oa[i] = (common + 4.0 * we - wwee + 0.5 * nnss) * 0.125;
+            og[i] = c;
+            ob[i] = (common + 4.0 * ns - nnss + 0.5 * wwee) * 0.125;
+        }
+    } else {
+        for i in 0..n {
+            oa[i] = 0.5 * (ml[i] + mr[i]);
+            og[i] = ctr[i];
+            ob[i] = 0.5 * (u1[i] + d1[i]);
+        }
+    }
+}
+
+/// At the red/blue sites of tile row `r` (half `h`, `n` from `i0`): the site's colour `a`,
+/// green from the cross, and the opposite colour `b` from the diagonals.
+#[inline(always)]
+fn colour_sites<const MALVAR: bool>(
+    t: &[f32],
+    s: Split,
+    r: usize,
+    h: usize,
+    i0: usize,
+    n: usize,
+    [oa, og, ob]: &mut [[f32; BLOCK / 2]; 3],
+) {
+    let (oa, og, ob) = (&mut oa[..n], &mut og[..n], &mut ob[..n]);
+    let g = 1 - h;
+    let (c0, l, rt) = (i0 as isize, left_of(i0, h), right_of(i0, h));
+    let ctr = win(t, s, r, h, c0, n);
+    let (ml, mr) = (win(t, s, r, g, l, n), win(t, s, r, g, rt, n));
+    let (u1, d1) = (win(t, s, r - 1, h, c0, n), win(t, s, r + 1, h, c0, n));
+    let (u1l, u1r) = (win(t, s, r - 1, g, l, n), win(t, s, r - 1, g, rt, n));
+    let (d1l, d1r) = (win(t, s, r + 1, g, l, n), win(t, s, r + 1, g, rt, n));
+    if MALVAR {
+        let (mll, mrr) = (win(t, s, r, h, c0 - 1, n), win(t, s, r, h, c0 + 1, n));
+        let (u2, d2) = (win(t, s, r - 2, h, c0, n), win(t, s, r + 2, h, c0, n));
+        for i in 0..n {
+            let c = ctr[i];
+            let cross = ml[i] + mr[i] + u1[i] + d1[i];
+            let diag = u1l[i] + u1r[i] + d1l[i] + d1r[i];
+            let far = mll[i] + mrr[i] + u2[i] + d2[i];
+            oa[i] = c;
+            og[i] = (4.0 * c + 2.0 * cross - far) * 0.125;
+            ob[i] = (6.0 * c + 2.0 * diag - 1.5 * far) * 0.125;
+        }
+    } else {
+        for i in 0..n {
+            oa[i] = ctr[i];
+            og[i] = 0.25 * (ml[i] + mr[i] + u1[i] + d1[i]);
+            ob[i] = 0.25 * (u1l[i] + u1r[i] + d1l[i] + d1r[i]);
+        }
+    }
+}
+
+/// Five tile rows centred on the output row (the test oracle's window).
+#[cfg(test)]
+type Win<'a> = [&'a [f32]; 5];
+
+#[cfg(test)]
 /// RGB of the two sites at tile columns `c` and `c + 1`.
 #[inline(always)]
 fn pair<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
@@ -154,6 +182,7 @@ fn pair<const MALVAR: bool, const GREEN_FIRST: bool, const A: usize>(
 
 /// At a green site on a row whose other colour is `a`: returns (a, g, b). `a` comes from the
 /// row neighbours, `b` from the column neighbours.
+#[cfg(test)]
 #[inline(always)]
 fn green_site<const MALVAR: bool>(w: &[&[f32]; 5], x: usize) -> (f32, f32, f32) {
     let ctr = w[2][x];
@@ -173,6 +202,7 @@ fn green_site<const MALVAR: bool>(w: &[&[f32]; 5], x: usize) -> (f32, f32, f32) 
 }
 
 /// At a site of colour `a`: returns (a, g, b). `b` is on the diagonals.
+#[cfg(test)]
 #[inline(always)]
 fn colour_site<const MALVAR: bool>(w: &[&[f32]; 5], x: usize) -> (f32, f32, f32) {
     let ctr = w[2][x];
@@ -206,55 +236,63 @@ mod tests {
         }
     }
 
-    /// The block path (full blocks, a partial last block, the odd-width tail) gives `pair`'s
-    /// values bit for bit, for both methods and every row layout.
-    fn blocks_match_pairs<const MALVAR: bool>() {
-        let pad = 2;
-        for width in [2 * BLOCK + 22, BLOCK, 2 * BLOCK + 23] {
-            let tw = width + 2 * pad + 2;
+    /// The split path (full blocks, a partial last block, an odd width) gives `pair`'s
+    /// values bit for bit, for both methods, every pattern and both rows of the pattern.
+    fn split_matches_pairs<const MALVAR: bool>() {
+        let (pad, rows) = (4, 2);
+        for width in [2 * BLOCK + 22, BLOCK, 2 * BLOCK + 23, 5] {
+            let (tw, th) = (width + 2 * pad, rows + 2 * pad);
             let mut seed = 11u32;
-            let tile: Vec<f32> = (0..tw * 5)
+            let tile: Vec<f32> = (0..tw * th)
                 .map(|_| {
                     seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
                     (seed >> 8) as f32 / (1 << 24) as f32
                 })
                 .collect();
-            let rows5: Win = std::array::from_fn(|k| &tile[k * tw..(k + 1) * tw]);
-            type Pair = fn(&Win, usize) -> [f32; 6];
-            type Row = fn(&Win, usize, usize, usize, &mut Collect);
-            let layouts: [(Row, Pair); 4] = [
-                (row::<MALVAR, true, 0, Collect>, pair::<MALVAR, true, 0>),
-                (row::<MALVAR, true, 2, Collect>, pair::<MALVAR, true, 2>),
-                (row::<MALVAR, false, 0, Collect>, pair::<MALVAR, false, 0>),
-                (row::<MALVAR, false, 2, Collect>, pair::<MALVAR, false, 2>),
-            ];
-            for (n, (blocks, pairs)) in layouts.into_iter().enumerate() {
+            let mut split = vec![0.0; Split::new(tw).len(th)];
+            super::super::split::split_tile(&tile, tw, th, &mut split);
+            for pat in BayerPattern::ALL {
                 let mut sink = Collect {
-                    out: vec![f32::NAN; width * 3],
+                    out: vec![f32::NAN; width * rows * 3],
                     width,
                 };
-                blocks(&rows5, pad, width, 0, &mut sink);
-                for p in 0..width.div_ceil(2) {
-                    let want = pairs(&rows5, pad + 2 * p);
-                    let sites = (width - 2 * p).min(2) * 3;
-                    let got = &sink.out[6 * p..6 * p + sites];
-                    let same = got
-                        .iter()
-                        .zip(&want)
-                        .all(|(a, b)| a.to_bits() == b.to_bits());
-                    assert!(same, "malvar {MALVAR} width {width} layout {n} pair {p}");
+                run::<MALVAR, _>(&split, tw, width, rows, pad, pat, &mut sink);
+                for j in 0..rows {
+                    let r = j + pad;
+                    let rows5: Win = std::array::from_fn(|k| &tile[(r + k - 2) * tw..][..tw]);
+                    let kind = row_kind(pat, r & 1);
+                    let pair: fn(&Win, usize) -> [f32; 6] =
+                        match (kind.green_first, kind.a == crate::frame::RED) {
+                            (true, true) => pair::<MALVAR, true, 0>,
+                            (true, false) => pair::<MALVAR, true, 2>,
+                            (false, true) => pair::<MALVAR, false, 0>,
+                            (false, false) => pair::<MALVAR, false, 2>,
+                        };
+                    for p in 0..width.div_ceil(2) {
+                        let want = pair(&rows5, pad + 2 * p);
+                        let sites = (width - 2 * p).min(2) * 3;
+                        let got = &sink.out[(j * width + 2 * p) * 3..][..sites];
+                        let same = got
+                            .iter()
+                            .zip(&want)
+                            .all(|(a, b)| a.to_bits() == b.to_bits());
+                        assert!(
+                            same,
+                            "malvar {MALVAR} width {width} {pat:?} row {j} pair {p}"
+                        );
+                    }
                 }
             }
         }
     }
 
     #[test]
-    fn blocks_match_pairs_bilinear() {
-        blocks_match_pairs::<false>();
+    fn split_matches_pairs_bilinear() {
+        split_matches_pairs::<false>();
     }
 
     #[test]
-    fn blocks_match_pairs_malvar() {
-        blocks_match_pairs::<true>();
+    fn split_matches_pairs_malvar() {
+        split_matches_pairs::<true>();
     }
 }

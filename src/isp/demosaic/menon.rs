@@ -19,7 +19,7 @@
 //! rows and columns later passes read. Every quantity lives at one kind of site: the colour
 //! differences, their gradients, the decision and the bilinear weight at red/blue sites,
 //! delta and the edge-aware means at green sites. So every plane, the tile included, is
-//! stored split by column parity ([`Split`]): a tile row is its even columns, then its odd
+//! stored split by column parity ([`super::split`]): a tile row is its even columns, then its odd
 //! ones. In a row the red/blue sites are then one contiguous half and the green sites the
 //! other, each stage runs over the half it needs with contiguous loads, and the stencils keep
 //! their shape (a step of two columns is one index; a step of one is the other half, at the
@@ -32,75 +32,17 @@
 // Stencils read neighbours at fixed offsets from the loop index; index form says that best.
 #![allow(clippy::needless_range_loop)]
 
+use super::split::{colour_parity, left_of, merge, right_of, span, win, win_mut, Split};
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
-use crate::isp::simd::{deinterleave, interleave};
 
 /// Mirrored margin: the decision needs colour-difference gradients two rows further than
 /// its own 5x5 window, which in turn need the 5-tap green estimates (6 in all), the refining
 /// step two more; 10 also keeps the columns clear of the odd-width tail.
 pub(super) const PAD: usize = 10;
 
-/// Where a tile position lives in a parity-split plane: row `r`'s columns of parity `h` are
-/// the `hw` floats from `(2 r + h) * hw`, column `x` at index `x / 2`.
-#[derive(Clone, Copy)]
-struct Split {
-    hw: usize,
-}
-
-impl Split {
-    fn new(tw: usize) -> Split {
-        Split { hw: tw.div_ceil(2) }
-    }
-
-    #[inline(always)]
-    fn base(self, r: usize, h: usize) -> usize {
-        (2 * r + h) * self.hw
-    }
-}
-
-/// `n` values of half `h` of row `r` from index `i0`. Loops index these windows from 0, so
-/// every access is provably in bounds and the loop vectorises.
-#[inline(always)]
-fn win(pl: &[f32], s: Split, r: usize, h: usize, i0: isize, n: usize) -> &[f32] {
-    &pl[s.base(r, h).wrapping_add_signed(i0)..][..n]
-}
-
-#[inline(always)]
-fn win_mut(pl: &mut [f32], s: Split, r: usize, h: usize, i0: usize, n: usize) -> &mut [f32] {
-    &mut pl[s.base(r, h) + i0..][..n]
-}
-
-/// The indices of half `h` whose columns `2 i + h` lie in `xa..xb` (`xa >= 1`): first, count.
-#[inline(always)]
-fn span(xa: usize, xb: usize, h: usize) -> (usize, usize) {
-    let (i0, i1) = ((xa + 1 - h) / 2, (xb + 1 - h) / 2);
-    (i0, i1.saturating_sub(i0))
-}
-
-/// Column parity of the red/blue sites of tile row `r` (the green sites have the other).
-#[inline(always)]
-fn colour_parity(pat: BayerPattern, r: usize) -> usize {
-    usize::from(row_kind(pat, r & 1).green_first)
-}
-
-/// A site's neighbours one column away are in the other half: for index `i` of half `h`,
-/// column `x + 1` is index `i + h` of half `1 - h` and column `x - 1` index `i + h - 1`.
-/// These give the window starts for a span from `i0`.
-#[inline(always)]
-fn right_of(i0: usize, h: usize) -> isize {
-    (i0 + h) as isize
-}
-
-#[inline(always)]
-fn left_of(i0: usize, h: usize) -> isize {
-    (i0 + h) as isize - 1
-}
-
 #[derive(Default)]
 pub(super) struct Planes {
-    /// The tile, split.
-    t: Vec<f32>,
     /// Horizontal colour difference c - G_h at red/blue sites; with refining, later the
     /// refined K.
     ch: Vec<f32>,
@@ -130,9 +72,8 @@ impl Planes {
     /// Room for a tile of `th` rows of `tw` columns.
     pub(super) fn reserve(&mut self, th: usize, tw: usize) {
         let s = Split::new(tw);
-        let len = s.base(th, 0);
+        let len = s.len(th);
         for p in [
-            &mut self.t,
             &mut self.ch,
             &mut self.cv,
             &mut self.dh,
@@ -156,7 +97,7 @@ impl Planes {
 
 #[inline(always)]
 pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
-    tile: &[f32],
+    t: &[f32],
     tw: usize,
     width: usize,
     rows: usize,
@@ -166,9 +107,9 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
 ) {
     let th = rows + 2 * PAD;
     let s = Split::new(tw);
-    let len = s.base(th, 0);
+    let len = s.len(th);
+    let t = &t[..len];
     let Planes {
-        t,
         ch,
         cv,
         dh,
@@ -180,12 +121,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
         wgt,
         out: orow,
     } = planes;
-    let (t, rh, rv, wgt) = (
-        &mut t[..len],
-        &mut rh[..len],
-        &mut rv[..len],
-        &mut wgt[..len],
-    );
+    let (rh, rv, wgt) = (&mut rh[..len], &mut rv[..len], &mut wgt[..len]);
     let (ch, cv, dh, dv, flag, k) = (
         &mut ch[..len],
         &mut cv[..len],
@@ -194,11 +130,6 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
         &mut flag[..len],
         &mut k[..len],
     );
-    for r in 0..th {
-        let (even, odd) = t[s.base(r, 0)..s.base(r + 1, 0)].split_at_mut(s.hw);
-        deinterleave(&tile[r * tw..][..tw], even, odd);
-    }
-    let t = &*t;
     // Output rows are PAD..PAD+rows; each stage's row range is what the next one reads.
     let p = PAD;
     let (r_end, c_end) = (p + rows, tw);
@@ -372,14 +303,13 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
         } else {
             (&*colour_out, &*green_out)
         };
-        let (ne, no) = (width.div_ceil(2), width / 2);
-        for (c, o) in [&mut *ba, &mut *bg, &mut *bb].into_iter().enumerate() {
-            let (e, d) = (&even[c * s.hw..][..ne], &odd[c * s.hw..][..no]);
-            interleave(&e[..no], d, &mut o[..2 * no]);
-            if ne > no {
-                o[2 * no] = e[no];
-            }
-        }
+        let hw = s.hw;
+        merge(
+            [&even[..hw], &even[hw..2 * hw], &even[2 * hw..3 * hw]],
+            [&odd[..hw], &odd[hw..2 * hw], &odd[2 * hw..3 * hw]],
+            width,
+            [&mut *ba, &mut *bg, &mut *bb],
+        );
         if kind.a == crate::frame::RED {
             out.put(j, 0, [&*ba, &*bg, &*bb]);
         } else {
@@ -795,7 +725,9 @@ mod tests {
             };
             let mut planes = Planes::default();
             planes.reserve(th, tw);
-            run::<REFINE, ADAPT, _>(&t, tw, width, rows, pat, &mut a, &mut planes);
+            let mut split = vec![0.0; Split::new(tw).len(th)];
+            super::super::split::split_tile(&t, tw, th, &mut split);
+            run::<REFINE, ADAPT, _>(&split, tw, width, rows, pat, &mut a, &mut planes);
             let mut old = reference::Planes::default();
             old.reserve(tw * th);
             reference::run::<REFINE, ADAPT, _>(&t, tw, width, rows, pat, &mut b, &mut old);

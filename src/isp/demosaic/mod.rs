@@ -30,6 +30,7 @@ mod linear;
 mod menon;
 #[cfg(test)]
 mod menon_reference;
+mod split;
 
 use crate::frame::BayerPattern;
 use crate::isp::levels::Levels;
@@ -159,6 +160,8 @@ pub fn preferred_band_rows(method: Method) -> usize {
 /// the scratch was made for grows it (a one-off, not a per-frame cost).
 pub struct Scratch {
     tile: Vec<f32>,
+    /// The tile split by column parity ([`split`]), which the kernels read.
+    split: Vec<f32>,
     planes: menon::Planes,
 }
 
@@ -166,6 +169,7 @@ impl Scratch {
     pub fn new(method: Method, width: usize, max_band_rows: usize) -> Scratch {
         let mut s = Scratch {
             tile: Vec::new(),
+            split: Vec::new(),
             planes: menon::Planes::default(),
         };
         s.reserve(method, width, max_band_rows.max(1));
@@ -177,6 +181,10 @@ impl Scratch {
         let len = (rows + 2 * p) * (width + 2 * p);
         if self.tile.len() < len {
             self.tile.resize(len, 0.0);
+        }
+        let split = split::Split::new(width + 2 * p).len(rows + 2 * p);
+        if self.split.len() < split {
+            self.split.resize(split, 0.0);
         }
         if matches!(
             method,
@@ -330,21 +338,24 @@ pub fn demosaic_rows_into<S: RowSink>(
     let tw = width + 2 * pad;
     let th = rows + 2 * pad;
     let tile = &mut scratch.tile[..tw * th];
+    let t = &mut scratch.split[..split::Split::new(tw).len(th)];
     let planes = &mut scratch.planes;
     // The tile starts `pad` rows and columns before (0, y0); `pad` is even, so the tile's
     // CFA phase is the image's shifted by y0 only.
     let pat = pattern.shifted(0, y0 & 1);
     crate::isp::simd::dispatch!({
         fill_tile(cfa, width, height, y0, pad, th, tile);
+        split::split_tile(tile, tw, th, t);
+        let t = &*t;
         match method {
-            Method::Bilinear => linear::run::<false, S>(tile, tw, width, rows, pad, pat, out),
-            Method::Malvar => linear::run::<true, S>(tile, tw, width, rows, pad, pat, out),
-            Method::Menon => menon::run::<false, false, S>(tile, tw, width, rows, pat, out, planes),
+            Method::Bilinear => linear::run::<false, S>(t, tw, width, rows, pad, pat, out),
+            Method::Malvar => linear::run::<true, S>(t, tw, width, rows, pad, pat, out),
+            Method::Menon => menon::run::<false, false, S>(t, tw, width, rows, pat, out, planes),
             Method::MenonRefine => {
-                menon::run::<true, false, S>(tile, tw, width, rows, pat, out, planes)
+                menon::run::<true, false, S>(t, tw, width, rows, pat, out, planes)
             }
             Method::MenonAdaptive => {
-                menon::run::<true, true, S>(tile, tw, width, rows, pat, out, planes)
+                menon::run::<true, true, S>(t, tw, width, rows, pat, out, planes)
             }
         }
     })
