@@ -46,6 +46,12 @@ impl RowSink for Finish<'_> {
         let out = &mut self.out[(j * self.width + x0) * 3..][..n * 3];
         self.tone.apply_planes(self.matrix, [r, g, b], out);
     }
+
+    #[inline(always)]
+    fn put_split(&mut self, j: usize, x0: usize, n: usize, even: [&[f32]; 3], odd: [&[f32]; 3]) {
+        let out = &mut self.out[(j * self.width + x0) * 3..][..n * 3];
+        self.tone.apply_split(self.matrix, even, odd, out);
+    }
 }
 
 #[cfg(test)]

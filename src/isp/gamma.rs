@@ -187,7 +187,6 @@ impl ToneLut {
                 }
                 Curve::Srgb => {
                     let table = self.srgb_table();
-                    let look = |i: u16| u64::from(lookup(table, i));
                     let mut idx = [[0u16; PLANE_BLOCK]; 3];
                     for (c, ix) in idx.iter_mut().enumerate() {
                         let ix = &mut ix[..len];
@@ -204,39 +203,83 @@ impl ToneLut {
                             }
                         }
                     }
-                    // Eight pixels are 24 bytes, stored as three words assembled in
-                    // registers: one byte store per sample had bound this loop on the
-                    // store port, and it was a quarter of the develop stage.
-                    let whole = len / 8;
                     let [ir, ig, ib] = &idx;
-                    let octets = o[..24 * whole].chunks_exact_mut(24).zip(
-                        ir.chunks_exact(8)
-                            .zip(ig.chunks_exact(8))
-                            .zip(ib.chunks_exact(8)),
-                    );
-                    for (dst, ((r, g), b)) in octets {
-                        let (r, g, b): (&[u16; 8], &[u16; 8], &[u16; 8]) = (
-                            r.try_into().expect("chunks of 8"),
-                            g.try_into().expect("chunks of 8"),
-                            b.try_into().expect("chunks of 8"),
-                        );
-                        // Pixel p as 24 bits, red lowest; three of them to a word, split
-                        // where a word ends.
-                        let px = |p: usize| look(r[p]) | look(g[p]) << 8 | look(b[p]) << 16;
-                        let words = [
-                            px(0) | px(1) << 24 | px(2) << 48,
-                            px(2) >> 16 | px(3) << 8 | px(4) << 32 | px(5) << 56,
-                            px(5) >> 8 | px(6) << 16 | px(7) << 40,
-                        ];
-                        for (d, w) in dst.chunks_exact_mut(8).zip(words) {
-                            d.copy_from_slice(&w.to_le_bytes());
+                    assemble(table, len, |c, p| [ir, ig, ib][c][p], o);
+                }
+            }
+        }
+    }
+
+    /// [`Self::apply_planes`] for pixels given as their even and odd columns: pixel `2 i` is
+    /// `even[c][i]`, pixel `2 i + 1` is `odd[c][i]`, for the `out.len() / 3` pixels. The same
+    /// value per pixel, so the same bytes; the demosaic computes its planes split by column
+    /// parity, and this takes them without a merge.
+    ///
+    /// # Panics
+    /// If the halves are shorter than the output's even and odd pixel counts.
+    #[inline(always)]
+    pub fn apply_split(
+        &self,
+        matrix: Option<&Mat3>,
+        even: [&[f32]; 3],
+        odd: [&[f32]; 3],
+        out: &mut [u8],
+    ) {
+        let n = out.len() / 3;
+        let (ne, no) = (n.div_ceil(2), n / 2);
+        let even = even.map(|p| &p[..ne]);
+        let odd = odd.map(|p| &p[..no]);
+        for (k, o) in out.chunks_mut(3 * PLANE_BLOCK).enumerate() {
+            let len = o.len() / 3;
+            let (h0, le, lo) = (k * PLANE_BLOCK / 2, len.div_ceil(2), len / 2);
+            let e = even.map(|p| &p[h0..h0 + le]);
+            let d = odd.map(|p| &p[h0..h0 + lo]);
+            match self.curve {
+                Curve::Linear => {
+                    for c in 0..3 {
+                        for (half, src) in [(0, e), (1, d)] {
+                            let [r, g, b] = src;
+                            let at = |i: usize| 3 * (2 * i + half) + c;
+                            match matrix {
+                                None => {
+                                    for (i, &x) in src[c].iter().enumerate() {
+                                        o[at(i)] = linear_byte(x);
+                                    }
+                                }
+                                Some(m) => {
+                                    let px = r.iter().zip(g).zip(b).enumerate();
+                                    for (i, ((&r, &g), &b)) in px {
+                                        o[at(i)] = linear_byte(color::mix(&m[c], r, g, b));
+                                    }
+                                }
+                            }
                         }
                     }
-                    for i in 8 * whole..len {
-                        for c in 0..3 {
-                            o[3 * i + c] = lookup(table, idx[c][i]);
+                }
+                Curve::Srgb => {
+                    let table = self.srgb_table();
+                    let mut idx = [[[0u16; PLANE_BLOCK / 2]; 3]; 2];
+                    for (half, src) in [e, d].into_iter().enumerate() {
+                        let [r, g, b] = src;
+                        for (c, ix) in idx[half].iter_mut().enumerate() {
+                            let ix = &mut ix[..src[c].len()];
+                            match matrix {
+                                None => {
+                                    for (i, &x) in ix.iter_mut().zip(src[c]) {
+                                        *i = srgb_index(x);
+                                    }
+                                }
+                                Some(m) => {
+                                    let px = ix.iter_mut().zip(r).zip(g).zip(b);
+                                    for (((i, &r), &g), &b) in px {
+                                        *i = srgb_index(color::mix(&m[c], r, g, b));
+                                    }
+                                }
+                            }
                         }
                     }
+                    let [ie, io] = &idx;
+                    assemble(table, len, |c, p| [ie, io][p & 1][c][p / 2], o);
                 }
             }
         }
@@ -268,6 +311,36 @@ impl ToneLut {
                     }
                 }
             }
+        }
+    }
+}
+
+/// Writes `len` pixels of 8-bit RGB to `o` from their tone-table indices, `idx(c, p)` for
+/// channel `c` of pixel `p`. Eight pixels are 24 bytes, stored as three words assembled in
+/// registers: one byte store per sample had bound this loop on the store port, and it was a
+/// quarter of the develop stage.
+#[inline(always)]
+fn assemble(table: &[u8; TABLE_LEN], len: usize, idx: impl Fn(usize, usize) -> u16, o: &mut [u8]) {
+    let look = |c: usize, p: usize| u64::from(lookup(table, idx(c, p)));
+    let whole = len / 8;
+    for (q, dst) in o[..24 * whole].chunks_exact_mut(24).enumerate() {
+        // Pixel p as 24 bits, red lowest; three of them to a word, split where a word ends.
+        let px = |p: usize| {
+            let p = 8 * q + p;
+            look(0, p) | look(1, p) << 8 | look(2, p) << 16
+        };
+        let words = [
+            px(0) | px(1) << 24 | px(2) << 48,
+            px(2) >> 16 | px(3) << 8 | px(4) << 32 | px(5) << 56,
+            px(5) >> 8 | px(6) << 16 | px(7) << 40,
+        ];
+        for (d, w) in dst.chunks_exact_mut(8).zip(words) {
+            d.copy_from_slice(&w.to_le_bytes());
+        }
+    }
+    for p in 8 * whole..len {
+        for c in 0..3 {
+            o[3 * p + c] = lookup(table, idx(c, p));
         }
     }
 }

@@ -8,7 +8,7 @@
 //! and `colour_site`'s term for term, so the values are bit-identical to the pair kernel the
 //! tests keep.
 
-use super::split::{colour_parity, left_of, merge, right_of, span, win, Split};
+use super::split::{colour_parity, left_of, right_of, span, win, Split};
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
@@ -43,22 +43,12 @@ pub(super) fn run<const MALVAR: bool, S: RowSink>(
             green_sites::<MALVAR>(t, s, r, g, gj0, gn, &mut gs);
             colour_sites::<MALVAR>(t, s, r, h, ci0, cn, &mut cs);
             let (even, odd) = if g == 0 { (&gs, &cs) } else { (&cs, &gs) };
-            let mut planes = [[0f32; BLOCK]; 3];
-            {
-                let [pa, pg, pb] = &mut planes;
-                merge(
-                    [&even[0][..], &even[1][..], &even[2][..]],
-                    [&odd[0][..], &odd[1][..], &odd[2][..]],
-                    n,
-                    [&mut pa[..], &mut pg[..], &mut pb[..]],
-                );
-            }
-            let [pa, pg, pb] = &planes;
-            let (pa, pg, pb) = (&pa[..n], &pg[..n], &pb[..n]);
+            let [ea, eg, eb] = even.each_ref().map(|p| &p[..]);
+            let [oa, og, ob] = odd.each_ref().map(|p| &p[..]);
             if a_is_red {
-                out.put(j, o0, [pa, pg, pb]);
+                out.put_split(j, o0, n, [ea, eg, eb], [oa, og, ob]);
             } else {
-                out.put(j, o0, [pb, pg, pa]);
+                out.put_split(j, o0, n, [eb, eg, ea], [ob, og, oa]);
             }
             o0 += n;
         }

@@ -32,7 +32,7 @@
 // Stencils read neighbours at fixed offsets from the loop index; index form says that best.
 #![allow(clippy::needless_range_loop)]
 
-use super::split::{colour_parity, left_of, merge, right_of, span, win, win_mut, Split};
+use super::split::{colour_parity, left_of, right_of, span, win, win_mut, Split};
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
@@ -64,7 +64,7 @@ pub(super) struct Planes {
     rv: Vec<f32>,
     /// Adaptive only: at red/blue sites, how far the output leans to bilinear (0 = Menon).
     wgt: Vec<f32>,
-    /// One output row: three colours' halves of each parity, then the three interleaved.
+    /// One output row: three colours' halves of each parity.
     out: Vec<f32>,
 }
 
@@ -88,7 +88,7 @@ impl Planes {
                 p.resize(len, 0.0);
             }
         }
-        let out = 6 * s.hw + 3 * tw;
+        let out = 6 * s.hw;
         if self.out.len() < out {
             self.out.resize(out, 0.0);
         }
@@ -262,10 +262,7 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
         wgt,
         s,
     };
-    let (halves, full) = orow.split_at_mut(6 * s.hw);
-    let (ba, rest) = full.split_at_mut(width);
-    let (bg, rest) = rest.split_at_mut(width);
-    let bb = &mut rest[..width];
+    let halves = &mut orow[..6 * s.hw];
     for j in 0..rows {
         let r = j + p;
         let kind: RowKind = row_kind(pat, r & 1);
@@ -304,18 +301,19 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
             (&*colour_out, &*green_out)
         };
         let hw = s.hw;
-        merge(
-            [&even[..hw], &even[hw..2 * hw], &even[2 * hw..3 * hw]],
-            [&odd[..hw], &odd[hw..2 * hw], &odd[2 * hw..3 * hw]],
-            width,
-            [&mut *ba, &mut *bg, &mut *bb],
-        );
+        let ([ea, eg, eb], [oa, og, ob]) = (thirds(even, hw), thirds(odd, hw));
         if kind.a == crate::frame::RED {
-            out.put(j, 0, [&*ba, &*bg, &*bb]);
+            out.put_split(j, 0, width, [ea, eg, eb], [oa, og, ob]);
         } else {
-            out.put(j, 0, [&*bb, &*bg, &*ba]);
+            out.put_split(j, 0, width, [eb, eg, ea], [ob, og, oa]);
         }
     }
+}
+
+/// The three `hw`-float planes of an output half row.
+#[inline(always)]
+fn thirds(h: &[f32], hw: usize) -> [&[f32]; 3] {
+    [&h[..hw], &h[hw..2 * hw], &h[2 * hw..3 * hw]]
 }
 
 /// Adaptive: `rho` (colour-difference gradient over itself plus the CFA's gradient, along

@@ -278,6 +278,25 @@ pub trait RowSink {
     /// Pixels `x0..x0 + n` of output row `j` (counted from the band's first row), `n` being
     /// the planes' common length. Every pixel of the band is put exactly once.
     fn put(&mut self, j: usize, x0: usize, rgb: [&[f32]; 3]);
+
+    /// The same `n` pixels from `x0` (even) given as their even and odd columns, as the
+    /// kernels compute them ([`split`]): pixel `x0 + 2 i` is `even[c][i]`, `x0 + 2 i + 1` is
+    /// `odd[c][i]`. A sink that can read them so saves the merge this default does.
+    fn put_split(&mut self, j: usize, x0: usize, n: usize, even: [&[f32]; 3], odd: [&[f32]; 3]) {
+        const RUN: usize = 256;
+        let mut rgb = [[0f32; RUN]; 3];
+        for o in (0..n).step_by(RUN) {
+            let m = (n - o).min(RUN);
+            let [r, g, b] = &mut rgb;
+            split::merge(
+                even.map(|p| &p[o / 2..]),
+                odd.map(|p| &p[o / 2..]),
+                m,
+                [&mut r[..m], &mut g[..m], &mut b[..m]],
+            );
+            self.put(j, x0 + o, [&r[..m], &g[..m], &b[..m]]);
+        }
+    }
 }
 
 /// Interleaved RGB f32, `width * 3` values a row.
@@ -436,6 +455,46 @@ mod tests {
         }
         assert_eq!(mirror(-1, 5), 1);
         assert_eq!(mirror(5, 5), 3);
+    }
+
+    /// The default `put_split` hands `put` the merged pixels, in runs, at the right columns.
+    #[test]
+    fn default_put_split_merges_in_order() {
+        struct Rows(Vec<[f32; 3]>);
+        impl RowSink for Rows {
+            fn put(&mut self, j: usize, x0: usize, [r, g, b]: [&[f32]; 3]) {
+                assert_eq!(j, 1);
+                for i in 0..r.len() {
+                    self.0[x0 + i] = [r[i], g[i], b[i]];
+                }
+            }
+        }
+        for n in [1usize, 2, 255, 256, 257, 600, 601] {
+            let x0 = 4;
+            let half = |p: usize, c: f32| -> Vec<f32> {
+                (0..n.div_ceil(2)).map(|i| (2 * i + p) as f32 + c).collect()
+            };
+            let (e, o) = (
+                [0.0, 0.25, 0.5].map(|c| half(0, c)),
+                [0.0, 0.25, 0.5].map(|c| half(1, c)),
+            );
+            let mut sink = Rows(vec![[f32::NAN; 3]; x0 + n]);
+            sink.put_split(
+                1,
+                x0,
+                n,
+                e.each_ref().map(|v| &v[..]),
+                o.each_ref().map(|v| &v[..]),
+            );
+            for x in 0..n {
+                assert_eq!(
+                    sink.0[x0 + x],
+                    [x as f32, x as f32 + 0.25, x as f32 + 0.5],
+                    "n {n}"
+                );
+            }
+            assert!(sink.0[..x0].iter().all(|p| p[0].is_nan()));
+        }
     }
 
     #[test]
