@@ -159,8 +159,10 @@ pub fn preferred_band_rows(method: Method) -> usize {
 /// Menon, its intermediate planes. Allocated once; a call with a larger band or width than
 /// the scratch was made for grows it (a one-off, not a per-frame cost).
 pub struct Scratch {
-    tile: Vec<f32>,
-    /// The tile split by column parity ([`split`]), which the kernels read.
+    /// One row of the tile, before it is split.
+    row: Vec<f32>,
+    /// The band's mirror-padded tile split by column parity ([`split`]), which the kernels
+    /// read.
     split: Vec<f32>,
     planes: menon::Planes,
 }
@@ -168,7 +170,7 @@ pub struct Scratch {
 impl Scratch {
     pub fn new(method: Method, width: usize, max_band_rows: usize) -> Scratch {
         let mut s = Scratch {
-            tile: Vec::new(),
+            row: Vec::new(),
             split: Vec::new(),
             planes: menon::Planes::default(),
         };
@@ -178,9 +180,8 @@ impl Scratch {
 
     fn reserve(&mut self, method: Method, width: usize, rows: usize) {
         let p = method.pad();
-        let len = (rows + 2 * p) * (width + 2 * p);
-        if self.tile.len() < len {
-            self.tile.resize(len, 0.0);
+        if self.row.len() < width + 2 * p {
+            self.row.resize(width + 2 * p, 0.0);
         }
         let split = split::Split::new(width + 2 * p).len(rows + 2 * p);
         if self.split.len() < split {
@@ -356,15 +357,14 @@ pub fn demosaic_rows_into<S: RowSink>(
     let pad = method.pad();
     let tw = width + 2 * pad;
     let th = rows + 2 * pad;
-    let tile = &mut scratch.tile[..tw * th];
     let t = &mut scratch.split[..split::Split::new(tw).len(th)];
+    let row = &mut scratch.row[..tw];
     let planes = &mut scratch.planes;
     // The tile starts `pad` rows and columns before (0, y0); `pad` is even, so the tile's
     // CFA phase is the image's shifted by y0 only.
     let pat = pattern.shifted(0, y0 & 1);
     crate::isp::simd::dispatch!({
-        fill_tile(cfa, width, height, y0, pad, th, tile);
-        split::split_tile(tile, tw, th, t);
+        fill_tile(cfa, width, height, y0, pad, th, row, t);
         let t = &*t;
         match method {
             Method::Bilinear => linear::run::<false, S>(t, tw, width, rows, pad, pat, out),
@@ -393,6 +393,10 @@ fn mirror(i: isize, n: usize) -> usize {
     }
 }
 
+/// Copies rows `y0 - pad .. y0 + th - pad` of the image, mirrored at its edges and `pad`
+/// columns wider on either side, into the parity-split tile `t`, one row at a time through
+/// `row` (`tw` floats, so the interleaved row never leaves the cache).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn fill_tile(
     cfa: Cfa,
@@ -401,17 +405,22 @@ fn fill_tile(
     y0: usize,
     pad: usize,
     th: usize,
-    tile: &mut [f32],
+    row: &mut [f32],
+    t: &mut [f32],
 ) {
     let tw = width + 2 * pad;
-    for (r, trow) in tile.chunks_exact_mut(tw).take(th).enumerate() {
+    let s = split::Split::new(tw);
+    let row = &mut row[..tw];
+    for r in 0..th {
         // Mirroring keeps the row's parity, so the source row's levels are the right ones.
         let sy = mirror(y0 as isize + r as isize - pad as isize, height);
-        cfa.row_into(sy, width, &mut trow[pad..pad + width]);
+        cfa.row_into(sy, width, &mut row[pad..pad + width]);
         for k in 0..pad {
-            trow[k] = trow[pad + mirror(k as isize - pad as isize, width)];
-            trow[pad + width + k] = trow[pad + mirror((width + k) as isize, width)];
+            row[k] = row[pad + mirror(k as isize - pad as isize, width)];
+            row[pad + width + k] = row[pad + mirror((width + k) as isize, width)];
         }
+        let (even, odd) = t[s.base(r, 0)..s.base(r + 1, 0)].split_at_mut(s.hw);
+        crate::isp::simd::deinterleave(row, even, odd);
     }
 }
 

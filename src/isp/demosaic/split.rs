@@ -81,8 +81,9 @@ pub(super) fn left_of(i0: usize, h: usize) -> isize {
     (i0 + h) as isize - 1
 }
 
-/// Splits the first `th` rows of `tw` columns of `tile` into `out`.
-#[inline(always)]
+/// Splits the first `th` rows of `tw` columns of `tile` into `out` (the ISP's tile is split
+/// row by row as it is filled; this is for tests).
+#[cfg(test)]
 pub(super) fn split_tile(tile: &[f32], tw: usize, th: usize, out: &mut [f32]) {
     let s = Split::new(tw);
     for (r, row) in tile.chunks_exact(tw).take(th).enumerate() {
