@@ -32,7 +32,7 @@ fn srgb_index(x: f32) -> u16 {
 }
 
 /// Pixels per block of [`ToneLut::apply_planes`] (its indices stay on the stack).
-const PLANE_BLOCK: usize = 64;
+const PLANE_BLOCK: usize = 256;
 
 /// Table steps over [0, 1]; the table has one entry more, for x = 1.
 pub const LUT_STEPS: usize = 8192;

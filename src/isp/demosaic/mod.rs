@@ -4,7 +4,8 @@
 //! Every method is a pure function of the CFA plane: the ISP plan calls [`demosaic_rows`] on
 //! row bands from several threads over one shared read-only plane, so a call may read rows
 //! outside its band but writes only its own output. Borders are handled once, up front: the
-//! band plus a margin is copied into a mirror-padded tile in the caller's [`Scratch`], and the
+//! band plus a margin is copied into a mirror-padded tile in the caller's [`Scratch`], split by
+//! column parity ([`split`], so each kernel runs over only the sites it serves), and the
 //! kernels then run on the tile's interior without any edge tests. Mirroring without repeating
 //! the edge sample (`-1 -> 1`) keeps the CFA phase, so the kernels never see a wrong colour.
 //! Because the tile is a window onto one virtual, infinitely mirrored image, a row comes out
