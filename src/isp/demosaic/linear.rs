@@ -29,7 +29,7 @@ pub(super) fn run<const MALVAR: bool, S: RowSink>(
         let a_is_red = kind.a == crate::frame::RED;
         let h = colour_parity(pat, r);
         let g = 1 - h;
-        // Blocks of columns, so that the halves and the merged planes stay on the stack.
+        // Blocks of columns, so that the halves stay on the stack.
         let mut o0 = 0;
         while o0 < width {
             let n = (width - o0).min(BLOCK);

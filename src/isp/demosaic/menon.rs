@@ -319,9 +319,9 @@ fn thirds(h: &[f32], hw: usize) -> [&[f32]; 3] {
 /// Adaptive: `rho` (colour-difference gradient over itself plus the CFA's gradient, along
 /// the chosen direction) at which the blend towards bilinear starts and where it is complete,
 /// and the floor that keeps flat areas at Menon. Tuned on Kodak24 against the saturated set.
-const RHO_LO: f32 = 0.35;
-const RHO_HI: f32 = 0.65;
-const RHO_EPS: f32 = 0.1;
+pub(super) const RHO_LO: f32 = 0.35;
+pub(super) const RHO_HI: f32 = 0.65;
+pub(super) const RHO_EPS: f32 = 0.1;
 /// Adaptive: floor of the green differences in [`side`] (on the 0..1 scale), so that in
 /// smooth areas the two neighbours count about equally.
 const SIDE_EPS: f32 = 0.1;
@@ -366,14 +366,14 @@ fn taps_v(pl: &[f32], s: Split, r: usize, h: usize, i0: usize, n: usize) -> [&[f
 /// The classifier's sum at window index `i`: the first two taps weigh 3, the rest 1 (taps
 /// from [`taps_h`] or [`taps_v`]).
 #[inline(always)]
-fn sum_taps(t: &[&[f32]; 8], i: usize) -> f32 {
+pub(super) fn sum_taps(t: &[&[f32]; 8], i: usize) -> f32 {
     3.0 * (t[0][i] + t[1][i]) + t[2][i] + t[3][i] + t[4][i] + t[5][i] + t[6][i] + t[7][i]
 }
 
 /// `if c { a } else { b }` as bit operations. Written as a select of two loads, LLVM turns
 /// it into a load from a selected address, which the vectoriser can only do lane by lane.
 #[inline(always)]
-fn pick(c: bool, a: f32, b: f32) -> f32 {
+pub(super) fn pick(c: bool, a: f32, b: f32) -> f32 {
     let m = u32::from(c).wrapping_neg();
     f32::from_bits(b.to_bits() ^ ((a.to_bits() ^ b.to_bits()) & m))
 }
@@ -382,7 +382,7 @@ fn pick(c: bool, a: f32, b: f32) -> f32 {
 /// `g0`: inverse-square in the green difference, so across a colour edge the neighbour on
 /// the site's own side wins; equal differences give one half.
 #[inline(always)]
-fn side(g0: f32, g1: f32, g2: f32) -> f32 {
+pub(super) fn side(g0: f32, g1: f32, g2: f32) -> f32 {
     let (d1, d2) = ((g0 - g1).abs() + SIDE_EPS, (g0 - g2).abs() + SIDE_EPS);
     let (e1, e2) = (d2 * d2, d1 * d1);
     e1 / (e1 + e2)

@@ -5,6 +5,9 @@
 // Stencils read neighbours at fixed offsets from the loop index; index form says that best.
 #![allow(clippy::needless_range_loop)]
 
+// The per-value helpers and constants are the split form's own: what this oracle checks is
+// the schedule (which sites, which planes, which offsets), not the formulas.
+use super::menon::{pick, side, sum_taps, RHO_EPS, RHO_HI, RHO_LO};
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
@@ -231,16 +234,6 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
     }
 }
 
-/// Adaptive: `rho` (colour-difference gradient over itself plus the CFA's gradient, along
-/// the chosen direction) at which the blend towards bilinear starts and where it is complete,
-/// and the floor that keeps flat areas at Menon. Tuned on Kodak24 against the saturated set.
-const RHO_LO: f32 = 0.35;
-const RHO_HI: f32 = 0.65;
-const RHO_EPS: f32 = 0.1;
-/// Adaptive: floor of the green differences in [`side`] (on the 0..1 scale), so that in
-/// smooth areas the two neighbours count about equally.
-const SIDE_EPS: f32 = 0.1;
-
 /// `n` values of row `r` of a plane from column `x0 + dx`. Loops index these windows from 0,
 /// so every access is provably in bounds and the loop vectorises.
 #[inline(always)]
@@ -278,31 +271,6 @@ fn taps_v(pl: &[f32], tw: usize, r: usize, x0: usize, n: usize) -> [&[f32]; 8] {
         win(pl, tw, r, x0, 2, n),
         win(pl, tw, r - 2, x0, 2, n),
     ]
-}
-
-/// The classifier's sum at window index `i`: the first two taps weigh 3, the rest 1 (taps
-/// from [`taps_h`] or [`taps_v`]).
-#[inline(always)]
-fn sum_taps(t: &[&[f32]; 8], i: usize) -> f32 {
-    3.0 * (t[0][i] + t[1][i]) + t[2][i] + t[3][i] + t[4][i] + t[5][i] + t[6][i] + t[7][i]
-}
-
-/// `if c { a } else { b }` as bit operations. Written as a select of two loads, LLVM turns
-/// it into a load from a selected address, which the vectoriser can only do lane by lane.
-#[inline(always)]
-fn pick(c: bool, a: f32, b: f32) -> f32 {
-    let m = u32::from(c).wrapping_neg();
-    f32::from_bits(b.to_bits() ^ ((a.to_bits() ^ b.to_bits()) & m))
-}
-
-/// Weight of the first of two neighbours (greens `g1`, `g2`) for a site whose green is
-/// `g0`: inverse-square in the green difference, so across a colour edge the neighbour on
-/// the site's own side wins; equal differences give one half.
-#[inline(always)]
-fn side(g0: f32, g1: f32, g2: f32) -> f32 {
-    let (d1, d2) = ((g0 - g1).abs() + SIDE_EPS, (g0 - g2).abs() + SIDE_EPS);
-    let (e1, e2) = (d2 * d2, d1 * d1);
-    e1 / (e1 + e2)
 }
 
 /// |h(x) - h(x + 2)| over rows `rows_h` into `out_h` and |v(r) - v(r + 2)| over rows `rows_v`
