@@ -169,19 +169,12 @@ impl ToneLut {
             let [r, g, b] = planes.map(|p| &p[k0..k0 + len]);
             match self.curve {
                 Curve::Linear => {
+                    // Not a hot path (the linear curve is for inspection), so through a row.
+                    let mut row = [0u8; PLANE_BLOCK];
                     for c in 0..3 {
-                        let at = |i: usize| 3 * i + c;
-                        match matrix {
-                            None => {
-                                for (i, &x) in [r, g, b][c].iter().enumerate() {
-                                    o[at(i)] = linear_byte(x);
-                                }
-                            }
-                            Some(m) => {
-                                for (i, ((&r, &g), &b)) in r.iter().zip(g).zip(b).enumerate() {
-                                    o[at(i)] = linear_byte(color::mix(&m[c], r, g, b));
-                                }
-                            }
+                        channel_map(matrix, [r, g, b], c, linear_byte, &mut row[..len]);
+                        for (i, &v) in row[..len].iter().enumerate() {
+                            o[3 * i + c] = v;
                         }
                     }
                 }
@@ -189,19 +182,7 @@ impl ToneLut {
                     let table = self.srgb_table();
                     let mut idx = [[0u16; PLANE_BLOCK]; 3];
                     for (c, ix) in idx.iter_mut().enumerate() {
-                        let ix = &mut ix[..len];
-                        match matrix {
-                            None => {
-                                for (i, &x) in ix.iter_mut().zip([r, g, b][c]) {
-                                    *i = srgb_index(x);
-                                }
-                            }
-                            Some(m) => {
-                                for (((i, &r), &g), &b) in ix.iter_mut().zip(r).zip(g).zip(b) {
-                                    *i = srgb_index(color::mix(&m[c], r, g, b));
-                                }
-                            }
-                        }
+                        channel_map(matrix, [r, g, b], c, srgb_index, &mut ix[..len]);
                     }
                     let [ir, ig, ib] = &idx;
                     assemble(table, len, |c, p| [ir, ig, ib][c][p], o);
@@ -236,22 +217,13 @@ impl ToneLut {
             let d = odd.map(|p| &p[h0..h0 + lo]);
             match self.curve {
                 Curve::Linear => {
+                    let mut row = [0u8; PLANE_BLOCK / 2];
                     for c in 0..3 {
                         for (half, src) in [(0, e), (1, d)] {
-                            let [r, g, b] = src;
-                            let at = |i: usize| 3 * (2 * i + half) + c;
-                            match matrix {
-                                None => {
-                                    for (i, &x) in src[c].iter().enumerate() {
-                                        o[at(i)] = linear_byte(x);
-                                    }
-                                }
-                                Some(m) => {
-                                    let px = r.iter().zip(g).zip(b).enumerate();
-                                    for (i, ((&r, &g), &b)) in px {
-                                        o[at(i)] = linear_byte(color::mix(&m[c], r, g, b));
-                                    }
-                                }
+                            let n = src[c].len();
+                            channel_map(matrix, src, c, linear_byte, &mut row[..n]);
+                            for (i, &v) in row[..n].iter().enumerate() {
+                                o[3 * (2 * i + half) + c] = v;
                             }
                         }
                     }
@@ -260,22 +232,8 @@ impl ToneLut {
                     let table = self.srgb_table();
                     let mut idx = [[[0u16; PLANE_BLOCK / 2]; 3]; 2];
                     for (half, src) in [e, d].into_iter().enumerate() {
-                        let [r, g, b] = src;
                         for (c, ix) in idx[half].iter_mut().enumerate() {
-                            let ix = &mut ix[..src[c].len()];
-                            match matrix {
-                                None => {
-                                    for (i, &x) in ix.iter_mut().zip(src[c]) {
-                                        *i = srgb_index(x);
-                                    }
-                                }
-                                Some(m) => {
-                                    let px = ix.iter_mut().zip(r).zip(g).zip(b);
-                                    for (((i, &r), &g), &b) in px {
-                                        *i = srgb_index(color::mix(&m[c], r, g, b));
-                                    }
-                                }
-                            }
+                            channel_map(matrix, src, c, srgb_index, &mut ix[..src[c].len()]);
                         }
                     }
                     let [ie, io] = &idx;
@@ -310,6 +268,32 @@ impl ToneLut {
                         *o = lookup(table, i);
                     }
                 }
+            }
+        }
+    }
+}
+
+/// `out[i] = f(x)` for every pixel `i` of the planes (as many as `out` holds), `x` being
+/// channel `c` of the pixel, or row `c` of `matrix` times it (the value
+/// [`color::apply_row`] gives). The one loop of both plane entry points, for both curves; the
+/// match is outside it and the output is zipped, not indexed, so each arm vectorises.
+#[inline(always)]
+fn channel_map<T>(
+    matrix: Option<&Mat3>,
+    [r, g, b]: [&[f32]; 3],
+    c: usize,
+    f: impl Fn(f32) -> T,
+    out: &mut [T],
+) {
+    match matrix {
+        None => {
+            for (o, &x) in out.iter_mut().zip([r, g, b][c]) {
+                *o = f(x);
+            }
+        }
+        Some(m) => {
+            for (((o, &r), &g), &b) in out.iter_mut().zip(r).zip(g).zip(b) {
+                *o = f(color::mix(&m[c], r, g, b));
             }
         }
     }
