@@ -8,7 +8,7 @@
 //! and `colour_site`'s term for term, so the values are bit-identical to the pair kernel the
 //! tests keep.
 
-use super::split::{colour_parity, left_of, right_of, span, win, Split};
+use super::split::{colour_parity, left_of, put_sites, right_of, span, win, Split};
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
@@ -42,14 +42,8 @@ pub(super) fn run<const MALVAR: bool, S: RowSink>(
             let mut cs = [[0f32; BLOCK / 2]; 3];
             green_sites::<MALVAR>(t, s, r, g, gj0, gn, &mut gs);
             colour_sites::<MALVAR>(t, s, r, h, ci0, cn, &mut cs);
-            let (even, odd) = if g == 0 { (&gs, &cs) } else { (&cs, &gs) };
-            let [ea, eg, eb] = even.each_ref().map(|p| &p[..]);
-            let [oa, og, ob] = odd.each_ref().map(|p| &p[..]);
-            if a_is_red {
-                out.put_split(j, o0, n, [ea, eg, eb], [oa, og, ob]);
-            } else {
-                out.put_split(j, o0, n, [eb, eg, ea], [ob, og, oa]);
-            }
+            let (green, colour) = (gs.each_ref().map(|p| &p[..]), cs.each_ref().map(|p| &p[..]));
+            put_sites(out, j, o0, n, g, a_is_red, green, colour);
             o0 += n;
         }
     }

@@ -32,7 +32,7 @@
 // Stencils read neighbours at fixed offsets from the loop index; index form says that best.
 #![allow(clippy::needless_range_loop)]
 
-use super::split::{colour_parity, left_of, right_of, span, win, win_mut, Split};
+use super::split::{colour_parity, left_of, put_sites, right_of, span, win, win_mut, Split};
 use super::{row_kind, RowKind, RowSink};
 use crate::frame::BayerPattern;
 
@@ -271,42 +271,21 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
         // Output column o is tile column PAD + o, of the same parity (PAD is even).
         let (gi0, gn) = span(p, p + width, g);
         let (ci0, cn) = span(p, p + width, h);
-        let (green_out, colour_out) = halves.split_at_mut(3 * s.hw);
-        {
-            let (o0, rest) = green_out.split_at_mut(s.hw);
-            let (o1, o2) = rest.split_at_mut(s.hw);
-            green_sites::<ADAPT>(
-                &src,
-                r,
-                g,
-                gi0,
-                [&mut o0[..gn], &mut o1[..gn], &mut o2[..gn]],
-            );
-        }
-        {
-            let (o0, rest) = colour_out.split_at_mut(s.hw);
-            let (o1, o2) = rest.split_at_mut(s.hw);
-            colour_sites::<REFINE, ADAPT>(
-                &src,
-                r,
-                h,
-                ci0,
-                [&mut o0[..cn], &mut o1[..cn], &mut o2[..cn]],
-            );
-        }
-        // The even output columns are the green sites' when their parity is 0.
-        let (even, odd) = if g == 0 {
-            (&*green_out, &*colour_out)
-        } else {
-            (&*colour_out, &*green_out)
-        };
         let hw = s.hw;
-        let ([ea, eg, eb], [oa, og, ob]) = (thirds(even, hw), thirds(odd, hw));
-        if kind.a == crate::frame::RED {
-            out.put_split(j, 0, width, [ea, eg, eb], [oa, og, ob]);
-        } else {
-            out.put_split(j, 0, width, [eb, eg, ea], [ob, og, oa]);
-        }
+        let (green_out, colour_out) = halves.split_at_mut(3 * hw);
+        green_sites::<ADAPT>(&src, r, g, gi0, thirds_mut(green_out, hw, gn));
+        colour_sites::<REFINE, ADAPT>(&src, r, h, ci0, thirds_mut(colour_out, hw, cn));
+        let (green, colour) = (thirds(green_out, hw), thirds(colour_out, hw));
+        put_sites(
+            out,
+            j,
+            0,
+            width,
+            g,
+            kind.a == crate::frame::RED,
+            green,
+            colour,
+        );
     }
 }
 
@@ -314,6 +293,14 @@ pub(super) fn run<const REFINE: bool, const ADAPT: bool, S: RowSink>(
 #[inline(always)]
 fn thirds(h: &[f32], hw: usize) -> [&[f32]; 3] {
     [&h[..hw], &h[hw..2 * hw], &h[2 * hw..3 * hw]]
+}
+
+/// The first `n` floats of each of the three planes of an output half row, to write.
+#[inline(always)]
+fn thirds_mut(h: &mut [f32], hw: usize, n: usize) -> [&mut [f32]; 3] {
+    let (a, rest) = h.split_at_mut(hw);
+    let (b, c) = rest.split_at_mut(hw);
+    [&mut a[..n], &mut b[..n], &mut c[..n]]
 }
 
 /// Adaptive: `rho` (colour-difference gradient over itself plus the CFA's gradient, along

@@ -10,7 +10,7 @@
 //! two columns is one index, a step of one is the other half, at the same index or one off
 //! ([`left_of`], [`right_of`]). Outputs go back to interleaved rows once, at the end.
 
-use super::row_kind;
+use super::{row_kind, RowSink};
 use crate::frame::BayerPattern;
 
 /// Where a tile position lives: row `r`'s columns of parity `h` are the `hw` floats from
@@ -79,6 +79,34 @@ pub(super) fn right_of(i0: usize, h: usize) -> isize {
 #[inline(always)]
 pub(super) fn left_of(i0: usize, h: usize) -> isize {
     (i0 + h) as isize - 1
+}
+
+/// Hands the sink pixels `x0..x0 + n` of output row `j` from the row's two kinds of site,
+/// each given as (the row's colour, green, the other colour): `green` for the sites of
+/// parity `g`, `colour` for the others; `a_is_red` says which colour the row has.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(super) fn put_sites<'a, S: RowSink>(
+    out: &mut S,
+    j: usize,
+    x0: usize,
+    n: usize,
+    g: usize,
+    a_is_red: bool,
+    green: [&'a [f32]; 3],
+    colour: [&'a [f32]; 3],
+) {
+    let (even, odd) = if g == 0 {
+        (green, colour)
+    } else {
+        (colour, green)
+    };
+    if a_is_red {
+        out.put_split(j, x0, n, even, odd);
+    } else {
+        let swap = |[a, gr, b]: [&'a [f32]; 3]| [b, gr, a];
+        out.put_split(j, x0, n, swap(even), swap(odd));
+    }
 }
 
 /// Splits the first `th` rows of `tw` columns of `tile` into `out` (the ISP's tile is split
