@@ -77,7 +77,7 @@ fn bench(c: &mut Criterion) {
         ("shades-of-grey", WhiteBalance::ShadesOfGrey),
         ("grey-edge", WhiteBalance::GreyEdge),
     ] {
-        g.bench_function(name, |b| b.iter(|| gains(&mode, &raw).unwrap()));
+        g.bench_function(name, |b| b.iter(|| gains(&mode, &raw.image()).unwrap()));
     }
     g.finish();
 }

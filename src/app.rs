@@ -12,9 +12,9 @@ use crate::geometry::CameraInfo;
 use crate::graph::bands::BandPool;
 use crate::graph::pipeline::{self, GraphOptions, RunReport};
 use crate::graph::sinks::{fnv1a64, FrameWriter, LocalSink};
-use crate::graph::source::ReplaySource;
 use crate::isp::plan::IspPlan;
 use crate::recording::Recording;
+use crate::sources::replay::ReplaySource;
 
 /// What a replay did: the graph's report, each frame's (sequence, FNV-1a 64 hash of its RGB
 /// bytes), and the camera name.
@@ -124,7 +124,7 @@ pub fn prepare_replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<
     })?;
     let plan = Arc::new(IspPlan::new(
         &cfg.isp,
-        &first,
+        &first.image(),
         calibration,
         cfg.graph.threads,
     )?);
@@ -193,7 +193,7 @@ pub fn develop_file(cfg: &Config, path: &Path, threads: usize) -> Result<crate::
     let mut cfg = cfg.clone();
     let frame = load_input(path, &mut cfg)?;
     let calibration = calibration_for(&cfg, None)?;
-    let plan = IspPlan::new(&cfg.isp, &frame, calibration, threads)?;
+    let plan = IspPlan::new(&cfg.isp, &frame.image(), calibration, threads)?;
     let pool = Arc::new(BandPool::new(threads));
     plan.develop_frame(&pool.runner(), &frame)
 }

@@ -1,9 +1,20 @@
 //! Image types every stage speaks: the RAW frame as it comes off a sensor or out of a DNG, and
 //! the 8-bit RGB frame the ISP hands to sinks.
 //!
-//! Conventions: row-major, no padding (stride = width * samples), (0,0) is the top-left pixel.
+//! Conventions: row-major, (0,0) is the top-left pixel. A decoded `RawFrame` has no padding
+//! (stride = width * samples); a `RawImage` is a view that may also describe a driver's buffer
+//! as the sensor sent it (a stride with padding, 8-bit or MIPI-packed samples), so the ISP can
+//! read a live camera's memory in place.
 
 use std::fmt;
+
+mod image_view;
+pub mod packing;
+pub mod video;
+
+pub use image_view::{RawImage, Samples};
+pub use packing::Packing;
+pub use video::{VideoFormat, VideoImage, YcbcrEncoding};
 
 /// Colour of a CFA site: indices into an RGB triple.
 pub const RED: usize = 0;
@@ -165,6 +176,20 @@ impl RawFrame {
 
     pub fn samples_per_row(&self) -> usize {
         self.width * self.layout.samples_per_pixel()
+    }
+
+    /// The frame as the view the ISP reads.
+    pub fn image(&self) -> RawImage<'_> {
+        RawImage {
+            width: self.width,
+            height: self.height,
+            layout: self.layout,
+            samples: Samples::U16 {
+                data: &self.data,
+                stride: self.samples_per_row(),
+            },
+            meta: &self.meta,
+        }
     }
 }
 

@@ -193,14 +193,14 @@ fn sigma_from_raw_sees_the_read_noise() {
             demosaiced: false,
         };
         let want = 255.0 * dn / 3839.0 * rms_gain;
-        let lin = sigma_from_raw(&f, &path(false));
+        let lin = sigma_from_raw(&f.image(), &path(false));
         assert!(
             (lin - want).abs() <= 0.2 * want,
             "{dn} DN: want {want:.2}, got {lin:.2}"
         );
         // The sRGB curve is steeper than 1 below 0.38 in linear, where most of this scene is
         // (measured ratio 1.24), and nowhere steeper than 12.92.
-        let srgb = sigma_from_raw(&f, &path(true));
+        let srgb = sigma_from_raw(&f.image(), &path(true));
         assert!(
             (1.1 * lin..3.0 * lin).contains(&srgb),
             "{dn} DN: sRGB {srgb:.2}, linear {lin:.2}"

@@ -8,11 +8,12 @@ use std::time::Duration;
 
 use pinhole::config::{IspConfig, OnBadFrame};
 use pinhole::frame::RawFrame;
-use pinhole::graph::pipeline::{self, FrameSource, GraphOptions, RunReport, SourceFrame};
+use pinhole::graph::pipeline::{self, GraphOptions, RunReport};
 use pinhole::graph::sink::FrameSink;
 use pinhole::graph::sinks::{fnv1a64, LocalSink};
-use pinhole::graph::source::RepeatSource;
 use pinhole::isp::plan::IspPlan;
+use pinhole::sources::replay::RepeatSource;
+use pinhole::sources::{Captured, FrameSource, SourceFrame};
 use pinhole::Error;
 
 fn frame() -> Arc<RawFrame> {
@@ -21,7 +22,7 @@ fn frame() -> Arc<RawFrame> {
 
 fn plan(threads: usize, calibrated: bool) -> Arc<IspPlan> {
     let cal = calibrated.then(|| pinhole::bench_input::bench_calibration(256, 160));
-    Arc::new(IspPlan::new(&IspConfig::default(), &frame(), cal, threads).unwrap())
+    Arc::new(IspPlan::new(&IspConfig::default(), &frame().image(), cal, threads).unwrap())
 }
 
 /// A sink that records hashes and can be slowed down.
@@ -116,7 +117,7 @@ impl FrameSource for Flaky {
                 "truncated",
             )));
         }
-        Some(SourceFrame::Frame(frame(), None))
+        Some(SourceFrame::Frame(Captured::decoded(frame(), None)))
     }
     fn is_live(&self) -> bool {
         self.live

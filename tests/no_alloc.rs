@@ -9,8 +9,8 @@ use std::sync::Arc;
 use pinhole::config::{Denoise, IspConfig};
 use pinhole::graph::pipeline::{self, GraphOptions};
 use pinhole::graph::sinks::LocalSink;
-use pinhole::graph::source::RepeatSource;
 use pinhole::isp::plan::IspPlan;
+use pinhole::sources::replay::RepeatSource;
 
 struct Counting;
 
@@ -45,7 +45,7 @@ fn count_steady_state(isp: IspConfig, calibrated: bool, threads: usize) -> (u64,
     let (w, h) = (320, 240);
     let frame = pinhole::bench_input::bench_frame(w, h);
     let cal = calibrated.then(|| pinhole::bench_input::bench_calibration(w, h));
-    let plan = Arc::new(IspPlan::new(&isp, &frame, cal, threads).unwrap());
+    let plan = Arc::new(IspPlan::new(&isp, &frame.image(), cal, threads).unwrap());
     let len = plan.output_len();
     let seen = Arc::new(AtomicU64::new(0));
     let seen_in_sink = Arc::clone(&seen);

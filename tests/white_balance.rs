@@ -16,8 +16,8 @@ fn render(cct: f64, seed: u64) -> (RawFrame, [f32; 3]) {
 #[test]
 fn modes() {
     let (f, truth) = render(3500.0, 3);
-    assert_eq!(gains(&WhiteBalance::None, &f).unwrap(), [1.0; 3]);
-    let g = gains(&WhiteBalance::AsShot, &f).unwrap();
+    assert_eq!(gains(&WhiteBalance::None, &f.image()).unwrap(), [1.0; 3]);
+    let g = gains(&WhiteBalance::AsShot, &f.image()).unwrap();
     for c in 0..3 {
         assert!(
             (g[c] * truth[c] - 1.0).abs() < 1e-5,
@@ -25,23 +25,23 @@ fn modes() {
         );
     }
     assert_eq!(
-        gains(&WhiteBalance::Manual([4.0, 2.0, 3.0]), &f).unwrap(),
+        gains(&WhiteBalance::Manual([4.0, 2.0, 3.0]), &f.image()).unwrap(),
         [2.0, 1.0, 1.5]
     );
-    assert!(gains(&WhiteBalance::Manual([1.0, 0.0, 1.0]), &f).is_err());
+    assert!(gains(&WhiteBalance::Manual([1.0, 0.0, 1.0]), &f.image()).is_err());
 }
 
 #[test]
 fn as_shot_without_the_tag_is_a_distinct_error() {
     let (mut f, _) = render(5000.0, 1);
     f.meta.as_shot_neutral = None;
-    match gains(&WhiteBalance::AsShot, &f) {
+    match gains(&WhiteBalance::AsShot, &f.image()) {
         Err(Error::MissingMetadata { tag, .. }) => assert_eq!(tag, "AsShotNeutral"),
         other => panic!("expected MissingMetadata, got {other:?}"),
     }
     f.meta.as_shot_neutral = Some([0.5, 1.0, f32::NAN]);
     assert!(matches!(
-        gains(&WhiteBalance::AsShot, &f),
+        gains(&WhiteBalance::AsShot, &f.image()),
         Err(Error::Invalid(_))
     ));
 }
@@ -52,7 +52,7 @@ fn estimators_recover_a_known_illuminant() {
     // mean angular error is under 10 degrees, and the better of shades-of-grey and grey-edge
     // beats grey-world on average.
     let (f, truth) = render(5003.0, 21);
-    let e = estimate_illuminant(&f, Estimator::ShadesOfGrey).unwrap();
+    let e = estimate_illuminant(&f.image(), Estimator::ShadesOfGrey).unwrap();
     assert!(angular_error_deg(e, truth) < 15.0, "{e:?} vs {truth:?}");
     let r = awb_report(&SynthSensor::default(), &[2856.0, 5003.0, 7500.0], 12).unwrap();
     eprintln!("{r:?}");
@@ -98,7 +98,7 @@ fn linear_rgb_and_grey_scene() {
         Estimator::ShadesOfGrey,
         Estimator::GreyEdge,
     ] {
-        let e = estimate_illuminant(&f, est).unwrap();
+        let e = estimate_illuminant(&f.image(), est).unwrap();
         assert!(angular_error_deg(e, light) < 0.5, "{est:?} {e:?}");
     }
 }
@@ -108,11 +108,11 @@ fn unusable_frames_are_errors_not_panics() {
     let (mut f, _) = render(5000.0, 2);
     let full = (1u16 << 12) - 1;
     f.data.iter_mut().for_each(|v| *v = full);
-    assert!(estimate_illuminant(&f, Estimator::GreyWorld).is_err());
+    assert!(estimate_illuminant(&f.image(), Estimator::GreyWorld).is_err());
     f.data.truncate(10);
-    assert!(estimate_illuminant(&f, Estimator::GreyEdge).is_err());
+    assert!(estimate_illuminant(&f.image(), Estimator::GreyEdge).is_err());
     let (mut f, _) = render(5000.0, 2);
     f.meta.white_level = [100.0; 4];
     f.meta.black_level = [200.0; 4];
-    assert!(gains(&WhiteBalance::GreyWorld, &f).is_err());
+    assert!(gains(&WhiteBalance::GreyWorld, &f.image()).is_err());
 }

@@ -19,8 +19,8 @@ use anyhow::{Context, Result};
 use pinhole::graph::bands::BandPool;
 use pinhole::graph::pipeline::{self, GraphOptions};
 use pinhole::graph::sinks::LocalSink;
-use pinhole::graph::source::RepeatSource;
 use pinhole::isp::plan::IspPlan;
+use pinhole::sources::replay::RepeatSource;
 
 use super::isp_flags::{load_config, IspFlags};
 
@@ -78,13 +78,18 @@ pub fn run(a: Args) -> Result<()> {
         }
     };
     let threads = a.threads.clamp(1, 64);
-    let plan = Arc::new(IspPlan::new(&cfg.isp, &frame, calibration, threads)?);
+    let plan = Arc::new(IspPlan::new(
+        &cfg.isp,
+        &frame.image(),
+        calibration,
+        threads,
+    )?);
     let frame = Arc::new(frame);
 
     // Latency: every stage in turn on this thread's runner, buffers allocated up front.
     let pool = Arc::new(BandPool::new(threads));
     let runner = pool.runner();
-    let params = plan.frame_params(&frame)?;
+    let params = plan.frame_params(&frame.image())?;
     let mut plane = vec![0f32; plan.plane_len()];
     let mut dev_scratch: Vec<_> = (0..plan.bands).map(|_| plan.develop_scratch()).collect();
     let mut den_scratch: Vec<_> = (0..plan.bands).map(|_| plan.denoise_scratch()).collect();
@@ -108,7 +113,7 @@ pub fn run(a: Args) -> Result<()> {
             let t0 = Instant::now();
             plan.develop(
                 &runner,
-                &frame,
+                &frame.image(),
                 &params,
                 &mut plane,
                 &mut rgb,

@@ -39,12 +39,12 @@ pub fn run(a: Args) -> Result<()> {
     a.isp.apply(&mut cfg)?;
     let frame = pinhole::app::load_input(&a.input, &mut cfg)?;
     let calibration = pinhole::app::calibration_for(&cfg, None)?;
-    let plan = IspPlan::new(&cfg.isp, &frame, calibration, a.threads)?;
+    let plan = IspPlan::new(&cfg.isp, &frame.image(), calibration, a.threads)?;
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }
     if cfg.isp.denoise == pinhole::config::Denoise::Auto {
-        if let Some(sigma) = plan.frame_params(&frame)?.sigma {
+        if let Some(sigma) = plan.frame_params(&frame.image())?.sigma {
             eprintln!(
                 "pinhole: denoise auto: sigma {sigma:.1} (8-bit output units, from the noise in \
                  the input data)"

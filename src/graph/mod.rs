@@ -1,5 +1,5 @@
 //! The stage graph: bounded lock-free queues between stages, pooled buffers, row-band workers.
-//! `pipeline` is the running graph; `source` replays recordings; `sinks` are the in-process
+//! `pipeline` is the running graph (its sources are `crate::sources`); `sinks` are the in-process
 //! destinations; `sink` is the contract every destination (shared memory too) implements;
 //! `recalibrate` hands a changed calibration file to a running graph.
 
@@ -10,5 +10,4 @@ pub mod pool;
 pub mod recalibrate;
 pub mod sink;
 pub mod sinks;
-pub mod source;
 pub mod stats;

@@ -14,33 +14,16 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::config::OnBadFrame;
-use crate::error::{Error, Result};
-use crate::frame::RawFrame;
+use crate::error::Result;
+use crate::frame::RawImage;
 use crate::isp::plan::{DevelopScratch, FrameParams, IspPlan, Rectification};
+use crate::sources::{FrameSource, Pixels, SourceFrame};
 
 use super::bands::{BandPool, BandRunner};
 use super::link::{CloseOnDrop, Link};
 use super::pool::{Pool, Pooled};
 use super::sink::{FrameInfo, FrameSink, PixelFormat};
 use super::stats::StageStats;
-
-/// What a source yields.
-pub enum SourceFrame {
-    /// A frame and the timestamp its recording gives it.
-    Frame(Arc<RawFrame>, Option<u64>),
-    /// A frame that could not be read; `error` says why.
-    Bad(Error),
-}
-
-/// Where frames come from. `next` blocks until the frame is due (pacing is the source's job).
-pub trait FrameSource: Send {
-    /// The next frame, or None at the end of the stream.
-    fn next_frame(&mut self, stop: &AtomicBool) -> Option<SourceFrame>;
-    /// Live sources drop the oldest queued frame when the graph falls behind; replay waits.
-    fn is_live(&self) -> bool {
-        false
-    }
-}
 
 /// Makes the sink on the thread that will use it (shared-memory publishers are not `Send`).
 pub type SinkFactory = Box<dyn FnOnce() -> Result<Box<dyn FrameSink>> + Send>;
@@ -141,7 +124,7 @@ impl RunReport {
 }
 
 struct RawMsg {
-    frame: Arc<RawFrame>,
+    pixels: Pixels,
     info: FrameInfo,
 }
 
@@ -225,8 +208,8 @@ pub fn run(
                 let Some(item) = source.next_frame(&stop) else {
                     break;
                 };
-                let (frame, recorded) = match item {
-                    SourceFrame::Frame(f, r) => (f, r),
+                let captured = match item {
+                    SourceFrame::Frame(c) => c,
                     SourceFrame::Bad(e) => {
                         counters.bad.fetch_add(1, Ordering::Relaxed);
                         seq += 1;
@@ -244,18 +227,25 @@ pub fn run(
                         continue;
                     }
                 };
-                let (mono, wall) = now_ns();
+                let (now_mono, now_wall) = now_ns();
+                // A driver's timestamp is when the frame was captured: the wall clock of that
+                // instant is now's, less the time since.
+                let mono = captured.monotonic_ns.unwrap_or(now_mono).min(now_mono);
+                let wall = now_wall.saturating_sub(now_mono - mono);
                 let info = FrameInfo {
                     sequence: seq,
                     capture_monotonic_ns: mono,
                     capture_wall_ns: wall,
-                    recorded_ns: recorded,
+                    recorded_ns: captured.recorded_ns,
+                    driver_sequence: captured.driver_sequence,
+                    driver_dropped: captured.driver_dropped,
+                    pipeline_dropped: counters.dropped.load(Ordering::Relaxed),
                     width: 0,
                     height: 0,
                     stride: 0,
                     format: PixelFormat::Rgb8,
-                    exposure_s: frame.meta.exposure_s,
-                    gain: frame.meta.gain,
+                    exposure_s: captured.exposure_s,
+                    gain: captured.gain,
                     wb_gains: [1.0; 3],
                     calibration_id: 0,
                     intrinsics: None,
@@ -263,7 +253,10 @@ pub fn run(
                 seq += 1;
                 counters.frames_in.fetch_add(1, Ordering::Relaxed);
                 stats.record(t0.elapsed(), out.len());
-                let msg = RawMsg { frame, info };
+                let msg = RawMsg {
+                    pixels: captured.pixels,
+                    info,
+                };
                 if live {
                     // Never block a live camera: make room by dropping the oldest waiting frame.
                     if out.send_dropping_oldest(msg).is_some() {
@@ -446,7 +439,7 @@ fn stage_loop(
                     None => rx.recv(&ctx.stop),
                 };
                 match received {
-                    Some(m) => (Some(m.frame), None, m.info, q),
+                    Some(m) => (Some(m.pixels), None, m.info, q),
                     None => break,
                 }
             }
@@ -467,7 +460,13 @@ fn stage_loop(
         };
         let t0 = Instant::now();
         let mut params: Option<FrameParams> = None;
-        if let Some(frame) = &raw {
+        // The RAW view of a decoded frame or of a driver's buffer, read in place.
+        let image: Option<RawImage> = match &raw {
+            Some(Pixels::Decoded(f)) => Some(f.image()),
+            Some(Pixels::Buffer(b)) => b.raw_image(),
+            None => None,
+        };
+        if let Some(frame) = &image {
             match plan.frame_params(frame) {
                 Ok(p) => {
                     info.wb_gains = p.gains;
@@ -539,7 +538,7 @@ fn stage_loop(
 
         match step {
             Step::Develop => {
-                let frame = raw.as_ref().expect("develop gets RAW");
+                let frame = image.as_ref().expect("develop gets RAW");
                 let p = params.as_ref().expect("params for RAW");
                 plan.develop(&ctx.runner, frame, p, &mut plane, out, &mut dev_scratch);
             }

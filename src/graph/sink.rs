@@ -33,6 +33,12 @@ pub struct FrameInfo {
     pub capture_wall_ns: u64,
     /// The timestamp the recording gives for this frame, for replay.
     pub recorded_ns: Option<u64>,
+    /// The driver's frame counter (live cameras).
+    pub driver_sequence: Option<u64>,
+    /// Frames the driver dropped since the stream started (its sequence jumped).
+    pub driver_dropped: u64,
+    /// Frames the graph dropped since it started (a live source's queue was full).
+    pub pipeline_dropped: u64,
     pub width: u32,
     pub height: u32,
     /// Bytes from one row to the next.

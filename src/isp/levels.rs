@@ -3,7 +3,7 @@
 //! white level of a neutral channel. Folding WB here costs nothing and lets the demosaic see
 //! balanced colour, which is what its colour-difference assumptions are built on.
 
-use crate::frame::{RawFrame, SampleLayout};
+use crate::frame::{RawImage, SampleLayout};
 
 /// Per-site offset and scale: `out = (sample - black) * scale`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -17,7 +17,7 @@ impl Levels {
     /// Levels for `frame` with white-balance `gains` (R, G, B). Without `normalise`, samples
     /// keep their scale relative to the full integer range (`2^bits - 1` is 1.0) and no black
     /// is subtracted, so an 8-bit frame comes back as the same 8-bit values.
-    pub fn new(frame: &RawFrame, gains: [f32; 3], normalise: bool) -> Self {
+    pub fn new(frame: &RawImage, gains: [f32; 3], normalise: bool) -> Self {
         let m = &frame.meta;
         let full = ((1u32 << m.bits_per_sample.clamp(1, 16)) - 1) as f32;
         let mut black = [0.0; 4];
@@ -68,6 +68,23 @@ impl Levels {
         }
     }
 
+    /// Row `y` of a CFA or mono image, wherever and however its samples are stored: decoded
+    /// rows directly, packed ones unpacked a block at a time on the stack (blocks start at
+    /// even columns, so each keeps its CFA phase).
+    #[inline(always)]
+    pub fn apply_image_row(&self, image: &RawImage, y: usize, out: &mut [f32]) {
+        let w = out.len();
+        if let Some(row) = image.decoded_rows(y, 1) {
+            return self.apply_cfa_rows(&row[..w], w, y, out);
+        }
+        let mut block = [0u16; UNPACK_BLOCK];
+        for x0 in (0..w).step_by(UNPACK_BLOCK) {
+            let n = (w - x0).min(UNPACK_BLOCK);
+            image.row_part_into(y, x0, &mut block[..n]);
+            self.apply_cfa_rows(&block[..n], n, y, &mut out[x0..x0 + n]);
+        }
+    }
+
     /// Rows of an interleaved RGB frame (LinearRaw).
     pub fn apply_rgb_rows(&self, raw: &[u16], out: &mut [f32]) {
         for (s, d) in raw.chunks_exact(3).zip(out.chunks_exact_mut(3)) {
@@ -78,10 +95,13 @@ impl Levels {
     }
 }
 
+/// Samples unpacked at a time on the way into the ISP (a multiple of every packing's group).
+const UNPACK_BLOCK: usize = 256;
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::{BayerPattern, RawMeta};
+    use crate::frame::{BayerPattern, RawFrame, RawMeta};
 
     fn frame(layout: SampleLayout, bits: u8) -> RawFrame {
         let mut meta = RawMeta::new("t", bits);
@@ -99,7 +119,7 @@ mod tests {
     #[test]
     fn normalises_each_site_with_its_gain() {
         let f = frame(SampleLayout::Cfa(BayerPattern::Rggb), 12);
-        let l = Levels::new(&f, [2.0, 1.0, 1.5], true);
+        let l = Levels::new(&f.image(), [2.0, 1.0, 1.5], true);
         let raw = [64u16, 60, 64, 60, 62, 66, 4095, 4095];
         let mut out = [0f32; 8];
         l.apply_cfa_rows(&raw, 4, 0, &mut out);
@@ -111,7 +131,7 @@ mod tests {
     #[test]
     fn without_normalising_keeps_the_integer_scale() {
         let f = frame(SampleLayout::Cfa(BayerPattern::Rggb), 8);
-        let l = Levels::new(&f, [1.0; 3], false);
+        let l = Levels::new(&f.image(), [1.0; 3], false);
         let raw = [0u16, 17, 255, 128, 1, 2, 3, 4];
         let mut out = [0f32; 8];
         l.apply_cfa_rows(&raw, 4, 0, &mut out);
@@ -124,7 +144,7 @@ mod tests {
     fn odd_width_rows() {
         let mut f = frame(SampleLayout::Cfa(BayerPattern::Rggb), 12);
         f.width = 3;
-        let l = Levels::new(&f, [1.0; 3], true);
+        let l = Levels::new(&f.image(), [1.0; 3], true);
         let raw = [64u16, 60, 64, 62, 66, 62];
         let mut out = [9f32; 6];
         l.apply_cfa_rows(&raw, 3, 0, &mut out);

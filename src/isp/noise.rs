@@ -6,7 +6,7 @@
 //! Both measure with Immerkaer's Laplacian on small blocks and take a low quantile, so texture
 //! and edges are not mistaken for noise. Bounded work and fixed buffers: they run every frame.
 
-use crate::frame::RawFrame;
+use crate::frame::RawImage;
 
 /// Side of the blocks the noise estimators measure.
 const EST_BLOCK: usize = 16;
@@ -257,11 +257,10 @@ fn tone_slope(y: f32, srgb: bool) -> f32 {
 /// correlation factor.
 /// LinearRgb frames use their G channel; Mono frames their only one. Returns 0 when nothing can
 /// be measured.
-pub fn sigma_from_raw(frame: &RawFrame, path: &NoisePath) -> f32 {
+pub fn sigma_from_raw(frame: &RawImage, path: &NoisePath) -> f32 {
     use crate::frame::{SampleLayout, GREEN};
     let (w, h) = (frame.width, frame.height);
-    let spp = frame.layout.samples_per_pixel();
-    if w.checked_mul(h).and_then(|n| n.checked_mul(spp)) != Some(frame.data.len()) {
+    if frame.check().is_err() {
         return 0.0;
     }
     // Sub-image geometry: origin, step between sites, and sample offset within a pixel.
@@ -283,7 +282,7 @@ pub fn sigma_from_raw(frame: &RawFrame, path: &NoisePath) -> f32 {
         return 0.0;
     }
     let at = |x: usize, y: usize| {
-        let v = frame.data[((oy + y * step) * w + ox + x * step) * spp + chan] as f32;
+        let v = frame.sample(ox + x * step, oy + y * step, chan) as f32;
         (v - black) / range
     };
     let (bx_n, by_n) = (sw / EST_BLOCK, sh / EST_BLOCK);

@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use crate::config::{ColorCorrection, Denoise, Gamma, IspConfig, WhiteBalance};
 use crate::error::{Error, Result};
-use crate::frame::{RawFrame, Rgb8Frame, SampleLayout};
+use crate::frame::{RawFrame, RawImage, Rgb8Frame, SampleLayout};
 use crate::geometry::{CameraInfo, Intrinsics};
 use crate::graph::bands::BandRunner;
 
@@ -74,7 +74,7 @@ impl IspPlan {
     /// A plan for frames shaped like `first`. `calibration` is used when undistortion is on.
     pub fn new(
         config: &IspConfig,
-        first: &RawFrame,
+        first: &RawImage,
         calibration: Option<CameraInfo>,
         bands: usize,
     ) -> Result<Self> {
@@ -191,7 +191,7 @@ impl IspPlan {
     }
 
     /// Per-frame parameters. Refuses a frame whose shape differs from the plan's.
-    pub fn frame_params(&self, frame: &RawFrame) -> Result<FrameParams> {
+    pub fn frame_params(&self, frame: &RawImage) -> Result<FrameParams> {
         if frame.width != self.width || frame.height != self.height || frame.layout != self.layout {
             return Err(Error::Invalid(format!(
                 "frame is {}x{} {:?} but the stream started as {}x{} {:?}",
@@ -275,7 +275,7 @@ impl IspPlan {
     pub fn develop(
         &self,
         runner: &BandRunner,
-        frame: &RawFrame,
+        frame: &RawImage,
         params: &FrameParams,
         plane: &mut [f32],
         out: &mut [u8],
@@ -292,10 +292,16 @@ impl IspPlan {
                 row_len,
                 scratch,
                 &|rows: Range<usize>, out_rows, _| {
-                    let src = &frame.data[rows.start * row_len..rows.end * row_len];
-                    match self.layout {
-                        SampleLayout::LinearRgb => params.levels.apply_rgb_rows(src, out_rows),
-                        _ => params.levels.apply_cfa_rows(src, w, rows.start, out_rows),
+                    if let Some(src) = frame.decoded_rows(rows.start, rows.len()) {
+                        match self.layout {
+                            SampleLayout::LinearRgb => params.levels.apply_rgb_rows(src, out_rows),
+                            _ => params.levels.apply_cfa_rows(src, w, rows.start, out_rows),
+                        }
+                        return;
+                    }
+                    // A driver's buffer: only mono comes packed (`check` refuses packed RGB).
+                    for (y, out_row) in rows.zip(out_rows.chunks_exact_mut(row_len)) {
+                        params.levels.apply_image_row(frame, y, out_row);
                     }
                 },
             );
@@ -314,7 +320,7 @@ impl IspPlan {
                     demosaic::demosaic_rows_into(
                         self.demosaic,
                         demosaic::Cfa::Raw {
-                            samples: &frame.data,
+                            image: frame,
                             levels: &params.levels,
                         },
                         w,
@@ -395,6 +401,8 @@ impl IspPlan {
     /// Develops one frame start to finish on the calling thread's runner (for `develop`, tests
     /// and tools; allocates its buffers).
     pub fn develop_frame(&self, runner: &BandRunner, frame: &RawFrame) -> Result<Rgb8Frame> {
+        let image = frame.image();
+        let frame = &image;
         let params = self.frame_params(frame)?;
         let mut scratch: Vec<DevelopScratch> =
             (0..self.bands).map(|_| self.develop_scratch()).collect();
@@ -428,7 +436,7 @@ impl IspPlan {
 pub const IDENTITY: [[f32; 3]; 3] = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
 /// Refuses frames whose sizes do not add up before any kernel indexes them.
-pub fn check_frame_shape(f: &RawFrame) -> Result<()> {
+pub fn check_frame_shape(f: &RawImage) -> Result<()> {
     let px = f.width.saturating_mul(f.height);
     if f.width < 2 || f.height < 2 || px > MAX_PIXELS {
         return Err(Error::Invalid(format!(
@@ -436,16 +444,7 @@ pub fn check_frame_shape(f: &RawFrame) -> Result<()> {
             f.width, f.height, MAX_PIXELS
         )));
     }
-    if f.data.len() != px * f.layout.samples_per_pixel() {
-        return Err(Error::Invalid(format!(
-            "frame has {} samples, {}x{} {:?} needs {}",
-            f.data.len(),
-            f.width,
-            f.height,
-            f.layout,
-            px * f.layout.samples_per_pixel()
-        )));
-    }
+    f.check()?;
     if !(1..=16).contains(&f.meta.bits_per_sample) {
         return Err(Error::Invalid(format!(
             "{} bits per sample is outside 1..=16",

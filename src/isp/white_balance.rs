@@ -14,7 +14,7 @@
 
 use crate::config::WhiteBalance;
 use crate::error::{Error, Result};
-use crate::frame::{RawFrame, SampleLayout, BLUE, GREEN, RED};
+use crate::frame::{RawImage, SampleLayout, BLUE, GREEN, RED};
 
 /// Upper bound on the quads (or pixels, for LinearRgb) an estimator reads.
 pub const MAX_QUADS: usize = 1 << 16;
@@ -29,7 +29,7 @@ const MINKOWSKI_P: i32 = 6;
 ///
 /// `as-shot` without an AsShotNeutral tag returns [`Error::MissingMetadata`] so that the caller
 /// can fall back (with a warning) to an estimator.
-pub fn gains(mode: &WhiteBalance, frame: &RawFrame) -> Result<[f32; 3]> {
+pub fn gains(mode: &WhiteBalance, frame: &RawImage) -> Result<[f32; 3]> {
     match mode {
         WhiteBalance::None => Ok([1.0; 3]),
         WhiteBalance::Manual(g) => {
@@ -79,14 +79,14 @@ fn normalise(g: [f32; 3]) -> [f32; 3] {
     [g[0] / g[1], 1.0, g[2] / g[1]]
 }
 
-fn estimate(frame: &RawFrame, est: Estimator) -> Result<[f32; 3]> {
+fn estimate(frame: &RawImage, est: Estimator) -> Result<[f32; 3]> {
     let e = estimate_illuminant(frame, est)?;
     Ok(normalise([1.0 / e[0], 1.0 / e[1], 1.0 / e[2]]))
 }
 
 /// Per-sample normalisation: (v - black) / (white - black) for each of the 4 CFA positions (or
 /// R, G, B for LinearRgb).
-fn scales(frame: &RawFrame) -> Result<([f32; 4], [f32; 4])> {
+fn scales(frame: &RawImage) -> Result<([f32; 4], [f32; 4])> {
     let m = &frame.meta;
     let mut black = [0f32; 4];
     let mut inv = [0f32; 4];
@@ -106,19 +106,17 @@ fn scales(frame: &RawFrame) -> Result<([f32; 4], [f32; 4])> {
 }
 
 /// The illuminant's camera-native colour (R, G, B; G = 1) as the estimator sees it.
-pub fn estimate_illuminant(frame: &RawFrame, est: Estimator) -> Result<[f32; 3]> {
-    let spp = frame.layout.samples_per_pixel();
-    let expected = frame
-        .width
-        .checked_mul(frame.height)
-        .and_then(|n| n.checked_mul(spp));
-    if expected != Some(frame.data.len()) || frame.width < 4 || frame.height < 4 {
+pub fn estimate_illuminant(frame: &RawImage, est: Estimator) -> Result<[f32; 3]> {
+    if frame.check().is_err() || frame.width < 4 || frame.height < 4 {
         return Err(Error::Invalid(format!(
-            "{}: {}x{} frame with {} samples cannot be white-balanced",
+            "{}: a {}x{} frame {} cannot be white-balanced",
             frame.meta.camera,
             frame.width,
             frame.height,
-            frame.data.len()
+            frame
+                .check()
+                .err()
+                .map_or("this small".into(), |e| format!("({e})"))
         )));
     }
     let (black, inv) = scales(frame)?;
@@ -129,14 +127,13 @@ pub fn estimate_illuminant(frame: &RawFrame, est: Estimator) -> Result<[f32; 3]>
             let tile = p.tile();
             let (qw, qh) = (frame.width / 2, frame.height / 2);
             let step = grid_step(qw, qh);
-            let w = frame.width;
             // One quad: normalised samples and its R, G, B (G the mean of the two greens).
             let quad = |qx: usize, qy: usize| -> Option<[f32; 3]> {
                 let (x, y) = (2 * qx, 2 * qy);
                 let mut rgb = [0f32; 3];
                 let mut peak = 0f32;
                 for (i, &c) in tile.iter().enumerate() {
-                    let v = frame.data[(y + i / 2) * w + x + i % 2] as f32;
+                    let v = frame.sample(x + i % 2, y + i / 2, 0) as f32;
                     let v = (v - black[i]) * inv[i];
                     if v >= SATURATED {
                         return None;
@@ -150,13 +147,11 @@ pub fn estimate_illuminant(frame: &RawFrame, est: Estimator) -> Result<[f32; 3]>
         }
         SampleLayout::LinearRgb => {
             let step = grid_step(frame.width, frame.height);
-            let w = frame.width;
             let px = |x: usize, y: usize| -> Option<[f32; 3]> {
-                let o = (y * w + x) * 3;
                 let mut rgb = [0f32; 3];
                 let mut peak = 0f32;
                 for c in 0..3 {
-                    let v = (frame.data[o + c] as f32 - black[c]) * inv[c];
+                    let v = (frame.sample(x, y, c) as f32 - black[c]) * inv[c];
                     if v >= SATURATED {
                         return None;
                     }

@@ -254,7 +254,7 @@ pub struct PatchErrors {
 /// measurement isolates white balance and colour from the demosaic. `matrix = false` is
 /// `--color-matrix none`.
 pub fn develop_checker(frame: &RawFrame, wb: &WhiteBalance, matrix: bool) -> Result<Vec<[u8; 3]>> {
-    let gains = white_balance::gains(wb, frame)?;
+    let gains = white_balance::gains(wb, &frame.image())?;
     let m = if matrix {
         color::camera_to_srgb(&frame.meta, gains)?
     } else {
@@ -407,7 +407,7 @@ pub fn awb_report(sensor: &SynthSensor, ccts: &[f64], scenes: usize) -> Result<V
             let f = sensor.render(w, h, cct, 0.8, seed * 31 + ci as u64, mondrian(seed, w, h));
             let truth = sensor.neutral(cct).map(|v| v as f32);
             for (mi, (_, est)) in methods.iter().enumerate() {
-                let e = white_balance::estimate_illuminant(&f, *est)?;
+                let e = white_balance::estimate_illuminant(&f.image(), *est)?;
                 errs[mi].push(angular_error_deg(e, truth) as f64);
             }
         }

@@ -12,7 +12,7 @@ use crate::error::{Error, Result};
 
 /// Version of the header and camera-info layouts. Bump on any change to either struct; the
 /// subscriber refuses to read a service published with another version.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Pixel format code for 8-bit R, G, B interleaved (equals the daemon's `PixelFormat::Rgb8`).
 pub const FORMAT_RGB8: u32 = 1;
@@ -34,7 +34,7 @@ pub fn bytes_per_pixel(format: u32) -> Option<usize> {
 /// Header of one frame sample.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("pinhole::FrameHeaderV1")]
+#[type_name("pinhole::FrameHeaderV2")]
 pub struct FrameHeader {
     /// `LAYOUT_VERSION` of the publisher.
     pub layout_version: u32,
@@ -68,6 +68,12 @@ pub struct FrameHeader {
     pub calibration_id: u64,
     /// fx, fy, cx, cy valid for these pixels; all NaN when unknown.
     pub intrinsics: [f64; 4],
+    /// The camera driver's frame counter; `u64::MAX` when the source has none (replay).
+    pub driver_sequence: u64,
+    /// Frames the driver dropped since its stream started (jumps in `driver_sequence`).
+    pub driver_dropped: u64,
+    /// Frames the daemon's pipeline dropped since it started (it fell behind a live camera).
+    pub pipeline_dropped: u64,
 }
 
 impl Default for FrameHeader {
@@ -90,6 +96,9 @@ impl Default for FrameHeader {
             reserved: 0,
             calibration_id: 0,
             intrinsics: [f64::NAN; 4],
+            driver_sequence: u64::MAX,
+            driver_dropped: 0,
+            pipeline_dropped: 0,
         }
     }
 }
@@ -101,6 +110,10 @@ impl FrameHeader {
 
     pub fn analog_gain(&self) -> Option<f32> {
         (!self.gain.is_nan()).then_some(self.gain)
+    }
+
+    pub fn driver_frame(&self) -> Option<u64> {
+        (self.driver_sequence != u64::MAX).then_some(self.driver_sequence)
     }
 
     pub fn recorded(&self) -> Option<u64> {
@@ -299,8 +312,8 @@ mod tests {
 
     #[test]
     fn header_has_no_padding() {
-        // 2 x u32, 5 x u64, 4 x u32, 2 x f32, 3 x f32, u32, u64, 4 x f64
-        let fields = 2 * 4 + 5 * 8 + 4 * 4 + 2 * 4 + 3 * 4 + 4 + 8 + 4 * 8;
+        // 2 x u32, 5 x u64, 4 x u32, 2 x f32, 3 x f32, u32, u64, 4 x f64, 3 x u64
+        let fields = 2 * 4 + 5 * 8 + 4 * 4 + 2 * 4 + 3 * 4 + 4 + 8 + 4 * 8 + 3 * 8;
         assert_eq!(std::mem::size_of::<FrameHeader>(), fields);
         assert_eq!(std::mem::align_of::<FrameHeader>(), 8);
         let wire = 4 * 4 + MAX_MODEL_NAME + 2 * 4 + 8 + (MAX_DISTORTION_COEFFS + 9 + 9 + 12) * 8;
@@ -313,6 +326,7 @@ mod tests {
         assert_eq!(h.exposure(), None);
         assert_eq!(h.analog_gain(), None);
         assert_eq!(h.recorded(), None);
+        assert_eq!(h.driver_frame(), None);
         assert_eq!(h.rectified_intrinsics(), None);
         h.exposure_s = 0.01;
         h.gain = 2.0;

@@ -395,6 +395,9 @@ impl FrameHeader {
             wb_gains: info.wb_gains,
             calibration_id: info.calibration_id,
             intrinsics: info.intrinsics.unwrap_or([f64::NAN; 4]),
+            driver_sequence: info.driver_sequence.unwrap_or(u64::MAX),
+            driver_dropped: info.driver_dropped,
+            pipeline_dropped: info.pipeline_dropped,
             ..Self::default()
         }
     }

@@ -33,7 +33,7 @@ mod menon;
 mod menon_reference;
 mod split;
 
-use crate::frame::BayerPattern;
+use crate::frame::{BayerPattern, RawImage};
 use crate::isp::levels::Levels;
 
 /// Where a band's CFA samples come from.
@@ -44,8 +44,9 @@ pub enum Cfa<'a> {
     /// The sensor's integers; `levels` are applied as rows are copied into the band's tile.
     /// This is what the ISP uses: it saves a full-frame pass and a frame-sized f32 buffer
     /// (8 MB written and read again at 1080p) and gives the same values as normalising first.
+    /// The image may be a driver's buffer: packed rows are unpacked as they are read.
     Raw {
-        samples: &'a [u16],
+        image: &'a RawImage<'a>,
         levels: &'a Levels,
     },
 }
@@ -54,17 +55,16 @@ impl Cfa<'_> {
     fn len(&self) -> usize {
         match self {
             Cfa::Plane(p) => p.len(),
-            Cfa::Raw { samples, .. } => samples.len(),
+            Cfa::Raw { image, .. } => image.width * image.height,
         }
     }
 
     /// Row `y` of the image, normalised, into `out` (`width` values).
     #[inline(always)]
     fn row_into(&self, y: usize, width: usize, out: &mut [f32]) {
-        let span = y * width..(y + 1) * width;
         match self {
-            Cfa::Plane(p) => out.copy_from_slice(&p[span]),
-            Cfa::Raw { samples, levels } => levels.apply_cfa_rows(&samples[span], width, y, out),
+            Cfa::Plane(p) => out.copy_from_slice(&p[y * width..(y + 1) * width]),
+            Cfa::Raw { image, levels } => levels.apply_image_row(image, y, &mut out[..width]),
         }
     }
 }

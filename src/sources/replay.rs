@@ -13,7 +13,7 @@ use crate::config::Pacing;
 use crate::frame::RawFrame;
 use crate::recording::Recording;
 
-use super::pipeline::{FrameSource, SourceFrame};
+use super::{Captured, FrameSource, SourceFrame};
 
 /// Decoded frames kept in memory at most (bytes of samples).
 pub const PRELOAD_BUDGET: usize = 1 << 30;
@@ -147,11 +147,11 @@ impl FrameSource for ReplaySource {
         self.emitted += 1;
         let ts = Some(self.recording.frames[i].timestamp_ns + self.loop_offset_ns);
         if let Some(f) = &self.frames[i] {
-            return Some(SourceFrame::Frame(Arc::clone(f), ts));
+            return Some(SourceFrame::Frame(Captured::decoded(Arc::clone(f), ts)));
         }
         Some(
             match crate::raw::decode_file(&self.recording.frames[i].path) {
-                Ok(f) => SourceFrame::Frame(Arc::new(f), ts),
+                Ok(f) => SourceFrame::Frame(Captured::decoded(Arc::new(f), ts)),
                 Err(e) => SourceFrame::Bad(e),
             },
         )
@@ -179,6 +179,9 @@ impl FrameSource for RepeatSource {
             return None;
         }
         self.left -= 1;
-        Some(SourceFrame::Frame(Arc::clone(&self.frame), None))
+        Some(SourceFrame::Frame(Captured::decoded(
+            Arc::clone(&self.frame),
+            None,
+        )))
     }
 }

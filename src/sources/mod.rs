@@ -1,0 +1,88 @@
+//! Where frames come from: the one contract that replay and live cameras share, so the ISP,
+//! the graph and the publisher cannot tell them apart.
+//!
+//! A source yields [`Captured`] frames. Replay hands out decoded frames it keeps (`Arc`s); a
+//! live camera hands out the driver's own buffer ([`buffer::LoanedBuffer`]), which the develop
+//! stage reads in place and which goes back to the driver when the graph drops it. Live sources
+//! never block the graph: when a queue is full the oldest waiting frame is dropped and counted.
+//! Each source keeps a [`SourceStatus`] that the daemon reads (streaming, waiting for the
+//! device, failed; frames the driver dropped; reconnects).
+
+pub mod buffer;
+pub mod fourcc;
+pub mod replay;
+pub mod status;
+#[cfg(feature = "v4l2")]
+pub mod v4l2;
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use crate::error::Error;
+use crate::frame::RawFrame;
+
+pub use buffer::LoanedBuffer;
+pub use status::{SourceState, SourceStatus};
+
+/// A frame's pixels, wherever they are.
+pub enum Pixels {
+    /// Decoded samples (replay, tests).
+    Decoded(Arc<RawFrame>),
+    /// A capture buffer still owned by the driver's queue; dropping it gives it back.
+    Buffer(LoanedBuffer),
+}
+
+/// One frame from a source and what the source knows about its capture.
+pub struct Captured {
+    pub pixels: Pixels,
+    /// CLOCK_MONOTONIC (ns) of the capture as the driver stamped it; `None`: stamped when it
+    /// reaches the graph (replay).
+    pub monotonic_ns: Option<u64>,
+    /// The recording's timestamp for this frame (replay).
+    pub recorded_ns: Option<u64>,
+    /// The driver's frame counter; a jump of more than one is frames the driver dropped.
+    pub driver_sequence: Option<u64>,
+    /// Frames the driver has dropped since the stream started (sequence jumps), this one
+    /// included.
+    pub driver_dropped: u64,
+    /// Exposure and analogue gain in force for this frame, when known.
+    pub exposure_s: Option<f32>,
+    pub gain: Option<f32>,
+}
+
+impl Captured {
+    /// A decoded frame with only a recording's timestamp (what replay yields).
+    pub fn decoded(frame: Arc<RawFrame>, recorded_ns: Option<u64>) -> Self {
+        let (exposure_s, gain) = (frame.meta.exposure_s, frame.meta.gain);
+        Self {
+            pixels: Pixels::Decoded(frame),
+            monotonic_ns: None,
+            recorded_ns,
+            driver_sequence: None,
+            driver_dropped: 0,
+            exposure_s,
+            gain,
+        }
+    }
+}
+
+/// What a source yields.
+pub enum SourceFrame {
+    Frame(Captured),
+    /// A frame that could not be read; the error says why.
+    Bad(Error),
+}
+
+/// Where frames come from. `next_frame` blocks until a frame is due or has arrived (pacing is
+/// the source's job) and returns `None` at the end of the stream or once `stop` is set.
+pub trait FrameSource: Send {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<SourceFrame>;
+    /// Live sources drop the oldest queued frame when the graph falls behind; replay waits.
+    fn is_live(&self) -> bool {
+        false
+    }
+    /// The state the daemon reports; `None` for sources that have none to report (replay).
+    fn status(&self) -> Option<Arc<SourceStatus>> {
+        None
+    }
+}
