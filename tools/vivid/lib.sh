@@ -6,9 +6,10 @@ PINHOLE_VM_CACHE=${PINHOLE_VM_CACHE:-${HOME:-/root}/.cache/pinhole-vm}
 PINHOLE_VM_KERNEL_FALLBACK=linux-image-6.1.0-58-amd64
 
 vm_log() { printf 'pinhole-vm: %s\n' "$*" >&2; }
+# Exit status 125 for the harness's own failures, as the guest command may use any other.
 vm_die() {
     printf 'pinhole-vm: error: %s\n' "$*" >&2
-    exit 2
+    exit 125
 }
 
 # vm_need TOOL PACKAGE: fail, naming the Debian package, when TOOL is not on PATH.
