@@ -181,8 +181,12 @@ tails=()
 t1=$(date +%s.%N)
 
 console_tail() {
-    vm_log "last lines of the guest console ($run/console.log):"
-    tail -n 30 "$run/console.log" | sed 's/^/    /' >&2
+    local where=""
+    [[ $keep == 1 ]] && where=" ($run/console.log)"
+    vm_log "last lines of the guest console$where:"
+    # Without SeaBIOS's terminal escapes; the last line may lack its newline.
+    { sed -e 's/\x1b\[[0-9;?]*[A-Za-z]//g' -e 's/\x1bc//g' "$run/console.log" && echo; } |
+        grep -v '^$' | tail -n 30 | sed 's/^/    /' >&2 || true
     if [[ -s $run/qemu.log ]]; then
         vm_log "qemu said:"
         sed 's/^/    /' "$run/qemu.log" >&2
