@@ -10,7 +10,8 @@
 #   --timeout S       seconds before qemu is killed (default 300); exit status 124 then
 #   --bin PATH        copy PATH into the guest as /usr/local/bin/$(basename PATH), with the
 #                     libraries ldd names for it (and the loader) at their own absolute paths;
-#                     may be given more than once
+#                     may be given more than once (busybox's sh prefers its own applets: call a
+#                     binary named like one, e.g. stat, as /usr/local/bin/stat)
 #   --share DIR       host directory mounted read-write over 9p at the same path in the guest
 #                     (default: the repository root); the command starts in the current directory
 #                     when that is inside DIR, else in /
@@ -30,7 +31,7 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 . "$here/lib.sh"
 
 usage() {
-    sed -n '3,25p' "$0" | sed 's/^# \{0,1\}//' >&2
+    sed -n '3,27p' "$0" | sed 's/^# \{0,1\}//' >&2
     exit 2
 }
 
