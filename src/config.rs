@@ -68,6 +68,15 @@ impl Config {
 
     /// Range checks serde cannot express.
     pub fn validate(&self) -> Result<()> {
+        if let Some(v) = &self.source.v4l2 {
+            v.validate()?;
+            if self.source.path.is_some() {
+                return Err(Error::config(
+                    "source.path",
+                    "a source is a recording (`path`) or a camera (`[source.v4l2]`), not both",
+                ));
+            }
+        }
         if let Some(r) = self.source.rate {
             if !(r.is_finite() && r > 0.0 && r <= 10_000.0) {
                 return Err(Error::config(
@@ -159,6 +168,159 @@ pub struct SourceConfig {
     #[serde(rename = "loop")]
     pub looping: bool,
     pub on_bad_frame: OnBadFrame,
+    /// A live V4L2 camera instead of a recording (`[source.v4l2]`).
+    pub v4l2: Option<V4l2Config>,
+}
+
+/// A V4L2 capture node and how to run it. Parsed in every build, so that a config for a camera
+/// is checked even where the `v4l2` feature is off (it is refused when run there).
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct V4l2Config {
+    /// The node, `/dev/videoN`. Either this or `id`.
+    pub device: Option<PathBuf>,
+    /// The camera's stable id as `pinhole cameras --devices` prints it (bus and node name);
+    /// survives renumbering of `/dev/videoN` on replug. Wins over `device` when both are set.
+    pub id: Option<String>,
+    /// Pixel format fourcc (`RG10`, `pRAA`, `YUYV`, `MJPG`, ...); default: the best the node
+    /// offers (RAW before YUV before MJPEG, deeper first).
+    pub format: Option<String>,
+    /// Frame size `WIDTHxHEIGHT`; default: the node's current size.
+    pub size: Option<String>,
+    /// Frames per second (VIDIOC_S_PARM); default: the node's current rate.
+    pub fps: Option<f64>,
+    /// Driver buffers to stream with.
+    pub buffers: u32,
+    /// RAW sensors: black level in sensor units (V4L2 does not report it).
+    pub black_level: f32,
+    /// Controls set at start and on reload: the control's name as `pinhole cameras --devices`
+    /// shows it (lower case, words joined by `_`), to an integer, a boolean or a menu entry.
+    pub controls: std::collections::BTreeMap<String, ControlValue>,
+    /// Frames between writing a control and the first frame it applies to (the sensor's
+    /// control delay; exposure and gain in frame headers follow it).
+    pub control_delay: u32,
+    /// Seconds per unit of the `exposure` control (driver-specific units); the standard
+    /// `exposure_time_absolute` control is in 100 us units and needs none.
+    pub exposure_unit_s: Option<f64>,
+    /// The `gain`/`analogue_gain` control value that means a gain of 1 (driver-specific);
+    /// unset: headers carry no gain.
+    pub gain_unity: Option<f64>,
+}
+
+impl Default for V4l2Config {
+    fn default() -> Self {
+        Self {
+            device: None,
+            id: None,
+            format: None,
+            size: None,
+            fps: None,
+            buffers: 4,
+            black_level: 0.0,
+            controls: Default::default(),
+            control_delay: 2,
+            exposure_unit_s: None,
+            gain_unity: None,
+        }
+    }
+}
+
+/// A control's value in the config.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum ControlValue {
+    Bool(bool),
+    Int(i64),
+    /// A menu entry by its name.
+    Name(String),
+}
+
+impl V4l2Config {
+    /// `size` as (width, height).
+    pub fn size(&self) -> Result<Option<(u32, u32)>> {
+        let Some(s) = &self.size else {
+            return Ok(None);
+        };
+        parse_size(s)
+            .map(Some)
+            .ok_or_else(|| Error::config("source.v4l2.size", format!("`{s}` is not WIDTHxHEIGHT")))
+    }
+
+    fn validate(&self) -> Result<()> {
+        if self.device.is_none() && self.id.is_none() {
+            return Err(Error::config(
+                "source.v4l2",
+                "name the camera with `device = \"/dev/videoN\"` or `id = \"...\"` (see `pinhole cameras --devices`)",
+            ));
+        }
+        if let Some(d) = &self.device {
+            if d.as_os_str().is_empty() || d.to_string_lossy().contains('\0') {
+                return Err(Error::config("source.v4l2.device", "must be a device path"));
+            }
+        }
+        if let Some(f) = &self.format {
+            if f.is_empty() || f.len() > 4 || !f.bytes().all(|c| c.is_ascii_graphic()) {
+                return Err(Error::config(
+                    "source.v4l2.format",
+                    format!("`{f}` is not a fourcc (up to 4 characters, like RG10 or YUYV)"),
+                ));
+            }
+        }
+        self.size()?;
+        if let Some(fps) = self.fps {
+            if !(fps.is_finite() && fps > 0.0 && fps <= 1000.0) {
+                return Err(Error::config("source.v4l2.fps", "must be in (0, 1000]"));
+            }
+        }
+        if !(2..=32).contains(&self.buffers) {
+            return Err(Error::config("source.v4l2.buffers", "must be in 2..=32"));
+        }
+        if !(self.black_level.is_finite() && (0.0..65535.0).contains(&self.black_level)) {
+            return Err(Error::config(
+                "source.v4l2.black_level",
+                "must be in 0..65535",
+            ));
+        }
+        if self.control_delay > 16 {
+            return Err(Error::config(
+                "source.v4l2.control_delay",
+                "must be in 0..=16 frames",
+            ));
+        }
+        if let Some(u) = self.exposure_unit_s {
+            if !(u.is_finite() && u > 0.0 && u < 1.0) {
+                return Err(Error::config(
+                    "source.v4l2.exposure_unit_s",
+                    "must be in (0, 1) seconds",
+                ));
+            }
+        }
+        if let Some(g) = self.gain_unity {
+            if !(g.is_finite() && g > 0.0) {
+                return Err(Error::config("source.v4l2.gain_unity", "must be positive"));
+            }
+        }
+        for k in self.controls.keys() {
+            if k.is_empty()
+                || !k
+                    .bytes()
+                    .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == b'_')
+            {
+                return Err(Error::config(
+                    format!("source.v4l2.controls.{k}"),
+                    "control names are lower case with `_` between words, as `pinhole cameras --devices` prints them",
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `WIDTHxHEIGHT` with both in 1..=65536.
+pub fn parse_size(s: &str) -> Option<(u32, u32)> {
+    let (w, h) = s.trim().split_once(['x', 'X'])?;
+    let (w, h) = (w.trim().parse::<u32>().ok()?, h.trim().parse::<u32>().ok()?);
+    ((1..=65536).contains(&w) && (1..=65536).contains(&h)).then_some((w, h))
 }
 
 #[derive(Clone, Debug, PartialEq)]

@@ -329,6 +329,7 @@ fn frame_sink_path_fills_the_header() {
         driver_sequence: Some(7),
         driver_dropped: 2,
         pipeline_dropped: 1,
+        resumed: false,
         width: W,
         height: H,
         stride: W * 3,

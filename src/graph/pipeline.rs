@@ -232,8 +232,10 @@ pub fn run(
                 // instant is now's, less the time since.
                 let mono = captured.monotonic_ns.unwrap_or(now_mono).min(now_mono);
                 let wall = now_wall.saturating_sub(now_mono - mono);
+                seq += captured.missed;
                 let info = FrameInfo {
                     sequence: seq,
+                    resumed: captured.resumed,
                     capture_monotonic_ns: mono,
                     capture_wall_ns: wall,
                     recorded_ns: captured.recorded_ns,

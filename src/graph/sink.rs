@@ -39,6 +39,8 @@ pub struct FrameInfo {
     pub driver_dropped: u64,
     /// Frames the graph dropped since it started (a live source's queue was full).
     pub pipeline_dropped: u64,
+    /// The first frame after a live camera came back (it vanished or failed).
+    pub resumed: bool,
     pub width: u32,
     pub height: u32,
     /// Bytes from one row to the next.

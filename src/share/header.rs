@@ -22,6 +22,10 @@ pub const FORMAT_JPEG: u32 = 2;
 /// Format code of a PNG-encoded frame (on `pinhole/<camera>/png`).
 pub const FORMAT_PNG: u32 = 3;
 
+/// `FrameHeader::flags`: the first frame after the camera came back (it vanished or failed);
+/// the gap in `sequence` before it is the time it was away.
+pub const FLAG_RESUMED: u32 = 1;
+
 /// Bytes per pixel of a format code, `None` for codes this library does not know (and for
 /// encoded formats, which have no fixed size per pixel).
 pub fn bytes_per_pixel(format: u32) -> Option<usize> {
@@ -54,7 +58,7 @@ pub struct FrameHeader {
     pub height: u32,
     /// Bytes from one row to the next.
     pub stride: u32,
-    /// Reserved for flags; written as 0.
+    /// `FLAG_*` bits.
     pub flags: u32,
     /// Exposure time in seconds; NaN when unknown.
     pub exposure_s: f32,

@@ -27,8 +27,8 @@ mod subscriber;
 
 pub use encoded::{Codec, EncodedFrame, EncodedSubscriber};
 pub use header::{
-    bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FORMAT_JPEG, FORMAT_PNG,
-    FORMAT_RGB8, LAYOUT_VERSION, MAX_DISTORTION_COEFFS, MAX_MODEL_NAME,
+    bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FLAG_RESUMED, FORMAT_JPEG,
+    FORMAT_PNG, FORMAT_RGB8, LAYOUT_VERSION, MAX_DISTORTION_COEFFS, MAX_MODEL_NAME,
 };
 pub use publisher::{
     PublishOptions, Publisher, PublisherStats, MAX_BORROWED_PER_SUBSCRIBER, MAX_FRAME_BYTES,

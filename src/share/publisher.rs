@@ -398,6 +398,11 @@ impl FrameHeader {
             driver_sequence: info.driver_sequence.unwrap_or(u64::MAX),
             driver_dropped: info.driver_dropped,
             pipeline_dropped: info.pipeline_dropped,
+            flags: if info.resumed {
+                super::header::FLAG_RESUMED
+            } else {
+                0
+            },
             ..Self::default()
         }
     }

@@ -48,6 +48,12 @@ pub struct Captured {
     /// Exposure and analogue gain in force for this frame, when known.
     pub exposure_s: Option<f32>,
     pub gain: Option<f32>,
+    /// Frames that should have come before this one and never will: the driver's sequence
+    /// jumped, or the camera was away (its frame interval times the time it was gone). The
+    /// graph skips its own sequence numbers by as many, so subscribers see the gap.
+    pub missed: u64,
+    /// The first frame after the camera came back.
+    pub resumed: bool,
 }
 
 impl Captured {
@@ -62,6 +68,8 @@ impl Captured {
             driver_dropped: 0,
             exposure_s,
             gain,
+            missed: 0,
+            resumed: false,
         }
     }
 }

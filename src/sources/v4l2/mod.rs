@@ -1,1 +1,670 @@
-//! Live V4L2 capture (the `v4l2` feature).
+//! Live V4L2 capture (the `v4l2` feature): raw Bayer and mono sensors (8-16 bit, unpacked or
+//! MIPI-packed), YUV and MJPEG webcams, single- and multi-planar capture nodes, MMAP streaming.
+//!
+//! The device layer is the `v4l` crate's: its bindings, its ioctl entry point and its device
+//! handle. Its higher-level types do not cover multi-planar nodes and some panic on what a
+//! driver may report, so `ioctl` builds typed calls on the crate's own primitives; `stream`
+//! maps and lends the driver's buffers; `device` finds nodes by a stable id and negotiates the
+//! format. [`V4l2Source`] is the `FrameSource`: it hands the graph the driver's buffers in
+//! place, reports its state, sets controls (at start, on reload, from auto exposure), and finds
+//! its camera again when it vanishes or fails.
+
+pub mod device;
+pub mod ioctl;
+pub mod stream;
+
+use std::collections::VecDeque;
+use std::io;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crossbeam::queue::ArrayQueue;
+
+use crate::config::{ControlValue, V4l2Config};
+use crate::error::{Error, Result};
+use crate::sources::buffer::StreamFormat;
+use crate::sources::{Captured, FrameSource, Pixels, SourceFrame, SourceState, SourceStatus};
+
+use device::Node;
+use ioctl::{ControlDesc, ControlKind, PixFormat};
+use stream::MmapRing;
+
+/// How often a vanished camera is looked for.
+const RESCAN: Duration = Duration::from_millis(100);
+/// Longest wait in one poll, so `stop` and control changes are seen.
+const POLL_MS: i32 = 100;
+/// The standard exposure control's unit (V4L2_CID_EXPOSURE_ABSOLUTE: 100 us).
+const EXPOSURE_ABSOLUTE_UNIT_S: f64 = 100e-6;
+
+/// Control changes for a running source (a reload, auto exposure): the newest replaces any not
+/// yet applied; the capture thread applies it between two frames.
+pub struct ControlMailbox {
+    next: ArrayQueue<Vec<(String, ControlValue)>>,
+}
+
+impl ControlMailbox {
+    pub fn new() -> Arc<Self> {
+        Arc::new(Self {
+            next: ArrayQueue::new(4),
+        })
+    }
+
+    /// Queues settings by control key; settings queued earlier and not applied yet still apply.
+    pub fn send(&self, settings: Vec<(String, ControlValue)>) {
+        self.next.force_push(settings);
+    }
+}
+
+/// Where exposure and gain are read and written, and in what units.
+#[derive(Clone, Debug, Default)]
+struct ExposureControls {
+    exposure: Option<(ControlDesc, f64)>,
+    gain: Option<(ControlDesc, f64)>,
+}
+
+struct Connection {
+    node: Node,
+    ring: Arc<MmapRing>,
+    format: PixFormat,
+    controls: Vec<ControlDesc>,
+    expo: ExposureControls,
+    /// Driver sequence of the previous frame of this stream.
+    last_sequence: Option<u32>,
+}
+
+/// A V4L2 camera as a frame source.
+pub struct V4l2Source {
+    cfg: V4l2Config,
+    camera: String,
+    /// The camera's stable id once it has been opened (a replug is found by it).
+    id: Option<String>,
+    status: Arc<SourceStatus>,
+    mailbox: Arc<ControlMailbox>,
+    conn: Option<Connection>,
+    /// What the first stream delivered; a reconnect must give the same shape.
+    format: StreamFormat,
+    fourcc: u32,
+    interval_s: f64,
+    driver_dropped: u64,
+    /// Sequence numbering continues across reconnects: driver sequences are offset by this.
+    sequence_base: u64,
+    last_global: Option<u64>,
+    /// When the camera was lost, for the gap and the "back after" line.
+    lost_at: Option<Instant>,
+    last_try: Option<Instant>,
+    /// (first driver sequence it applies to, exposure_s, gain) of written settings.
+    in_force: VecDeque<(u64, Option<f32>, Option<f32>)>,
+    current: (Option<f32>, Option<f32>),
+    say: Arc<dyn Fn(&str) + Send + Sync>,
+}
+
+fn io_err(what: &str, path: &std::path::Path, e: io::Error) -> Error {
+    Error::Invalid(format!("{}: {what}: {e}", path.display()))
+}
+
+/// Errors after which the device is looked for again rather than given up on.
+fn device_lost(e: &io::Error) -> bool {
+    matches!(
+        e.raw_os_error(),
+        Some(libc::ENODEV)
+            | Some(libc::EIO)
+            | Some(libc::EPIPE)
+            | Some(libc::ENXIO)
+            | Some(libc::EBADF)
+    )
+}
+
+impl V4l2Source {
+    /// Opens the configured camera, negotiates its format and starts streaming. The camera
+    /// must be there now (its format sizes the ISP); later it may come and go.
+    pub fn open(
+        cfg: &V4l2Config,
+        camera: &str,
+        say: Arc<dyn Fn(&str) + Send + Sync>,
+    ) -> Result<Self> {
+        let node = match (&cfg.id, &cfg.device) {
+            (Some(id), _) => device::find_by_id(id).ok_or_else(|| {
+                let seen: Vec<String> = device::list()
+                    .into_iter()
+                    .map(|n| format!("{} ({})", n.id, n.path.display()))
+                    .collect();
+                Error::Invalid(format!(
+                    "no V4L2 capture node has id `{id}`{}",
+                    if seen.is_empty() {
+                        "; there are none".to_string()
+                    } else {
+                        format!("; there are {}", seen.join(", "))
+                    }
+                ))
+            })?,
+            (None, Some(path)) => device::open(path).map_err(|e| {
+                io_err(
+                    "cannot open the camera (is it there, and are you in the `video` group?)",
+                    path,
+                    e,
+                )
+            })?,
+            (None, None) => return Err(Error::config("source.v4l2", "name a device or an id")),
+        };
+        if !node.info.caps.is_capture() || !node.info.caps.streaming() {
+            return Err(Error::Invalid(format!(
+                "{} ({}) is not a video capture node that streams",
+                node.info.path.display(),
+                node.info.caps.card
+            )));
+        }
+        let wanted = match &cfg.format {
+            Some(f) => Some(crate::sources::fourcc::parse(f).ok_or_else(|| {
+                Error::config("source.v4l2.format", format!("`{f}` is not a fourcc"))
+            })?),
+            None => None,
+        };
+        let offered = ioctl::enum_formats(node.handle.fd(), node.info.caps.buf_type())
+            .map_err(|e| io_err("listing formats", &node.info.path, e))?;
+        let fourcc = device::choose_format(&offered, wanted)?;
+        let mut src = Self {
+            cfg: cfg.clone(),
+            camera: camera.to_string(),
+            id: Some(node.info.id.clone()),
+            status: Arc::new(SourceStatus::default()),
+            mailbox: ControlMailbox::new(),
+            conn: None,
+            format: StreamFormat::Video {
+                format: crate::frame::VideoFormat::Rgb24,
+                width: 0,
+                height: 0,
+                strides: [0; 2],
+                chroma_offset: None,
+                encoding: Default::default(),
+            },
+            fourcc,
+            interval_s: 0.0,
+            driver_dropped: 0,
+            sequence_base: 0,
+            last_global: None,
+            lost_at: None,
+            last_try: None,
+            in_force: VecDeque::with_capacity(32),
+            current: (None, None),
+            say,
+        };
+        src.status.set(SourceState::Starting, "");
+        let conn = src.start(node, true)?;
+        src.conn = Some(conn);
+        src.status.set(SourceState::Streaming, "");
+        Ok(src)
+    }
+
+    /// The format of every buffer this source hands out (the ISP plan is made for it).
+    pub fn stream_format(&self) -> &StreamFormat {
+        &self.format
+    }
+
+    /// Seconds per frame in force (0 when the driver does not say).
+    pub fn frame_interval_s(&self) -> f64 {
+        self.interval_s
+    }
+
+    pub fn fourcc(&self) -> u32 {
+        self.fourcc
+    }
+
+    /// The node streaming now, and its stable id.
+    pub fn node(&self) -> Option<(&std::path::Path, &str)> {
+        self.conn
+            .as_ref()
+            .map(|c| (c.node.info.path.as_path(), c.node.info.id.as_str()))
+    }
+
+    /// Where control changes for the running source go (reload, auto exposure).
+    pub fn controls(&self) -> Arc<ControlMailbox> {
+        Arc::clone(&self.mailbox)
+    }
+
+    /// Negotiates and starts a stream on `node`; `first` fixes the stream's shape.
+    fn start(&mut self, node: Node, first: bool) -> Result<Connection> {
+        let fd = node.handle.fd();
+        let path = node.info.path.clone();
+        let t = node.info.caps.buf_type();
+        let (w, h) = match self.cfg.size()? {
+            Some(s) => s,
+            None if first => {
+                let cur =
+                    ioctl::get_format(fd, t).map_err(|e| io_err("reading the format", &path, e))?;
+                (cur.width, cur.height)
+            }
+            None => {
+                let (w, h) = self.format.size();
+                (w as u32, h as u32)
+            }
+        };
+        let pix = ioctl::set_format(fd, t, self.fourcc, w, h)
+            .map_err(|e| io_err("setting the format", &path, e))?;
+        if pix.fourcc != self.fourcc {
+            return Err(Error::Invalid(format!(
+                "{}: asked for `{}`, the driver chose `{}`",
+                path.display(),
+                crate::sources::fourcc::name(self.fourcc).trim_end(),
+                crate::sources::fourcc::name(pix.fourcc).trim_end()
+            )));
+        }
+        if self.cfg.size.is_some() && (pix.width, pix.height) != (w, h) {
+            return Err(Error::Invalid(format!(
+                "{}: asked for {w}x{h}, the driver offers {}x{} for this format (see `pinhole cameras --devices`)",
+                path.display(),
+                pix.width,
+                pix.height
+            )));
+        }
+        let fmt = device::stream_format(&pix, &self.camera, self.cfg.black_level)?;
+        if first {
+            self.format = fmt.clone();
+        } else if !same_shape(&self.format, &fmt) {
+            return Err(Error::Invalid(format!(
+                "{}: the camera came back as {:?}, not as the stream started ({:?})",
+                path.display(),
+                fmt.size(),
+                self.format.size()
+            )));
+        }
+        if let Some(fps) = self.cfg.fps {
+            let (num, den) = fps_fraction(fps);
+            match ioctl::set_frame_interval(fd, t, num, den) {
+                Ok(Some(_)) | Ok(None) => {}
+                Err(e) => return Err(io_err("setting the frame rate", &path, e)),
+            }
+        }
+        self.interval_s = match ioctl::get_frame_interval(fd, t) {
+            Ok(Some((n, d))) if d > 0 => f64::from(n) / f64::from(d),
+            _ => self.cfg.fps.map_or(0.0, |f| 1.0 / f),
+        };
+        let controls =
+            ioctl::query_controls(fd).map_err(|e| io_err("listing controls", &path, e))?;
+        let expo = self.exposure_controls(&controls);
+        let settings: Vec<(String, ControlValue)> = self
+            .cfg
+            .controls
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        apply_controls(fd, &controls, &settings)
+            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        // Check the buffers fit before streaming.
+        let planes = pix.planes.len().max(1);
+        let ring = MmapRing::start(Arc::clone(&node.handle), t, planes, self.cfg.buffers, fmt)
+            .map_err(|e| io_err("starting the stream", &path, e))?;
+        let mut conn = Connection {
+            node,
+            ring,
+            format: pix,
+            controls,
+            expo,
+            last_sequence: None,
+        };
+        self.current = read_exposure(&conn);
+        self.in_force.clear();
+        let _ = &mut conn;
+        Ok(conn)
+    }
+
+    fn exposure_controls(&self, controls: &[ControlDesc]) -> ExposureControls {
+        let find = |key: &str| {
+            controls
+                .iter()
+                .find(|c| device::control_key(&c.name) == key)
+                .cloned()
+        };
+        let exposure = find("exposure_time_absolute")
+            .map(|c| (c, EXPOSURE_ABSOLUTE_UNIT_S))
+            .or_else(|| find("exposure").and_then(|c| self.cfg.exposure_unit_s.map(|u| (c, u))));
+        let gain = self.cfg.gain_unity.and_then(|u| {
+            find("analogue_gain")
+                .or_else(|| find("gain"))
+                .map(|c| (c, 1.0 / u))
+        });
+        ExposureControls { exposure, gain }
+    }
+
+    /// Applies queued control changes; records when exposure/gain changes take effect.
+    fn apply_pending(&mut self) {
+        let Some(conn) = &self.conn else { return };
+        let mut changed = false;
+        while let Some(settings) = self.mailbox.next.pop() {
+            match apply_controls(conn.node.handle.fd(), &conn.controls, &settings) {
+                Ok(()) => changed = true,
+                Err(e) => (self.say)(&format!("controls not applied: {e}")),
+            }
+            for (k, v) in settings {
+                self.cfg.controls.insert(k, v);
+            }
+        }
+        if changed {
+            let now = read_exposure(conn);
+            let from = self.last_global.map_or(0, |s| s + 1) + u64::from(self.cfg.control_delay);
+            if self.in_force.len() == self.in_force.capacity() {
+                self.in_force.pop_front();
+            }
+            self.in_force.push_back((from, now.0, now.1));
+        }
+    }
+
+    /// Exposure and gain in force for the frame with global sequence `seq`.
+    fn settings_for(&mut self, seq: u64) -> (Option<f32>, Option<f32>) {
+        while let Some(&(from, e, g)) = self.in_force.front() {
+            if from <= seq {
+                self.current = (e, g);
+                self.in_force.pop_front();
+            } else {
+                break;
+            }
+        }
+        self.current
+    }
+
+    fn lose(&mut self, why: String) {
+        if let Some(c) = self.conn.take() {
+            c.ring.stop();
+        }
+        self.lost_at.get_or_insert_with(Instant::now);
+        if self.status.set(SourceState::Waiting, &why) {
+            (self.say)(&format!("camera lost ({why}); looking for it again"));
+        }
+    }
+
+    fn reconnect(&mut self, stop: &AtomicBool) {
+        if self.last_try.is_some_and(|t| t.elapsed() < RESCAN) {
+            sleep_unless(stop, RESCAN);
+        }
+        self.last_try = Some(Instant::now());
+        let node = match &self.id {
+            Some(id) => device::find_by_id(id),
+            None => self
+                .cfg
+                .device
+                .as_deref()
+                .and_then(|p| device::open(p).ok()),
+        };
+        let Some(node) = node else { return };
+        match self.start(node, false) {
+            Ok(c) => {
+                let away = self.lost_at.map_or(Duration::ZERO, |t| t.elapsed());
+                (self.say)(&format!(
+                    "camera back on {} after {:.2} s",
+                    c.node.info.path.display(),
+                    away.as_secs_f64()
+                ));
+                self.conn = Some(c);
+                self.status.reconnects.fetch_add(1, Ordering::Relaxed);
+                self.status.set(SourceState::Streaming, "");
+            }
+            Err(e) => {
+                if self.status.set(SourceState::Waiting, &e.to_string()) {
+                    (self.say)(&format!("camera found but not usable yet: {e}"));
+                }
+            }
+        }
+    }
+}
+
+fn same_shape(a: &StreamFormat, b: &StreamFormat) -> bool {
+    match (a, b) {
+        (
+            StreamFormat::Raw {
+                width,
+                height,
+                layout,
+                packing,
+                ..
+            },
+            StreamFormat::Raw {
+                width: w2,
+                height: h2,
+                layout: l2,
+                packing: p2,
+                ..
+            },
+        ) => (width, height, layout, packing) == (w2, h2, l2, p2),
+        (
+            StreamFormat::Video {
+                format,
+                width,
+                height,
+                ..
+            },
+            StreamFormat::Video {
+                format: f2,
+                width: w2,
+                height: h2,
+                ..
+            },
+        ) => (format, width, height) == (f2, w2, h2),
+        _ => false,
+    }
+}
+
+/// `fps` as a frame interval fraction (30 -> 1/30, 29.97 -> 1001/30000).
+fn fps_fraction(fps: f64) -> (u32, u32) {
+    if (fps - fps.round()).abs() < 1e-6 {
+        (1, fps.round() as u32)
+    } else {
+        let den = (fps * 1001.0).round() as u32;
+        (1001, den.max(1))
+    }
+}
+
+fn sleep_unless(stop: &AtomicBool, d: Duration) {
+    let end = Instant::now() + d;
+    while !stop.load(Ordering::Relaxed) {
+        let now = Instant::now();
+        if now >= end {
+            break;
+        }
+        std::thread::sleep((end - now).min(Duration::from_millis(20)));
+    }
+}
+
+fn read_exposure(c: &Connection) -> (Option<f32>, Option<f32>) {
+    let fd = c.node.handle.fd();
+    let e = c.expo.exposure.as_ref().and_then(|(d, unit)| {
+        ioctl::get_control(fd, d.id, d.kind)
+            .ok()
+            .map(|v| (v as f64 * unit) as f32)
+    });
+    let g = c.expo.gain.as_ref().and_then(|(d, scale)| {
+        ioctl::get_control(fd, d.id, d.kind)
+            .ok()
+            .map(|v| (v as f64 * scale) as f32)
+    });
+    (e, g)
+}
+
+/// Sets controls by config key, checking each against what the driver says it takes.
+pub fn apply_controls(
+    fd: i32,
+    controls: &[ControlDesc],
+    settings: &[(String, ControlValue)],
+) -> Result<()> {
+    for (key, value) in settings {
+        let Some(c) = controls
+            .iter()
+            .find(|c| device::control_key(&c.name) == *key)
+        else {
+            let mut keys: Vec<String> = controls
+                .iter()
+                .filter(|c| c.kind.settable() && !c.read_only())
+                .map(|c| device::control_key(&c.name))
+                .collect();
+            keys.sort();
+            return Err(Error::config(
+                format!("source.v4l2.controls.{key}"),
+                format!("the camera has no such control; it has {}", keys.join(", ")),
+            ));
+        };
+        let v = control_value(c, value)
+            .map_err(|m| Error::config(format!("source.v4l2.controls.{key}"), m))?;
+        ioctl::set_control(fd, c.id, c.kind, v).map_err(|e| {
+            Error::config(
+                format!("source.v4l2.controls.{key}"),
+                format!("the driver refused {v}: {e}"),
+            )
+        })?;
+    }
+    Ok(())
+}
+
+fn control_value(c: &ControlDesc, v: &ControlValue) -> std::result::Result<i64, String> {
+    if !c.kind.settable() || c.read_only() {
+        return Err(format!(
+            "`{}` is a {} control pinhole cannot set",
+            c.name,
+            c.kind.name()
+        ));
+    }
+    let n = match (v, c.kind) {
+        (ControlValue::Bool(b), _) => i64::from(*b),
+        (ControlValue::Int(i), _) => *i,
+        (ControlValue::Name(s), ControlKind::Menu | ControlKind::IntegerMenu) => {
+            let key = device::control_key(s);
+            match c.menu.iter().find(|(_, l)| device::control_key(l) == key) {
+                Some((i, _)) => i64::from(*i),
+                None => {
+                    return Err(format!(
+                        "`{s}` is not an entry of `{}`; its entries are {}",
+                        c.name,
+                        c.menu
+                            .iter()
+                            .map(|(_, l)| format!("\"{l}\""))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ))
+                }
+            }
+        }
+        (ControlValue::Name(s), _) => {
+            return Err(format!("`{}` takes a number, not \"{s}\"", c.name))
+        }
+    };
+    if c.kind != ControlKind::Bitmask && (n < c.minimum || n > c.maximum) {
+        return Err(format!(
+            "{n} is outside {}..={} for `{}`",
+            c.minimum, c.maximum, c.name
+        ));
+    }
+    Ok(n)
+}
+
+impl FrameSource for V4l2Source {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<SourceFrame> {
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                self.status.set(SourceState::Stopped, "");
+                return None;
+            }
+            if self.conn.is_none() {
+                self.reconnect(stop);
+                continue;
+            }
+            self.apply_pending();
+            let conn = self.conn.as_ref().expect("connected");
+            let fd = conn.ring.fd();
+            let mut pfd = libc::pollfd {
+                fd,
+                events: libc::POLLIN | libc::POLLPRI,
+                revents: 0,
+            };
+            // SAFETY: one valid pollfd.
+            let r = unsafe { libc::poll(&mut pfd, 1, POLL_MS) };
+            if r < 0 {
+                let e = io::Error::last_os_error();
+                if e.kind() == io::ErrorKind::Interrupted {
+                    continue;
+                }
+                self.lose(format!("poll: {e}"));
+                continue;
+            }
+            if r == 0 {
+                continue;
+            }
+            if pfd.revents & (libc::POLLERR | libc::POLLHUP | libc::POLLNVAL) != 0
+                && pfd.revents & libc::POLLIN == 0
+            {
+                let why = if pfd.revents & libc::POLLHUP != 0 {
+                    "the device hung up"
+                } else {
+                    "the device reported an error"
+                };
+                self.lose(why.to_string());
+                continue;
+            }
+            let d = match conn.ring.dequeue() {
+                Ok(Some(d)) => d,
+                Ok(None) => continue,
+                Err(e) if device_lost(&e) => {
+                    self.lose(format!("{e}"));
+                    continue;
+                }
+                Err(e) => {
+                    self.lose(format!("dequeuing a buffer: {e}"));
+                    continue;
+                }
+            };
+            let resumed = self.lost_at.is_some();
+            let conn = self.conn.as_mut().expect("connected");
+            // Sequence: the driver's, continued across reconnects.
+            let mut missed = match conn.last_sequence {
+                Some(prev) => u64::from(d.sequence.wrapping_sub(prev).saturating_sub(1)),
+                None => 0,
+            };
+            if conn.last_sequence.is_none() {
+                self.sequence_base = self.last_global.map_or(0, |g| g + 1);
+                if let Some(t) = self.lost_at.take() {
+                    // Frames the camera would have sent while it was away.
+                    let away = if self.interval_s > 0.0 {
+                        (t.elapsed().as_secs_f64() / self.interval_s) as u64
+                    } else {
+                        0
+                    };
+                    self.sequence_base += away;
+                    missed += away;
+                }
+                self.sequence_base = self.sequence_base.saturating_sub(u64::from(d.sequence));
+            } else {
+                self.driver_dropped += missed;
+                self.status.add_driver_dropped(missed);
+            }
+            conn.last_sequence = Some(d.sequence);
+            let global = self.sequence_base + u64::from(d.sequence);
+            self.last_global = Some(global);
+            self.status.frames.fetch_add(1, Ordering::Relaxed);
+            if d.error() {
+                conn.ring.requeue(d.index);
+                return Some(SourceFrame::Bad(Error::Invalid(format!(
+                    "{}: the driver marked frame {} as corrupt",
+                    self.camera, d.sequence
+                ))));
+            }
+            let pixels = Pixels::Buffer(conn.ring.lend(&d));
+            let (exposure_s, gain) = self.settings_for(global);
+            return Some(SourceFrame::Frame(Captured {
+                pixels,
+                monotonic_ns: d.monotonic().then_some(d.timestamp_ns),
+                recorded_ns: None,
+                driver_sequence: Some(global),
+                driver_dropped: self.driver_dropped,
+                exposure_s,
+                gain,
+                missed,
+                resumed,
+            }));
+        }
+    }
+
+    fn is_live(&self) -> bool {
+        true
+    }
+
+    fn status(&self) -> Option<Arc<SourceStatus>> {
+        Some(Arc::clone(&self.status))
+    }
+}
