@@ -8,7 +8,7 @@ use std::sync::Arc;
 
 use crate::config::{ColorCorrection, Denoise, Gamma, IspConfig, WhiteBalance};
 use crate::error::{Error, Result};
-use crate::frame::{RawFrame, RawImage, Rgb8Frame, SampleLayout};
+use crate::frame::{RawFrame, RawImage, Rgb8Frame, SampleLayout, VideoFormat};
 use crate::geometry::{CameraInfo, Intrinsics};
 use crate::graph::bands::BandRunner;
 
@@ -57,6 +57,9 @@ pub struct IspPlan {
     pub width: usize,
     pub height: usize,
     pub layout: SampleLayout,
+    /// Set when the stream's frames arrive developed (YUV, RGB, MJPEG): the RAW stages do not
+    /// run, `develop` only converts.
+    pub video: Option<VideoFormat>,
     pub demosaic: Method,
     tone: ToneLut,
     denoiser: Option<Denoiser>,
@@ -79,6 +82,15 @@ impl IspPlan {
         bands: usize,
     ) -> Result<Self> {
         check_frame_shape(first)?;
+        Self::build(config, first, calibration, bands)
+    }
+
+    fn build(
+        config: &IspConfig,
+        first: &RawImage,
+        calibration: Option<CameraInfo>,
+        bands: usize,
+    ) -> Result<Self> {
         let demosaic = Method::parse(&config.demosaic).ok_or_else(|| {
             let names: Vec<&str> = Method::ALL.iter().map(|m| m.name()).collect();
             Error::config(
@@ -128,6 +140,7 @@ impl IspPlan {
             width: first.width,
             height: first.height,
             layout: first.layout,
+            video: None,
             demosaic,
             tone,
             denoiser,
@@ -136,6 +149,53 @@ impl IspPlan {
             bands: bands.clamp(1, crate::graph::bands::MAX_BANDS),
             notes,
         })
+    }
+
+    /// A plan for a stream of developed frames (a webcam's YUV or MJPEG): conversion to RGB8,
+    /// then the RGB stages (denoise with a fixed sigma, undistortion) as for RAW input.
+    pub fn for_video(
+        config: &IspConfig,
+        format: VideoFormat,
+        width: usize,
+        height: usize,
+        calibration: Option<CameraInfo>,
+        bands: usize,
+    ) -> Result<Self> {
+        let meta = crate::frame::RawMeta::new(format!("{format:?}"), 8);
+        let probe = RawFrame {
+            width,
+            height,
+            layout: SampleLayout::LinearRgb,
+            data: Vec::new(),
+            meta,
+        };
+        let shape = RawImage {
+            samples: crate::frame::Samples::U16 {
+                data: &[],
+                stride: width * 3,
+            },
+            ..probe.image()
+        };
+        let px = width.saturating_mul(height);
+        if width < 2 || height < 2 || px > MAX_PIXELS {
+            return Err(Error::Invalid(format!(
+                "frame size {width}x{height} is outside 2x2 ..= {MAX_PIXELS} pixels"
+            )));
+        }
+        let mut config = config.clone();
+        if config.denoise == Denoise::Auto {
+            return Err(Error::config(
+                "isp.denoise",
+                "`auto` estimates noise from RAW samples; a YUV/MJPEG camera needs a sigma or off",
+            ));
+        }
+        // Developed input: the RAW stages are identity.
+        config.black_level = false;
+        config.white_balance = WhiteBalance::None;
+        config.color_matrix = ColorCorrection::None;
+        let mut plan = Self::build(&config, &shape, calibration, bands)?;
+        plan.video = Some(format);
+        Ok(plan)
     }
 
     /// The rectification for another calibration of the same stream (same frame size), for a
@@ -191,6 +251,22 @@ impl IspPlan {
     }
 
     /// Per-frame parameters. Refuses a frame whose shape differs from the plan's.
+    /// Parameters for a developed frame: nothing to balance or correct.
+    pub fn video_params(&self) -> FrameParams {
+        FrameParams {
+            gains: [1.0; 3],
+            levels: Levels {
+                black: [0.0; 4],
+                scale: [1.0; 4],
+            },
+            ccm: IDENTITY,
+            sigma: match self.config.denoise {
+                Denoise::Sigma(s) => Some(s),
+                _ => None,
+            },
+        }
+    }
+
     pub fn frame_params(&self, frame: &RawImage) -> Result<FrameParams> {
         if frame.width != self.width || frame.height != self.height || frame.layout != self.layout {
             return Err(Error::Invalid(format!(
@@ -247,8 +323,8 @@ impl IspPlan {
         DevelopScratch {
             demosaic: demosaic::Scratch::new(self.demosaic, self.width, rows),
             // Bayer rows go from the demosaic's planes straight to RGB8 (`Finish`).
-            rgb: match self.layout {
-                SampleLayout::Cfa(_) => Vec::new(),
+            rgb: match (self.layout, self.video) {
+                (SampleLayout::Cfa(_), _) | (_, Some(_)) => Vec::new(),
                 _ => vec![0.0; rows * self.width * 3],
             },
         }
@@ -265,6 +341,7 @@ impl IspPlan {
     /// normalised on their way into the demosaic).
     pub fn plane_len(&self) -> usize {
         match self.layout {
+            _ if self.video.is_some() => 0,
             SampleLayout::Cfa(_) => 0,
             _ => self.width * self.height * self.layout.samples_per_pixel(),
         }
