@@ -9,6 +9,7 @@
 pub mod color;
 pub mod demosaic;
 pub mod denoise;
+pub mod exposure;
 pub mod finish;
 pub mod gamma;
 pub mod lanes;
