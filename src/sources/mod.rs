@@ -8,6 +8,7 @@
 //! Each source keeps a [`SourceStatus`] that the daemon reads (streaming, waiting for the
 //! device, failed; frames the driver dropped; reconnects).
 
+pub mod auto_exposure;
 pub mod buffer;
 pub mod fourcc;
 pub mod replay;
