@@ -19,4 +19,5 @@ mod opponent;
 pub mod plan;
 pub mod simd;
 pub mod undistort;
+pub mod wb_smoothing;
 pub mod white_balance;
