@@ -9,6 +9,7 @@
 pub mod color;
 pub mod demosaic;
 pub mod denoise;
+pub mod exposure;
 pub mod finish;
 pub mod gamma;
 pub mod lanes;
@@ -18,4 +19,5 @@ mod opponent;
 pub mod plan;
 pub mod simd;
 pub mod undistort;
+pub mod wb_smoothing;
 pub mod white_balance;
