@@ -197,3 +197,62 @@ pub fn develop_file(cfg: &Config, path: &Path, threads: usize) -> Result<crate::
     let pool = Arc::new(BandPool::new(threads));
     plan.develop_frame(&pool.runner(), &frame)
 }
+
+/// A live camera ready to run: the source streaming, and the plan for its frames.
+#[cfg(feature = "v4l2")]
+pub struct PreparedCamera {
+    pub source: crate::sources::v4l2::V4l2Source,
+    pub plan: Arc<IspPlan>,
+    pub calibration: Option<PathBuf>,
+}
+
+/// Opens the camera `cfg.source.v4l2` names and plans the ISP for what it streams. `say`
+/// receives the source's one-line news (camera lost, camera back).
+#[cfg(feature = "v4l2")]
+pub fn prepare_camera(
+    cfg: &Config,
+    camera: &str,
+    say: Arc<dyn Fn(&str) + Send + Sync>,
+) -> Result<PreparedCamera> {
+    use crate::sources::buffer::StreamFormat;
+    let v = cfg
+        .source
+        .v4l2
+        .as_ref()
+        .ok_or_else(|| Error::config("source.v4l2", "no camera is configured"))?;
+    let source = crate::sources::v4l2::V4l2Source::open(v, camera, say)?;
+    let calibration_file = calibration_path(cfg, None).map(Path::to_owned);
+    let calibration = calibration_file
+        .as_deref()
+        .map(CameraInfo::load)
+        .transpose()?;
+    let threads = cfg.graph.threads;
+    let plan = match source.stream_format() {
+        StreamFormat::Raw {
+            width,
+            height,
+            layout,
+            meta,
+            ..
+        } => IspPlan::for_raw(
+            &cfg.isp,
+            *width,
+            *height,
+            *layout,
+            meta,
+            calibration,
+            threads,
+        )?,
+        StreamFormat::Video {
+            format,
+            width,
+            height,
+            ..
+        } => IspPlan::for_video(&cfg.isp, *format, *width, *height, calibration, threads)?,
+    };
+    Ok(PreparedCamera {
+        source,
+        plan: Arc::new(plan),
+        calibration: calibration_file,
+    })
+}

@@ -30,6 +30,64 @@ pub struct Args {
     pub frames: Option<u64>,
 }
 
+type Opened = (
+    Arc<pinhole::isp::plan::IspPlan>,
+    Box<dyn pinhole::sources::FrameSource>,
+    Option<PathBuf>,
+);
+
+/// The configured source (a camera, or a recording to replay) and the plan for its frames.
+fn open_source(cfg: &Config, a: &Args) -> Result<Opened> {
+    if cfg.source.v4l2.is_some() {
+        return open_camera(cfg, a);
+    }
+    let path = cfg.source.path.clone().with_context(|| {
+        format!(
+            "{}: source.path is not set; name a recording to replay or configure [source.v4l2]",
+            a.config.display()
+        )
+    })?;
+    let prepared = pinhole::app::prepare_replay(cfg, &path, a.frames)?;
+    Ok((
+        prepared.plan,
+        Box::new(prepared.source),
+        prepared.calibration,
+    ))
+}
+
+#[cfg(feature = "v4l2")]
+fn open_camera(cfg: &Config, a: &Args) -> Result<Opened> {
+    let camera = cfg.publish.camera.clone();
+    let say: Arc<dyn Fn(&str) + Send + Sync> =
+        Arc::new(move |line: &str| eprintln!("pinhole: {camera}: {line}"));
+    let prepared = pinhole::app::prepare_camera(cfg, &cfg.publish.camera, say)?;
+    if let Some((path, id)) = prepared.source.node() {
+        eprintln!(
+            "pinhole: camera {} ({id}): {} {}x{} at {:.2} fps",
+            path.display(),
+            pinhole::sources::fourcc::name(prepared.source.fourcc()).trim_end(),
+            prepared.plan.width,
+            prepared.plan.height,
+            if prepared.source.frame_interval_s() > 0.0 {
+                1.0 / prepared.source.frame_interval_s()
+            } else {
+                0.0
+            }
+        );
+    }
+    let source = prepared.source.with_limit(a.frames);
+    Ok((prepared.plan, Box::new(source), prepared.calibration))
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn open_camera(_cfg: &Config, a: &Args) -> Result<Opened> {
+    anyhow::bail!(
+        "{}: [source.v4l2] needs a pinhole built with `--features v4l2` (libclang at build \
+         time: apt-get install libclang-dev)",
+        a.config.display()
+    )
+}
+
 pub fn run(a: Args) -> Result<()> {
     let mut cfg = Config::load(&a.config)?;
     if let Some(c) = &a.camera {
@@ -44,14 +102,7 @@ pub fn run(a: Args) -> Result<()> {
             a.config.display()
         );
     }
-    let path = cfg.source.path.clone().with_context(|| {
-        format!(
-            "{}: source.path is not set; name a recording to replay",
-            a.config.display()
-        )
-    })?;
-    let prepared = pinhole::app::prepare_replay(&cfg, &path, a.frames)?;
-    let plan = prepared.plan;
+    let (plan, source, calibration) = open_source(&cfg, &a)?;
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }
@@ -69,7 +120,7 @@ pub fn run(a: Args) -> Result<()> {
     // without restarting (subscribers stay connected).
     let slot = Arc::new(RectificationSlot::default());
     let watch_stop = Arc::new(AtomicBool::new(false));
-    let watcher = match &prepared.calibration {
+    let watcher = match &calibration {
         Some(file) => {
             let watch = CalibrationWatch::new(file, Arc::clone(&plan), Arc::clone(&slot))?;
             eprintln!(
@@ -144,7 +195,7 @@ pub fn run(a: Args) -> Result<()> {
     });
     let report = pipeline::run(
         plan,
-        Box::new(prepared.source),
+        source,
         sink,
         &GraphOptions {
             queue_depth: cfg.graph.queue_depth,

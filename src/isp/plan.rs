@@ -151,6 +151,36 @@ impl IspPlan {
         })
     }
 
+    /// A plan for a live RAW stream whose frames will be `width` x `height` `layout` samples
+    /// described by `meta` (the plan needs no frame's samples, only their shape).
+    pub fn for_raw(
+        config: &IspConfig,
+        width: usize,
+        height: usize,
+        layout: SampleLayout,
+        meta: &crate::frame::RawMeta,
+        calibration: Option<CameraInfo>,
+        bands: usize,
+    ) -> Result<Self> {
+        let px = width.saturating_mul(height);
+        if width < 2 || height < 2 || px > MAX_PIXELS {
+            return Err(Error::Invalid(format!(
+                "frame size {width}x{height} is outside 2x2 ..= {MAX_PIXELS} pixels"
+            )));
+        }
+        let shape = RawImage {
+            width,
+            height,
+            layout,
+            samples: crate::frame::Samples::U16 {
+                data: &[],
+                stride: width * layout.samples_per_pixel(),
+            },
+            meta,
+        };
+        Self::build(config, &shape, calibration, bands)
+    }
+
     /// A plan for a stream of developed frames (a webcam's YUV or MJPEG): conversion to RGB8,
     /// then the RGB stages (denoise with a fixed sigma, undistortion) as for RAW input.
     pub fn for_video(
@@ -478,8 +508,11 @@ impl IspPlan {
     /// Develops one frame start to finish on the calling thread's runner (for `develop`, tests
     /// and tools; allocates its buffers).
     pub fn develop_frame(&self, runner: &BandRunner, frame: &RawFrame) -> Result<Rgb8Frame> {
-        let image = frame.image();
-        let frame = &image;
+        self.develop_image(runner, &frame.image())
+    }
+
+    /// As `develop_frame`, for any view (a camera's buffer, say).
+    pub fn develop_image(&self, runner: &BandRunner, frame: &RawImage) -> Result<Rgb8Frame> {
         let params = self.frame_params(frame)?;
         let mut scratch: Vec<DevelopScratch> =
             (0..self.bands).map(|_| self.develop_scratch()).collect();

@@ -75,6 +75,14 @@ impl SourceStatus {
         }
     }
 
+    /// Replaces the reason without changing the state.
+    pub fn set_reason(&self, reason: &str) {
+        if let Ok(mut r) = self.reason.lock() {
+            r.clear();
+            r.push_str(reason);
+        }
+    }
+
     pub fn reason(&self) -> String {
         self.reason.lock().map(|r| r.clone()).unwrap_or_default()
     }

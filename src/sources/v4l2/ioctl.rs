@@ -565,6 +565,8 @@ pub fn get_control(fd: c_int, id: u32, kind: ControlKind) -> io::Result<i64> {
     Ok(unsafe {
         if kind == ControlKind::Integer64 {
             c.__bindgen_anon_1.value64
+        } else if kind == ControlKind::Bitmask {
+            i64::from(c.__bindgen_anon_1.value as u32)
         } else {
             i64::from(c.__bindgen_anon_1.value)
         }

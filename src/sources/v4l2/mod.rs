@@ -27,7 +27,7 @@ use crate::sources::buffer::StreamFormat;
 use crate::sources::{Captured, FrameSource, Pixels, SourceFrame, SourceState, SourceStatus};
 
 use device::Node;
-use ioctl::{ControlDesc, ControlKind, PixFormat};
+use ioctl::{ControlDesc, ControlKind};
 use stream::MmapRing;
 
 /// How often a vanished camera is looked for.
@@ -66,7 +66,6 @@ struct ExposureControls {
 struct Connection {
     node: Node,
     ring: Arc<MmapRing>,
-    format: PixFormat,
     controls: Vec<ControlDesc>,
     expo: ExposureControls,
     /// Driver sequence of the previous frame of this stream.
@@ -97,6 +96,9 @@ pub struct V4l2Source {
     in_force: VecDeque<(u64, Option<f32>, Option<f32>)>,
     current: (Option<f32>, Option<f32>),
     say: Arc<dyn Fn(&str) + Send + Sync>,
+    /// Stop after this many frames (`--frames`).
+    limit: Option<u64>,
+    emitted: u64,
 }
 
 fn io_err(what: &str, path: &std::path::Path, e: io::Error) -> Error {
@@ -188,12 +190,20 @@ impl V4l2Source {
             in_force: VecDeque::with_capacity(32),
             current: (None, None),
             say,
+            limit: None,
+            emitted: 0,
         };
         src.status.set(SourceState::Starting, "");
         let conn = src.start(node, true)?;
         src.conn = Some(conn);
         src.status.set(SourceState::Streaming, "");
         Ok(src)
+    }
+
+    /// Ends the stream after `frames` frames (for `--frames` and tests).
+    pub fn with_limit(mut self, frames: Option<u64>) -> Self {
+        self.limit = frames;
+        self
     }
 
     /// The format of every buffer this source hands out (the ISP plan is made for it).
@@ -297,7 +307,6 @@ impl V4l2Source {
         let mut conn = Connection {
             node,
             ring,
-            format: pix,
             controls,
             expo,
             last_sequence: None,
@@ -399,8 +408,11 @@ impl V4l2Source {
                 self.status.set(SourceState::Streaming, "");
             }
             Err(e) => {
-                if self.status.set(SourceState::Waiting, &e.to_string()) {
-                    (self.say)(&format!("camera found but not usable yet: {e}"));
+                // Said once per distinct reason, not at every rescan.
+                let why = e.to_string();
+                if self.status.reason() != why {
+                    (self.say)(&format!("camera found but not usable yet: {why}"));
+                    self.status.set_reason(&why);
                 }
             }
         }
@@ -557,7 +569,7 @@ fn control_value(c: &ControlDesc, v: &ControlValue) -> std::result::Result<i64, 
 impl FrameSource for V4l2Source {
     fn next_frame(&mut self, stop: &AtomicBool) -> Option<SourceFrame> {
         loop {
-            if stop.load(Ordering::Relaxed) {
+            if stop.load(Ordering::Relaxed) || self.limit.is_some_and(|l| self.emitted >= l) {
                 self.status.set(SourceState::Stopped, "");
                 return None;
             }
@@ -645,6 +657,7 @@ impl FrameSource for V4l2Source {
                 ))));
             }
             let pixels = Pixels::Buffer(conn.ring.lend(&d));
+            self.emitted += 1;
             let (exposure_s, gain) = self.settings_for(global);
             return Some(SourceFrame::Frame(Captured {
                 pixels,

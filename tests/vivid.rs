@@ -1,0 +1,435 @@
+//! Live capture against a real V4L2 driver: the kernel's virtual camera `vivid`, which
+//! `tools/vivid/test.sh` loads in a qemu VM (instance 0 single-planar on `/dev/video0`,
+//! instance 1 multi-planar on `/dev/video1`) before running this binary there with
+//! `PINHOLE_VIVID=1`. On a machine without that, every test says it was not run and returns:
+//! `.ci/run` runs them in the VM, where they must pass.
+#![cfg(feature = "v4l2")]
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use pinhole::config::{ControlValue, IspConfig, V4l2Config, WhiteBalance};
+use pinhole::frame::{Rgb8Frame, SampleLayout};
+use pinhole::graph::bands::BandPool;
+use pinhole::isp::plan::IspPlan;
+use pinhole::sources::buffer::StreamFormat;
+use pinhole::sources::fourcc::{self, PixelKind};
+use pinhole::sources::v4l2::{device, ioctl, V4l2Source};
+use pinhole::sources::{Captured, FrameSource, Pixels, SourceFrame};
+
+const SINGLE: &str = "platform:vivid-000/vivid-000-vid-cap";
+const MULTI: &str = "platform:vivid-001/vivid-001-vid-cap";
+
+fn in_vm() -> bool {
+    if std::env::var_os("PINHOLE_VIVID").is_some() {
+        return true;
+    }
+    eprintln!("not run: needs the vivid driver (tools/vivid/test.sh runs it in a VM)");
+    false
+}
+
+/// A camera config that also puts back every control a test changes (vivid keeps them).
+fn config(id: &str, format: &str, size: &str, fps: f64) -> V4l2Config {
+    let mut c = V4l2Config {
+        id: Some(id.into()),
+        format: Some(format.into()),
+        size: Some(size.into()),
+        fps: Some(fps),
+        ..V4l2Config::default()
+    };
+    for (k, v) in [
+        ("brightness", ControlValue::Int(128)),
+        ("contrast", ControlValue::Int(128)),
+        ("saturation", ControlValue::Int(128)),
+        ("hue", ControlValue::Int(0)),
+        ("horizontal_flip", ControlValue::Bool(false)),
+        ("vertical_flip", ControlValue::Bool(false)),
+        ("test_pattern", ControlValue::Name("75% Colorbar".into())),
+        ("percentage_of_dropped_buffers", ControlValue::Int(0)),
+        // The counters vivid prints over the picture would hide the bars.
+        ("osd_text_mode", ControlValue::Name("None".into())),
+    ] {
+        c.controls.insert(k.into(), v);
+    }
+    c
+}
+
+fn quiet() -> Arc<dyn Fn(&str) + Send + Sync> {
+    Arc::new(|line: &str| eprintln!("source: {line}"))
+}
+
+fn next(src: &mut V4l2Source) -> Captured {
+    let stop = AtomicBool::new(false);
+    loop {
+        match src.next_frame(&stop).expect("the stream goes on") {
+            SourceFrame::Frame(c) => return c,
+            SourceFrame::Bad(e) => eprintln!("bad frame: {e}"),
+        }
+    }
+}
+
+/// The ISP with every colour stage off: demosaiced values at the sensor's scale, 8-bit out.
+fn plain_isp() -> IspConfig {
+    let mut isp = IspConfig::default();
+    isp.white_balance = WhiteBalance::None;
+    isp.color_matrix = pinhole::config::ColorCorrection::None;
+    isp.gamma = pinhole::config::Gamma::Linear;
+    isp.undistort.enabled = false;
+    isp
+}
+
+/// vivid's 75% colour bars, left to right, as which of R, G, B are on.
+const BARS: [[bool; 3]; 8] = [
+    [true, true, true],    // white
+    [true, true, false],   // yellow
+    [false, true, true],   // cyan
+    [false, true, false],  // green
+    [true, false, true],   // magenta
+    [true, false, false],  // red
+    [false, false, true],  // blue
+    [false, false, false], // black
+];
+
+/// Checks the bars on the middle row: each lit channel at 75% (191 of 255), each dark one
+/// near 0. A wrong Bayer order swaps red and blue (yellow for cyan); a wrong bit depth
+/// moves the 75% level.
+fn check_bars(rgb: &Rgb8Frame, what: &str) {
+    if let Some(dir) = std::env::var_os("PINHOLE_VIVID_DUMP") {
+        let name: String = what
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect();
+        let _ = rgb
+            .to_image()
+            .save(std::path::Path::new(&dir).join(format!("{name}.png")));
+    }
+    let y = rgb.height / 2;
+    for (i, want) in BARS.iter().enumerate() {
+        let x = (2 * i + 1) * rgb.width / 16;
+        let p = &rgb.data[(y * rgb.width + x) * 3..][..3];
+        for c in 0..3 {
+            let v = p[c];
+            let ok = if want[c] {
+                (171..=211).contains(&v)
+            } else {
+                v <= 24
+            };
+            assert!(
+                ok,
+                "{what}: bar {i} at x {x}: RGB {p:?}, expected {want:?} at 75%"
+            );
+        }
+    }
+}
+
+fn develop(src: &V4l2Source, c: &Captured) -> Rgb8Frame {
+    let StreamFormat::Raw {
+        width,
+        height,
+        layout,
+        meta,
+        ..
+    } = src.stream_format()
+    else {
+        panic!("a RAW stream");
+    };
+    let plan = IspPlan::for_raw(&plain_isp(), *width, *height, *layout, meta, None, 1).unwrap();
+    let Pixels::Buffer(b) = &c.pixels else {
+        panic!("a driver buffer")
+    };
+    let image = b.raw_image().expect("a RAW buffer");
+    let pool = Arc::new(BandPool::new(1));
+    plan.develop_image(&pool.runner(), &image).unwrap()
+}
+
+#[test]
+fn every_bayer_depth_and_order_develops_to_the_colour_bars_on_both_node_kinds() {
+    if !in_vm() {
+        return;
+    }
+    for id in [SINGLE, MULTI] {
+        let node = device::find_by_id(id).expect("vivid node");
+        let formats = ioctl::enum_formats(node.handle.fd(), node.info.caps.buf_type()).unwrap();
+        drop(node);
+        let bayer: Vec<u32> = formats
+            .iter()
+            .map(|f| f.fourcc)
+            .filter(|&c| {
+                matches!(
+                    fourcc::classify(c),
+                    Some(PixelKind::Raw {
+                        layout: SampleLayout::Cfa(_),
+                        ..
+                    })
+                )
+            })
+            .collect();
+        assert!(
+            bayer.len() >= 16,
+            "{id}: vivid offers 4 orders x 4 depths, saw {bayer:?}"
+        );
+        for code in bayer {
+            let name = fourcc::name(code);
+            let mut src = V4l2Source::open(
+                &config(id, name.trim_end(), "320x180", 30.0),
+                "vivid",
+                quiet(),
+            )
+            .unwrap_or_else(|e| panic!("{id} {name}: {e}"));
+            // The first frames may predate the format change in some drivers: take the third.
+            let mut c = next(&mut src);
+            for _ in 0..2 {
+                c = next(&mut src);
+            }
+            check_bars(&develop(&src, &c), &format!("{id} {name}"));
+        }
+    }
+}
+
+#[test]
+fn grey_develops_to_the_bars_luma() {
+    if !in_vm() {
+        return;
+    }
+    for f in ["GREY", "Y10", "Y12", "Y16"] {
+        let mut src =
+            V4l2Source::open(&config(SINGLE, f, "320x180", 30.0), "vivid", quiet()).unwrap();
+        let c = next(&mut src);
+        let rgb = develop(&src, &c);
+        // White bar brighter than yellow brighter than ... black, as luma goes.
+        let y = rgb.height / 2;
+        let luma: Vec<u8> = (0..8)
+            .map(|i| rgb.data[(y * rgb.width + (2 * i + 1) * rgb.width / 16) * 3])
+            .collect();
+        for w in luma.windows(2) {
+            assert!(
+                w[0] > w[1],
+                "{f}: bar luma {luma:?} should fall left to right"
+            );
+        }
+    }
+}
+
+#[test]
+fn timestamps_and_sequences_come_from_the_driver_and_increase() {
+    if !in_vm() {
+        return;
+    }
+    let mut src =
+        V4l2Source::open(&config(SINGLE, "RG10", "320x180", 30.0), "vivid", quiet()).unwrap();
+    let mut last: Option<(u64, u64)> = None;
+    for _ in 0..30 {
+        let c = next(&mut src);
+        let ts = c.monotonic_ns.expect("vivid stamps CLOCK_MONOTONIC");
+        let seq = c.driver_sequence.expect("a driver sequence");
+        let now = pinhole::share::monotonic_ns();
+        // vivid stamps the end of the frame it is producing, which may be a little ahead.
+        assert!(
+            ts.abs_diff(now) < 1_000_000_000,
+            "timestamp {ts} is not CLOCK_MONOTONIC near {now}"
+        );
+        if let Some((t0, s0)) = last {
+            assert!(ts > t0, "timestamps increase");
+            assert!(seq > s0, "sequences increase");
+        }
+        last = Some((ts, seq));
+    }
+}
+
+#[test]
+fn dropped_buffers_are_counted_exactly() {
+    if !in_vm() {
+        return;
+    }
+    let mut cfg = config(SINGLE, "RG10", "320x180", 30.0);
+    cfg.controls.insert(
+        "percentage_of_dropped_buffers".into(),
+        ControlValue::Int(50),
+    );
+    let mut src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
+    let first = next(&mut src);
+    let (s0, d0) = (first.driver_sequence.unwrap(), first.driver_dropped);
+    drop(first);
+    let mut received = 0u64;
+    let mut last = None;
+    for _ in 0..60 {
+        let c = next(&mut src);
+        received += 1;
+        last = Some((c.driver_sequence.unwrap(), c.driver_dropped));
+    }
+    let (s1, d1) = last.unwrap();
+    // Every sequence number between the first and the last frame was either received or
+    // counted as dropped by the driver.
+    assert_eq!(
+        received + (d1 - d0),
+        s1 - s0,
+        "received {received}, dropped {}",
+        d1 - d0
+    );
+    let share = (d1 - d0) as f64 / (s1 - s0) as f64;
+    assert!(
+        (0.3..=0.7).contains(&share),
+        "vivid drops about half: {share:.2}"
+    );
+    let status = src.status().unwrap();
+    assert_eq!(
+        status
+            .driver_dropped
+            .load(std::sync::atomic::Ordering::Relaxed),
+        d1
+    );
+}
+
+#[test]
+fn controls_are_set_at_start_and_while_streaming_and_read_back() {
+    if !in_vm() {
+        return;
+    }
+    let mut cfg = config(SINGLE, "RG10", "320x180", 30.0);
+    cfg.controls
+        .insert("brightness".into(), ControlValue::Int(200));
+    cfg.controls
+        .insert("horizontal_flip".into(), ControlValue::Bool(true));
+    cfg.controls.insert(
+        "test_pattern".into(),
+        ControlValue::Name("100% Colorbar".into()),
+    );
+    let mut src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
+    let read = |key: &str| {
+        let node = device::find_by_id(SINGLE).unwrap();
+        let cs = ioctl::query_controls(node.handle.fd()).unwrap();
+        let c = cs
+            .iter()
+            .find(|c| device::control_key(&c.name) == key)
+            .unwrap();
+        ioctl::get_control(node.handle.fd(), c.id, c.kind).unwrap()
+    };
+    drop(next(&mut src));
+    assert_eq!(read("brightness"), 200);
+    assert_eq!(read("horizontal_flip"), 1);
+    assert_eq!(read("test_pattern"), 1);
+    // A reload while streaming: applied between two frames, no restart.
+    src.controls()
+        .send(vec![("brightness".into(), ControlValue::Int(64))]);
+    let before = src
+        .status()
+        .unwrap()
+        .reconnects
+        .load(std::sync::atomic::Ordering::Relaxed);
+    drop(next(&mut src));
+    assert_eq!(read("brightness"), 64);
+    assert_eq!(
+        src.status()
+            .unwrap()
+            .reconnects
+            .load(std::sync::atomic::Ordering::Relaxed),
+        before
+    );
+    // A control the camera does not have is refused with the names it has.
+    let mut bad = config(SINGLE, "RG10", "320x180", 30.0);
+    bad.controls
+        .insert("exposure_time_absolute".into(), ControlValue::Int(5));
+    drop(src);
+    let e = V4l2Source::open(&bad, "vivid", quiet())
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(
+        e.contains("no such control") && e.contains("brightness"),
+        "{e}"
+    );
+}
+
+/// Presses one of vivid's fault buttons on its own file handle.
+fn press(id: &str, key: &str) {
+    let node = device::find_by_id(id).unwrap();
+    let cs = ioctl::query_controls(node.handle.fd()).unwrap();
+    let c = cs
+        .iter()
+        .find(|c| device::control_key(&c.name) == key)
+        .unwrap();
+    ioctl::set_control(node.handle.fd(), c.id, c.kind, 1).unwrap();
+}
+
+/// Streams while `fault` runs on another thread, until the source has lost and found its
+/// camera; returns the time from the fault's start to the first frame after it, and that frame.
+fn recover(src: &mut V4l2Source, fault: impl FnOnce() + Send + 'static) -> (Duration, Captured) {
+    drop(next(src));
+    let t = Instant::now();
+    let faulting = std::thread::spawn(fault);
+    loop {
+        let c = next(src);
+        if c.resumed {
+            faulting.join().unwrap();
+            return (t.elapsed(), c);
+        }
+        assert!(t.elapsed() < Duration::from_secs(20), "not recovered");
+    }
+}
+
+#[test]
+fn disconnect_fatal_error_and_unbind_are_each_recovered() {
+    if !in_vm() {
+        return;
+    }
+    let mut src =
+        V4l2Source::open(&config(SINGLE, "RG10", "320x180", 30.0), "vivid", quiet()).unwrap();
+    let seq_before = {
+        let c = next(&mut src);
+        c.driver_sequence.unwrap()
+    };
+    let (t, c) = recover(&mut src, || press(SINGLE, "disconnect"));
+    eprintln!("disconnect: first frame after {:.3} s", t.as_secs_f64());
+    assert!(
+        c.driver_sequence.unwrap() > seq_before,
+        "sequence goes on across the gap"
+    );
+    check_bars(&develop(&src, &c), "after disconnect");
+    assert!(
+        t < Duration::from_millis(1500),
+        "disconnect recovered in {t:?}"
+    );
+    // A buffer kept would keep the old stream's queue busy (as a graph never does).
+    drop(c);
+
+    let (t, _) = recover(&mut src, || press(SINGLE, "inject_fatal_streaming_error"));
+    eprintln!(
+        "fatal streaming error: first frame after {:.3} s",
+        t.as_secs_f64()
+    );
+    assert!(
+        t < Duration::from_millis(1500),
+        "fatal error recovered in {t:?}"
+    );
+
+    // A real unplug: the driver unbound for half a second, then bound again (new nodes).
+    let bound_at = Arc::new(std::sync::Mutex::new(None));
+    let bound = Arc::clone(&bound_at);
+    let (t, c) = recover(&mut src, move || {
+        std::fs::write("/sys/bus/platform/drivers/vivid/unbind", "vivid.0").unwrap();
+        std::thread::sleep(Duration::from_millis(500));
+        std::fs::write("/sys/bus/platform/drivers/vivid/bind", "vivid.0").unwrap();
+        *bound.lock().unwrap() = Some(Instant::now());
+    });
+    let since_bind = bound_at.lock().unwrap().expect("bound").elapsed();
+    eprintln!(
+        "unbind/bind: first frame {:.3} s after the unbind, {:.3} s after the bind, on {:?}",
+        t.as_secs_f64(),
+        since_bind.as_secs_f64(),
+        src.node().map(|n| n.0.to_owned())
+    );
+    assert!(
+        since_bind < Duration::from_secs(1),
+        "resumed {since_bind:?} after the camera came back"
+    );
+    assert!(c.missed > 0, "the time away shows as a gap in the sequence");
+    drop(c);
+    assert_eq!(
+        src.status()
+            .unwrap()
+            .reconnects
+            .load(std::sync::atomic::Ordering::Relaxed),
+        3
+    );
+}
