@@ -19,3 +19,5 @@ pub mod plan;
 pub mod simd;
 pub mod undistort;
 pub mod white_balance;
+/// Webcam YUYV, UYVY, NV12 and RGB24 frames to RGB8, by bands of rows (integer fixed point).
+pub mod yuv;
