@@ -4,7 +4,9 @@
 //! range). The arithmetic is integer fixed point with 16 fraction bits: each output is the
 //! exact rational result rounded half up (the coefficients are rounded to 1/65536, so an
 //! output is never more than one code from the real-valued equations), then clamped to 0..=255.
-//! Integer only, so the bytes are the same with and without AVX2.
+//! Integer only, so the bytes are the same on every machine. One pixel pair at a time (about
+//! 7 ms per 1080p frame on one core): gathering blocks into planes for the vectoriser was
+//! slower, as was an AVX2 build, because the 3-byte interleaved stores dominate.
 //!
 //! Chroma is not interpolated:
 //! - 4:2:2 (YUYV, UYVY): each pixel pair uses its own Cb and Cr sample as is.
@@ -214,7 +216,7 @@ pub fn rows_to_rgb8(img: &VideoImage, y0: usize, y1: usize, out: &mut [u8]) -> R
         ));
     }
     let c = Coefs::new(img.encoding);
-    crate::isp::simd::dispatch!(convert_rows(&c, img, y0, out));
+    convert_rows(&c, img, y0, out);
     Ok(())
 }
 
