@@ -13,6 +13,8 @@ pub mod finish;
 pub mod gamma;
 pub mod lanes;
 pub mod levels;
+/// MJPEG webcam frames to RGB8 with zune-jpeg, supplying the Annex K tables UVC may omit.
+pub mod mjpeg;
 pub mod noise;
 mod opponent;
 pub mod plan;
