@@ -14,6 +14,8 @@ pub mod finish;
 pub mod gamma;
 pub mod lanes;
 pub mod levels;
+/// MJPEG webcam frames to RGB8 with zune-jpeg, supplying the Annex K tables UVC may omit.
+pub mod mjpeg;
 pub mod noise;
 mod opponent;
 pub mod plan;
@@ -21,3 +23,5 @@ pub mod simd;
 pub mod undistort;
 pub mod wb_smoothing;
 pub mod white_balance;
+/// Webcam YUYV, UYVY, NV12 and RGB24 frames to RGB8, by bands of rows (integer fixed point).
+pub mod yuv;
