@@ -34,6 +34,8 @@ pub const CFA_REPEAT_DIM: u16 = 33421;
 pub const CFA_PATTERN: u16 = 33422;
 pub const EXPOSURE_TIME: u16 = 33434;
 pub const ISO: u16 = 34855;
+/// TIFF/EP ExposureIndex (IFD0; EXIF keeps its own at 41493): the sensitivity used, a RATIONAL.
+pub const EXPOSURE_INDEX: u16 = 37397;
 pub const DNG_VERSION: u16 = 50706;
 pub const DNG_BACKWARD_VERSION: u16 = 50707;
 pub const UNIQUE_CAMERA_MODEL: u16 = 50708;
@@ -372,7 +374,16 @@ pub fn inspect(tiff: &Tiff<'_>) -> Result<DngInfo> {
         .and_then(|v| v.first().copied())
         .filter(|v| *v > 0.0)
         .map(|v| v as f32);
-    meta.gain = c.uint(ISO)?.filter(|v| *v > 0).map(|v| v as f32 / 100.0);
+    // ExposureIndex is a fraction (our writer's exact 100·gain); ISOSpeedRatings is a SHORT.
+    let exposure_index = c
+        .reals(EXPOSURE_INDEX)?
+        .and_then(|v| v.first().copied())
+        .filter(|v| v.is_finite() && *v > 0.0)
+        .map(|v| (v / 100.0) as f32);
+    meta.gain = match exposure_index {
+        Some(g) => Some(g),
+        None => c.uint(ISO)?.filter(|v| *v > 0).map(|v| v as f32 / 100.0),
+    };
 
     Ok(DngInfo {
         full_width: w,

@@ -1,4 +1,4 @@
-//! RAW decoding (DNG) and the DNG writer used by `synth`.
+//! RAW decoding (DNG) and the DNG writer used by `synth` and the recorder.
 //!
 //! Decoding strategy, chosen by what the file is rather than by trial:
 //! - our own TIFF/DNG reader (`tiff`, `dng`) validates every file first and supplies all
@@ -15,7 +15,7 @@ pub mod tiff;
 pub mod unpack;
 pub mod writer;
 
-pub use writer::{encode_dng, write_dng, DngWriteOptions, Margins};
+pub use writer::{encode_dng, encode_dng_into, write_dng, DngWriteOptions, Margins};
 
 use crate::frame::RawFrame;
 use crate::{Error, Result};

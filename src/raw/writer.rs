@@ -1,8 +1,11 @@
-//! A minimal DNG writer for CFA frames: one uncompressed strip in IFD0, little-endian.
+//! A minimal DNG writer for CFA and monochrome frames: one uncompressed strip in IFD0,
+//! little-endian.
 //!
 //! Why: `synth` needs DNGs whose every tag we control (bit depth, packing, black levels,
 //! colour matrix, ActiveArea with an odd offset) to test the decoder and the ISP against known
-//! truth. 10/12/14-bit samples are packed MSB-first per row as DNG specifies, the layout
+//! truth, and the recorder (`recording::writer`) writes a live camera's frames with their
+//! exposure and gain, as fast as a camera delivers them (uncompressed, packed into one reused
+//! buffer). 10/12/14-bit samples are packed MSB-first per row as DNG specifies, the layout
 //! PiDNG and most cameras use for uncompressed packed data.
 
 use super::dng::*;
@@ -151,7 +154,62 @@ pub fn pack_row(row: &[u16], bits: u8, out: &mut Vec<u8>) {
     }
 }
 
-/// Writes `frame` (a CFA frame) as an uncompressed DNG.
+/// The closest fraction `n / d` to `x` with both in u32 (continued fractions), for values a
+/// fixed denominator would round badly: a 10 µs exposure at 1/10⁶ keeps one digit, this keeps
+/// the f32 it came from. Negative and non-finite values write 0/1.
+fn best_rational(x: f64) -> (u32, u32) {
+    if !(x.is_finite() && x > 0.0) {
+        return (0, 1);
+    }
+    if x >= u32::MAX as f64 {
+        return (u32::MAX, 1);
+    }
+    // Convergents h/k of the continued fraction of x; stop when the next would overflow or
+    // the fraction is exact to f64 precision.
+    let (mut h0, mut h1) = (0u64, 1u64);
+    let (mut k0, mut k1) = (1u64, 0u64);
+    let mut r = x;
+    for _ in 0..40 {
+        let a = r.floor();
+        if a > u32::MAX as f64 {
+            break;
+        }
+        let a = a as u64;
+        let h2 = a.saturating_mul(h1).saturating_add(h0);
+        let k2 = a.saturating_mul(k1).saturating_add(k0);
+        if h2 > u32::MAX as u64 || k2 > u32::MAX as u64 {
+            break;
+        }
+        (h0, h1, k0, k1) = (h1, h2, k1, k2);
+        let f = r - a as f64;
+        if f < 1e-12 || (h1 as f64 / k1 as f64 - x).abs() <= x * 1e-15 {
+            break;
+        }
+        r = 1.0 / f;
+    }
+    if k1 == 0 {
+        return (u32::MAX, 1);
+    }
+    (h1 as u32, k1 as u32)
+}
+
+fn exact_rationals(tag: u16, v: &[f32]) -> Tag {
+    let data = v
+        .iter()
+        .flat_map(|&x| {
+            let (n, d) = best_rational(x as f64);
+            n.to_le_bytes().into_iter().chain(d.to_le_bytes())
+        })
+        .collect();
+    Tag {
+        tag,
+        ty: Ty::Rational,
+        count: v.len() as u32,
+        data,
+    }
+}
+
+/// Writes `frame` (a CFA or monochrome frame) as an uncompressed DNG.
 pub fn write_dng(path: &Path, frame: &RawFrame, opts: &DngWriteOptions) -> Result<()> {
     let bytes = encode_dng(frame, opts).map_err(|e| match e {
         Error::Invalid(m) => Error::format(path, m),
@@ -162,10 +220,33 @@ pub fn write_dng(path: &Path, frame: &RawFrame, opts: &DngWriteOptions) -> Resul
 
 /// The DNG file as bytes (what `write_dng` writes).
 pub fn encode_dng(frame: &RawFrame, opts: &DngWriteOptions) -> Result<Vec<u8>> {
-    let SampleLayout::Cfa(pattern) = frame.layout else {
-        return Err(Error::Invalid(
-            "the DNG writer writes CFA (Bayer) frames only".into(),
-        ));
+    let mut out = Vec::new();
+    encode_dng_into(frame, opts, &mut out)?;
+    Ok(out)
+}
+
+/// As [`encode_dng`], into `out` (cleared first). The recorder keeps one `out` for a whole
+/// recording, so a frame costs no allocation of its size: the samples are packed straight into
+/// it after the header.
+///
+/// CFA frames are written with PhotometricInterpretation CFA; `SampleLayout::Mono` frames as
+/// one-sample LinearRaw, without CFA tags, AsShotNeutral or colour matrices (a one-plane camera
+/// has no 3x3 matrix; DNG asks for none). LinearRgb frames are refused.
+///
+/// Exposure time and gain: ExposureTime (33434) as the closest u32 fraction; gain as
+/// ISOSpeedRatings (34855, a SHORT, so ISO = 100·gain rounded, for other readers) and as
+/// TIFF/EP ExposureIndex (37397, a RATIONAL, 100·gain unrounded, which our reader prefers), so
+/// a gain of 1.234 survives the round trip.
+pub fn encode_dng_into(frame: &RawFrame, opts: &DngWriteOptions, out: &mut Vec<u8>) -> Result<()> {
+    out.clear();
+    let cfa = match frame.layout {
+        SampleLayout::Cfa(p) => Some(p),
+        SampleLayout::Mono => None,
+        SampleLayout::LinearRgb => {
+            return Err(Error::Invalid(
+                "the DNG writer writes CFA (Bayer) and monochrome frames, not LinearRgb".into(),
+            ))
+        }
     };
     let bits = frame.meta.bits_per_sample;
     if !(8..=16).contains(&bits) {
@@ -217,20 +298,7 @@ pub fn encode_dng(frame: &RawFrame, opts: &DngWriteOptions) -> Result<Vec<u8>> {
             "padded size {fw}x{fh} is too large"
         )));
     }
-    // Shifting by the margin parity twice is the identity, so this is the pattern at the
-    // padded image's origin.
-    let stored_pattern = pattern.shifted(m.left as usize & 1, m.top as usize & 1);
-
-    let mut image = Vec::with_capacity(super::unpack::row_bytes(fw, bits) * fh);
-    let mut row = vec![m.fill; fw];
-    for y in 0..fh {
-        row.fill(m.fill);
-        if y >= m.top as usize && y < m.top as usize + h {
-            let src = &frame.data[(y - m.top as usize) * w..][..w];
-            row[m.left as usize..m.left as usize + w].copy_from_slice(src);
-        }
-        pack_row(&row, bits, &mut image);
-    }
+    let image_len = super::unpack::row_bytes(fw, bits) * fh;
 
     let meta = &frame.meta;
     let software = if opts.software.is_empty() {
@@ -243,54 +311,65 @@ pub fn encode_dng(frame: &RawFrame, opts: &DngWriteOptions) -> Result<Vec<u8>> {
     } else {
         &meta.camera
     };
+    let photometric = if cfa.is_some() {
+        PHOTOMETRIC_CFA
+    } else {
+        PHOTOMETRIC_LINEAR_RAW
+    };
     let mut tags = vec![
         longs(NEW_SUBFILE_TYPE, &[0]),
         longs(IMAGE_WIDTH, &[fw as u32]),
         longs(IMAGE_LENGTH, &[fh as u32]),
         shorts(BITS_PER_SAMPLE, &[bits as u16]),
         shorts(COMPRESSION, &[1]),
-        shorts(PHOTOMETRIC, &[PHOTOMETRIC_CFA as u16]),
+        shorts(PHOTOMETRIC, &[photometric as u16]),
         ascii(MAKE, "pinhole"),
         ascii(MODEL, camera),
         longs(STRIP_OFFSETS, &[0]), // patched below
         shorts(ORIENTATION, &[1]),
         shorts(SAMPLES_PER_PIXEL, &[1]),
         longs(ROWS_PER_STRIP, &[fh as u32]),
-        longs(STRIP_BYTE_COUNTS, &[image.len() as u32]),
+        longs(STRIP_BYTE_COUNTS, &[image_len as u32]),
         shorts(PLANAR_CONFIG, &[1]),
         ascii(SOFTWARE, software),
-        shorts(CFA_REPEAT_DIM, &[2, 2]),
-        bytes(CFA_PATTERN, &stored_pattern.tile().map(|c| c as u8)),
         bytes(DNG_VERSION, &[1, 4, 0, 0]),
         bytes(DNG_BACKWARD_VERSION, &[1, 1, 0, 0]),
         ascii(UNIQUE_CAMERA_MODEL, camera),
-        bytes(CFA_PLANE_COLOR, &[0, 1, 2]),
-        shorts(CFA_LAYOUT, &[1]),
         shorts(BLACK_LEVEL_REPEAT_DIM, &[2, 2]),
         rationals(BLACK_LEVEL, &meta.black_level),
         longs(WHITE_LEVEL, &[white[0].round().clamp(0.0, 65535.0) as u32]),
     ];
-    if let Some(n) = meta.as_shot_neutral {
-        tags.push(rationals(AS_SHOT_NEUTRAL, &n));
+    if let Some(pattern) = cfa {
+        // Shifting by the margin parity twice is the identity, so this is the pattern at the
+        // padded image's origin.
+        let stored = pattern.shifted(m.left as usize & 1, m.top as usize & 1);
+        tags.push(shorts(CFA_REPEAT_DIM, &[2, 2]));
+        tags.push(bytes(CFA_PATTERN, &stored.tile().map(|c| c as u8)));
+        tags.push(bytes(CFA_PLANE_COLOR, &[0, 1, 2]));
+        tags.push(shorts(CFA_LAYOUT, &[1]));
+        if let Some(n) = meta.as_shot_neutral {
+            tags.push(rationals(AS_SHOT_NEUTRAL, &n));
+        }
+        for (i, cm) in meta.color_matrices.iter().take(2).enumerate() {
+            let flat: Vec<f32> = cm.xyz_to_camera.iter().flatten().copied().collect();
+            let (mt, it) = if i == 0 {
+                (COLOR_MATRIX_1, CALIBRATION_ILLUMINANT_1)
+            } else {
+                (COLOR_MATRIX_2, CALIBRATION_ILLUMINANT_2)
+            };
+            tags.push(srationals(mt, &flat));
+            tags.push(shorts(it, &[cm.illuminant]));
+        }
     }
-    for (i, cm) in meta.color_matrices.iter().take(2).enumerate() {
-        let flat: Vec<f32> = cm.xyz_to_camera.iter().flatten().copied().collect();
-        let (mt, it) = if i == 0 {
-            (COLOR_MATRIX_1, CALIBRATION_ILLUMINANT_1)
-        } else {
-            (COLOR_MATRIX_2, CALIBRATION_ILLUMINANT_2)
-        };
-        tags.push(srationals(mt, &flat));
-        tags.push(shorts(it, &[cm.illuminant]));
+    if let Some(e) = meta.exposure_s.filter(|e| e.is_finite() && *e > 0.0) {
+        tags.push(exact_rationals(EXPOSURE_TIME, &[e]));
     }
-    if let Some(e) = meta.exposure_s {
-        tags.push(rationals(EXPOSURE_TIME, &[e]));
-    }
-    if let Some(g) = meta.gain {
+    if let Some(g) = meta.gain.filter(|g| g.is_finite() && *g > 0.0) {
         tags.push(shorts(
             ISO,
             &[(g * 100.0).round().clamp(1.0, 65535.0) as u16],
         ));
+        tags.push(exact_rationals(EXPOSURE_INDEX, &[g * 100.0]));
     }
     if let Some([x, y, cw, ch]) = opts.default_crop {
         if cw == 0 || ch == 0 || (x + cw) as usize > w || (y + ch) as usize > h {
@@ -322,7 +401,7 @@ pub fn encode_dng(frame: &RawFrame, opts: &DngWriteOptions) -> Result<Vec<u8>> {
         }
     }
     let strip_at = extra_at.next_multiple_of(4);
-    if strip_at + image.len() > u32::MAX as usize {
+    if strip_at + image_len > u32::MAX as usize {
         return Err(Error::Invalid("DNG would exceed 4 GiB".into()));
     }
     for t in tags.iter_mut() {
@@ -330,7 +409,7 @@ pub fn encode_dng(frame: &RawFrame, opts: &DngWriteOptions) -> Result<Vec<u8>> {
             t.data = (strip_at as u32).to_le_bytes().to_vec();
         }
     }
-    let mut out = Vec::with_capacity(strip_at + image.len());
+    out.reserve(strip_at + image_len);
     out.extend_from_slice(b"II*\0");
     out.extend_from_slice(&8u32.to_le_bytes());
     out.extend_from_slice(&(tags.len() as u16).to_le_bytes());
@@ -356,6 +435,37 @@ pub fn encode_dng(frame: &RawFrame, opts: &DngWriteOptions) -> Result<Vec<u8>> {
         }
     }
     out.resize(strip_at, 0);
-    out.extend_from_slice(&image);
-    Ok(out)
+    if opts.margins.is_none() {
+        for src in frame.data.chunks_exact(w) {
+            pack_row(src, bits, out);
+        }
+    } else {
+        let mut row = vec![m.fill; fw];
+        for y in 0..fh {
+            row.fill(m.fill);
+            if y >= m.top as usize && y < m.top as usize + h {
+                let src = &frame.data[(y - m.top as usize) * w..][..w];
+                row[m.left as usize..m.left as usize + w].copy_from_slice(src);
+            }
+            pack_row(&row, bits, out);
+        }
+    }
+    debug_assert_eq!(out.len(), strip_at + image_len);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn best_rational_keeps_f32_values() {
+        for x in [1.0f32 / 30.0, 1e-5, 0.0123, 33.3, 123.4, 1.0, 4.0e6, 0.5] {
+            let (n, d) = best_rational(x as f64);
+            assert_eq!((n as f64 / d as f64) as f32, x, "{x} -> {n}/{d}");
+        }
+        assert_eq!(best_rational(0.0), (0, 1));
+        assert_eq!(best_rational(f64::NAN), (0, 1));
+        assert_eq!(best_rational(0.25), (1, 4));
+    }
 }
