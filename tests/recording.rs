@@ -112,8 +112,8 @@ fn broken_indexes_are_refused() {
     );
     refused(
         "unknown-top",
-        "camera = \"c\"\nfps = 30\n[[frames]]\nfile = \"f0.dng\"\ntimestamp_ns = 0\n",
-        &["fps"],
+        "camera = \"c\"\nrate = 30\n[[frames]]\nfile = \"f0.dng\"\ntimestamp_ns = 0\n",
+        &["rate"],
     );
     refused(
         "unknown-frame",
