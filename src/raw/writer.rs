@@ -135,22 +135,48 @@ pub fn pack_row(row: &[u16], bits: u8, out: &mut Vec<u8>) {
     match bits {
         8 => out.extend(row.iter().map(|&v| v as u8)),
         16 => out.extend(row.iter().flat_map(|v| v.to_le_bytes())),
-        _ => {
-            let mut acc: u32 = 0;
-            let mut have: u32 = 0;
-            for &v in row {
-                acc = (acc << bits) | v as u32;
-                have += bits as u32;
-                while have >= 8 {
-                    have -= 8;
-                    out.push((acc >> have) as u8);
-                }
-                acc &= (1u32 << have) - 1;
+        // Whole groups that end on a byte boundary at once (the recorder's hot loop: 4 x 10
+        // bits = 5 bytes, 2 x 12 = 3, 4 x 14 = 7); the generic loop does the tail.
+        10 | 14 => {
+            let mut groups = row.chunks_exact(4);
+            let b = bits as u32;
+            let n = (4 * b / 8) as usize;
+            for g in &mut groups {
+                let v = (g[0] as u64) << (3 * b)
+                    | (g[1] as u64) << (2 * b)
+                    | (g[2] as u64) << b
+                    | g[3] as u64;
+                out.extend_from_slice(&v.to_be_bytes()[8 - n..]);
             }
-            if have > 0 {
-                out.push((acc << (8 - have)) as u8);
-            }
+            pack_bits(groups.remainder(), bits, out);
         }
+        12 => {
+            let mut groups = row.chunks_exact(2);
+            for g in &mut groups {
+                let v = (g[0] as u32) << 12 | g[1] as u32;
+                out.extend_from_slice(&v.to_be_bytes()[1..]);
+            }
+            pack_bits(groups.remainder(), bits, out);
+        }
+        _ => pack_bits(row, bits, out),
+    }
+}
+
+/// The general MSB-first bit packer.
+fn pack_bits(row: &[u16], bits: u8, out: &mut Vec<u8>) {
+    let mut acc: u32 = 0;
+    let mut have: u32 = 0;
+    for &v in row {
+        acc = (acc << bits) | v as u32;
+        have += bits as u32;
+        while have >= 8 {
+            have -= 8;
+            out.push((acc >> have) as u8);
+        }
+        acc &= (1u32 << have) - 1;
+    }
+    if have > 0 {
+        out.push((acc << (8 - have)) as u8);
     }
 }
 
@@ -457,6 +483,21 @@ pub fn encode_dng_into(frame: &RawFrame, opts: &DngWriteOptions, out: &mut Vec<u
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn fast_packers_match_the_general_one() {
+        for bits in [10u8, 12, 14] {
+            for len in [0usize, 1, 2, 3, 4, 5, 7, 8, 13] {
+                let row: Vec<u16> = (0..len)
+                    .map(|i| ((i * 2_654_435_761 >> 5) as u32 & ((1 << bits) - 1)) as u16)
+                    .collect();
+                let (mut fast, mut slow) = (Vec::new(), Vec::new());
+                pack_row(&row, bits, &mut fast);
+                pack_bits(&row, bits, &mut slow);
+                assert_eq!(fast, slow, "{bits} bits, {len} samples");
+            }
+        }
+    }
 
     #[test]
     fn best_rational_keeps_f32_values() {
