@@ -169,8 +169,15 @@ fn writer_refuses_bad_frames() {
     let mut f = test_frame(8, 8, BayerPattern::Rggb, 10, 1);
     f.data[3] = 1024;
     assert!(encode_dng(&f, &DngWriteOptions::default()).is_err());
+    // Mono frames are written (as one-sample LinearRaw) and read back; LinearRgb is refused.
     let mut f = test_frame(8, 8, BayerPattern::Rggb, 10, 1);
     f.layout = SampleLayout::Mono;
+    f.meta.as_shot_neutral = None;
+    f.meta.color_matrices.clear();
+    let bytes = encode_dng(&f, &DngWriteOptions::default()).unwrap();
+    let g = decode_bytes(&bytes, Path::new("mono.dng")).unwrap();
+    assert_eq!((g.layout, &g.data), (SampleLayout::Mono, &f.data));
+    f.layout = SampleLayout::LinearRgb;
     assert!(encode_dng(&f, &DngWriteOptions::default()).is_err());
     let mut f = test_frame(8, 8, BayerPattern::Rggb, 10, 1);
     f.data.pop();
