@@ -2,8 +2,8 @@
 //! 16-bit little-endian words), the one-off measurement behind the recorder's "30 fps without
 //! drops" goal. No thresholds: it prints what it measured.
 //!
-//! `cargo run --example record_throughput -- DIR [FRAMES]` (DIR must not exist or be empty;
-//! it is removed afterwards). Three runs per directory:
+//! `cargo run --example record_throughput -- DIR [FRAMES [BUFFERS]]` (DIR must not exist or be
+//! empty; it is removed afterwards; BUFFERS is `RecorderOptions::buffers`, default 8). Three runs per directory:
 //! - `flat out, sync`: push as fast as the writer takes frames (retrying a dropped push),
 //!   with the default fsync per frame; frames/s and MB/s of DNG data written;
 //! - `flat out, no sync`: the same without fsync;
@@ -18,11 +18,27 @@ use pinhole::recording::{FrameStamp, Pushed, Recorder, RecorderOptions};
 const W: usize = 1920;
 const H: usize = 1080;
 
-fn run(dir: &Path, frames: u64, sync: bool, paced: Option<f64>, buf: &[u8], meta: &RawMeta) {
+struct Run<'a> {
+    dir: &'a Path,
+    frames: u64,
+    buffers: usize,
+    buf: &'a [u8],
+    meta: &'a RawMeta,
+}
+
+fn run(r: &Run<'_>, sync: bool, paced: Option<f64>) {
+    let Run {
+        dir,
+        frames,
+        buffers,
+        buf,
+        meta,
+    } = *r;
     let _ = std::fs::remove_dir_all(dir);
     let opts = RecorderOptions {
         camera: "throughput".into(),
         sync,
+        buffers,
         ..RecorderOptions::default()
     };
     let mut rec = Recorder::create(dir, opts).expect("create");
@@ -94,12 +110,20 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let dir = PathBuf::from(args.next().expect("usage: record_throughput DIR [FRAMES]"));
     let frames: u64 = args.next().map_or(150, |s| s.parse().expect("FRAMES"));
+    let buffers: usize = args.next().map_or(8, |s| s.parse().expect("BUFFERS"));
     let meta = RawMeta::new("throughput", 10);
     // A driver's RG10 buffer: 10-bit values in little-endian u16s, not constant.
     let buf: Vec<u8> = (0..W * H)
         .flat_map(|i| (((i * 2_654_435_761) >> 7) as u16 & 0x3FF).to_le_bytes())
         .collect();
-    run(&dir, frames, true, None, &buf, &meta);
-    run(&dir, frames, false, None, &buf, &meta);
-    run(&dir, frames, true, Some(30.0), &buf, &meta);
+    let r = Run {
+        dir: &dir,
+        frames,
+        buffers,
+        buf: &buf,
+        meta: &meta,
+    };
+    run(&r, true, None);
+    run(&r, false, None);
+    run(&r, true, Some(30.0));
 }

@@ -429,13 +429,21 @@ fn refuses_a_non_empty_directory_and_frames_that_change() {
     // Time must move forward; the refused frame costs nothing and recording goes on.
     let e = rec.push(&img(&a, 16, 8, rggb, &m), stamp(0)).unwrap_err();
     assert!(e.to_string().contains("timestamps must increase"), "{e}");
+    // A driver's 0 exposure or NaN gain is "unknown", not a value that breaks the index.
+    let unknown = FrameStamp {
+        exposure_s: Some(0.0),
+        gain: Some(f32::NAN),
+        ..stamp(1)
+    };
     assert_eq!(
-        rec.push(&img(&a, 16, 8, rggb, &m), stamp(1)).unwrap(),
+        rec.push(&img(&a, 16, 8, rggb, &m), unknown).unwrap(),
         Pushed::Queued
     );
     let report = rec.finish().unwrap();
     assert_eq!((report.frames_written, report.error), (2, None));
-    assert_eq!(Recording::open(&dir).unwrap().frames.len(), 2);
+    let r = Recording::open(&dir).unwrap();
+    assert_eq!(r.frames.len(), 2);
+    assert_eq!((r.frames[1].exposure_s, r.frames[1].gain), (None, None));
 }
 
 #[test]

@@ -583,8 +583,10 @@ impl Writer {
             .expect("the Start message precedes every frame");
         let (exposure, gain) = (frame.meta.exposure_s, frame.meta.gain);
         std::mem::swap(&mut frame.data, &mut slot.data);
-        frame.meta.exposure_s = slot.stamp.exposure_s.or(exposure);
-        frame.meta.gain = slot.stamp.gain.or(gain);
+        // A driver's 0 or NaN means "unknown"; the index refuses non-positive values.
+        let known = |v: Option<f32>| v.filter(|v| v.is_finite() && *v > 0.0);
+        frame.meta.exposure_s = known(slot.stamp.exposure_s.or(exposure));
+        frame.meta.gain = known(slot.stamp.gain.or(gain));
         let (frame_exposure, frame_gain) = (frame.meta.exposure_s, frame.meta.gain);
         let encoded = encode_dng_into(frame, &self.dng, &mut self.out);
         std::mem::swap(&mut frame.data, &mut slot.data);
