@@ -489,7 +489,7 @@ mod tests {
         for bits in [10u8, 12, 14] {
             for len in [0usize, 1, 2, 3, 4, 5, 7, 8, 13] {
                 let row: Vec<u16> = (0..len)
-                    .map(|i| ((i * 2_654_435_761 >> 5) as u32 & ((1 << bits) - 1)) as u16)
+                    .map(|i| (((i * 2_654_435_761) >> 5) as u32 & ((1 << bits) - 1)) as u16)
                     .collect();
                 let (mut fast, mut slow) = (Vec::new(), Vec::new());
                 pack_row(&row, bits, &mut fast);
