@@ -22,8 +22,9 @@
 //!   previous one stays, listing a prefix of the finished frames.
 //!
 //! Frames are stored as uncompressed DNGs with samples packed at the sensor's bit depth (a
-//! 10-bit 1920x1080 frame is 2.6 MB), which the writer produces at several hundred MB/s, well
-//! above what a camera delivers; see `examples/record_throughput.rs` for the measurement.
+//! 10-bit 1920x1080 frame is 2.6 MB; 30 fps is 78 MB/s). Measured with
+//! `examples/record_throughput.rs` on a shared 2-core VM: about 75-85 frames/s (200 MB/s) to
+//! tmpfs, 40 frames/s with the per-frame fsync and 60 without to the virtual disk.
 
 use super::{
     sync_dir, write_index_file, IndexFile, IndexFrame, INDEX_FILE, STATUS_COMPLETE,
