@@ -229,9 +229,10 @@ fn new_camera_matrix_balance() {
     }
     let mid = new_camera_matrix(&m, 0.5, (w, h));
     assert!((mid.fx - 0.5 * (inner.fx + outer.fx)).abs() < 1e-9);
-    // Scaling the output scales the matrix.
+    // Scaling the output scales the matrix, up to the zoom (a few millionths here) that keeps
+    // every output pixel of each size inside the source.
     let half = new_camera_matrix(&m, 0.0, (w / 2, h / 2));
-    assert!((half.fx / inner.fx - (w as f64 / 2.0 - 1.0) / (w as f64 - 1.0)).abs() < 1e-9);
+    assert!((half.fx / inner.fx - (w as f64 / 2.0 - 1.0) / (w as f64 - 1.0)).abs() < 1e-5);
 }
 
 fn data(name: &str) -> std::path::PathBuf {

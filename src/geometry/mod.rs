@@ -24,7 +24,7 @@ mod rectify;
 mod yaml;
 
 pub use io::{CameraInfo, Roi};
-pub use rectify::{new_camera_matrix, undistort_rectify_map};
+pub use rectify::{footprint_inside, new_camera_matrix, rectification_map, undistort_rectify_map};
 
 use crate::{Error, Result};
 use nalgebra::{Matrix3, Rotation3, Vector3};

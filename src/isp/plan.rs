@@ -153,14 +153,11 @@ impl IspPlan {
                 info.camera_name, m.width, m.height
             )));
         }
-        let new_k =
-            crate::geometry::new_camera_matrix(m, config.undistort.balance, (w as u32, h as u32));
-        let coords = crate::geometry::undistort_rectify_map(
+        let (new_k, coords) = crate::geometry::rectification_map(
             m,
             &info.rectification,
-            &new_k,
-            w as u32,
-            h as u32,
+            config.undistort.balance,
+            (w as u32, h as u32),
         );
         let map = UndistortMap::from_source_coords(&coords, w, h, w, h)?;
         Ok(Rectification {

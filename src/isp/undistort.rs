@@ -10,8 +10,9 @@
 //! 0..30), a flag "right neighbour is the same pixel" (bit 30, the last column) and one "lower
 //! neighbour is the same pixel" (bit 31, the last row), and the two fractions as `u8`. Those
 //! flags let a coordinate exactly on the last row or column be sampled exactly without reading
-//! past the image. Pixels whose source is NaN or outside `[0, w-1] x [0, h-1]` are listed
-//! separately and written black, so the main loop has no branch.
+//! past the image. Pixels whose source is NaN or outside `[0, w-1] x [0, h-1]` (whose
+//! footprint leaves the image, `geometry::footprint_inside`) are listed separately and written
+//! black, so the main loop has no branch.
 
 use crate::{Error, Result};
 
@@ -67,10 +68,8 @@ impl UndistortMap {
         let mut outside = Vec::new();
         let steps = SUBPIXEL_STEPS as f64;
         for (i, &[x, y]) in coords.iter().enumerate() {
-            let (x, y) = (x as f64, y as f64);
-            let inside = x >= 0.0 && y >= 0.0 && x <= (src_w - 1) as f64 && y <= (src_h - 1) as f64;
-            if !inside {
-                // NaN fails every comparison and lands here too.
+            if !crate::geometry::footprint_inside([x, y], src_w, src_h) {
+                // NaN lands here too.
                 outside.push(i as u32);
                 // Pointing at pixel 0 with both flags keeps the branch-free loop's reads
                 // inside the image; the pixel is overwritten afterwards.
@@ -78,6 +77,7 @@ impl UndistortMap {
                 frac.push([0, 0]);
                 continue;
             }
+            let (x, y) = (x as f64, y as f64);
             let (x0, fx) = split(x, steps, src_w);
             let (y0, fy) = split(y, steps, src_h);
             let mut v = (y0 * src_w + x0) as u32;
