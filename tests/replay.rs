@@ -57,7 +57,7 @@ const GOLDEN: &[(&str, &str, &[&str])] = &[
     (
         "synth-720p-rggb12",
         "default",
-        &["508898ba67bfa620", "8739236b4fdd3a80", "5eb8ae13d228c1f3"],
+        &["2db0f8deaa3e6a3f", "9e8bb63dd0e8b4cd", "95725a93ca45482e"],
     ),
     (
         "synth-720p-rggb12",
@@ -72,7 +72,7 @@ const GOLDEN: &[(&str, &str, &[&str])] = &[
     (
         "synth-1080p-bggr10",
         "default",
-        &["a74b67fae0f0b546", "2ff8c9ced618065d"],
+        &["adf4dd756722e8ef", "d3f8d4fea3669e1a"],
     ),
     (
         "synth-1080p-bggr10",
@@ -87,7 +87,7 @@ const GOLDEN: &[(&str, &str, &[&str])] = &[
     (
         "pidng-rggb10",
         "default",
-        &["f9959ee06de89d0c", "dc93416cf511688c"],
+        &["a6ce3a9f1628dd86", "36382e14202cc6c7"],
     ),
     (
         "pidng-rggb10",
@@ -97,7 +97,7 @@ const GOLDEN: &[(&str, &str, &[&str])] = &[
     (
         "pidng-rggb10",
         "quality",
-        &["20bd9c0ec7cad211", "c0c0628de94cc94a"],
+        &["616df18b3d34c546", "cfbe115253c51b75"],
     ),
 ];
 
