@@ -30,6 +30,8 @@ enum Command {
     Calibrate(cli::calibrate::Args),
     /// Image-quality report: demosaic CPSNR, denoise PSNR, colour error, AWB error.
     Quality(cli::quality::Args),
+    /// Record a V4L2 camera's RAW frames to a recording (DNG frames + recording.toml).
+    Record(cli::record::Args),
     /// Run a configured pipeline and publish frames over iceoryx2 until stopped.
     Run(cli::run::Args),
     /// Receive frames published by `pinhole run`.
@@ -50,6 +52,7 @@ fn main() -> std::process::ExitCode {
         Command::Synth(a) => cli::synth::run(a),
         Command::Calibrate(a) => cli::calibrate::run(a),
         Command::Quality(a) => cli::quality::run(a),
+        Command::Record(a) => cli::record::run(a),
         Command::Run(a) => cli::run::run(a),
         Command::Subscribe(a) => cli::subscribe::run(a),
         Command::Cameras(a) => cli::cameras::run(a),

@@ -6,6 +6,7 @@ pub mod cameras;
 pub mod develop;
 pub mod isp_flags;
 pub mod quality;
+pub mod record;
 pub mod replay;
 pub mod run;
 pub mod subscribe;

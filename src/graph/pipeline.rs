@@ -15,7 +15,7 @@ use std::time::{Duration, Instant};
 
 use crate::config::OnBadFrame;
 use crate::error::Result;
-use crate::frame::RawImage;
+use crate::frame::{RawImage, VideoImage};
 use crate::isp::plan::{DevelopScratch, FrameParams, IspPlan, Rectification};
 use crate::sources::{FrameSource, Pixels, SourceFrame};
 
@@ -428,6 +428,8 @@ fn stage_loop(
     };
     let out_len = out_w * out_h * 3;
     let stopped = || ctx.stop.load(Ordering::Relaxed);
+    // MJPEG webcams: one decoder per stream, its buffers reused.
+    let mut mjpeg = crate::isp::mjpeg::MjpegDecoder::new();
     // The calibration this stage undistorts with; a new one may arrive between frames.
     let mut rect = plan.rectification.clone();
 
@@ -468,6 +470,21 @@ fn stage_loop(
             Some(Pixels::Buffer(b)) => b.raw_image(),
             None => None,
         };
+        // Or the developed view of a webcam's buffer.
+        let video: Option<VideoImage> = match &raw {
+            Some(Pixels::Buffer(b)) if plan.video.is_some() => b.video_image(),
+            _ => None,
+        };
+        if video.is_some() {
+            params = Some(plan.video_params());
+        } else if raw.is_some() && image.is_none() {
+            ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
+            fail(format!(
+                "frame {}: the source's buffer is not the kind the plan was made for",
+                info.sequence
+            ));
+            break;
+        }
         if let Some(frame) = &image {
             match plan.frame_params(frame) {
                 Ok(p) => {
@@ -540,9 +557,30 @@ fn stage_loop(
 
         match step {
             Step::Develop => {
-                let frame = image.as_ref().expect("develop gets RAW");
                 let p = params.as_ref().expect("params for RAW");
-                plan.develop(&ctx.runner, frame, p, &mut plane, out, &mut dev_scratch);
+                if let Some(v) = &video {
+                    if let Err(e) = plan.convert_video(&ctx.runner, v, out, &mut mjpeg) {
+                        // A corrupt webcam frame: counted and skipped, the stream goes on.
+                        if let Some(s) = sink.as_mut() {
+                            s.discard();
+                        }
+                        ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
+                        let msg = format!("frame {}: {e}", info.sequence);
+                        if ctx.on_bad == OnBadFrame::Stop {
+                            fail(msg);
+                            break;
+                        }
+                        if let Ok(mut w) = ctx.warnings.lock() {
+                            if w.len() < 16 {
+                                w.push(msg);
+                            }
+                        }
+                        continue;
+                    }
+                } else {
+                    let frame = image.as_ref().expect("develop gets RAW");
+                    plan.develop(&ctx.runner, frame, p, &mut plane, out, &mut dev_scratch);
+                }
             }
             Step::Denoise => {
                 let m = rgb.as_ref().expect("denoise gets RGB");

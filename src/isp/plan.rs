@@ -278,6 +278,37 @@ impl IspPlan {
     }
 
     /// Per-frame parameters. Refuses a frame whose shape differs from the plan's.
+    /// A webcam's frame (YUV, RGB, MJPEG) to RGB8, band-parallel for the row formats.
+    pub fn convert_video(
+        &self,
+        runner: &BandRunner,
+        img: &crate::frame::VideoImage,
+        out: &mut [u8],
+        mjpeg: &mut super::mjpeg::MjpegDecoder,
+    ) -> Result<()> {
+        if img.width != self.width || img.height != self.height {
+            return Err(Error::Invalid(format!(
+                "frame is {}x{} but the stream started as {}x{}",
+                img.width, img.height, self.width, self.height
+            )));
+        }
+        if img.format == VideoFormat::Mjpeg {
+            return mjpeg.decode_into(img.plane0, self.width, self.height, out);
+        }
+        super::yuv::check(img)?;
+        let mut slots = [(); crate::graph::bands::MAX_BANDS];
+        runner.run_bands(
+            out,
+            self.width * 3,
+            &mut slots[..self.bands],
+            &|rows: Range<usize>, o, _| {
+                // Checked above: the rows are inside the planes.
+                let _ = super::yuv::rows_to_rgb8(img, rows.start, rows.end, o);
+            },
+        );
+        Ok(())
+    }
+
     /// Parameters for a developed frame: nothing to balance or correct.
     pub fn video_params(&self) -> FrameParams {
         FrameParams {
@@ -312,7 +343,7 @@ impl IspPlan {
         let ccm = match (self.config.color_matrix, frame.layout) {
             (ColorCorrection::None, _) | (_, SampleLayout::Mono) => IDENTITY,
             (ColorCorrection::Camera, _) if frame.meta.color_matrices.is_empty() => IDENTITY,
-            (ColorCorrection::Camera, _) => color::camera_to_srgb(&frame.meta, gains)?,
+            (ColorCorrection::Camera, _) => color::camera_to_srgb(frame.meta, gains)?,
         };
         let sigma = match (&self.config.denoise, &self.noise_propagation) {
             (Denoise::Off, _) => None,

@@ -1,0 +1,188 @@
+//! `pinhole record`: a camera's RAW frames to a recording that `replay` and `develop` read
+//! (one DNG per frame, `recording.toml` with driver timestamps and sequences). The writer runs
+//! on its own thread behind a bounded queue, so a slow disk drops frames (counted) instead of
+//! stalling the camera; a full disk stops the recording with every finished frame intact.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+
+#[derive(clap::Args)]
+pub struct Args {
+    /// The capture node (`/dev/videoN`); or use --id, or --config.
+    #[arg(long)]
+    pub device: Option<PathBuf>,
+    /// The camera's stable id (`pinhole cameras --devices`).
+    #[arg(long)]
+    pub id: Option<String>,
+    /// Pixel format fourcc (RG10, pRAA, BA81, ...); default: the camera's best RAW format.
+    #[arg(long)]
+    pub format: Option<String>,
+    /// Frame size WIDTHxHEIGHT.
+    #[arg(long)]
+    pub size: Option<String>,
+    /// Frames per second.
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// A config whose [source.v4l2] names the camera (flags override it); its calibration, if
+    /// any, goes into the recording.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Frames to record.
+    #[arg(long)]
+    pub frames: u64,
+    /// The recording directory (created; must be empty if it exists).
+    #[arg(short = 'o', long = "out")]
+    pub out: PathBuf,
+}
+
+#[cfg(not(feature = "v4l2"))]
+pub fn run(_a: Args) -> Result<()> {
+    anyhow::bail!(
+        "this pinhole was built without V4L2 support: rebuild with `--features v4l2` \
+         (needs libclang: apt-get install libclang-dev)"
+    )
+}
+
+#[cfg(feature = "v4l2")]
+pub fn run(a: Args) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use std::time::Instant;
+
+    use anyhow::Context;
+    use pinhole::config::Config;
+    use pinhole::recording::{FrameStamp, Pushed, Recorder, RecorderOptions};
+    use pinhole::sources::buffer::StreamFormat;
+    use pinhole::sources::v4l2::V4l2Source;
+    use pinhole::sources::{FrameSource, Pixels, SourceFrame};
+
+    let cfg = match &a.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    };
+    let mut v = cfg.source.v4l2.clone().unwrap_or_default();
+    if let Some(d) = &a.device {
+        v.device = Some(d.clone());
+        v.id = None;
+    }
+    if a.id.is_some() {
+        v.id = a.id.clone();
+    }
+    if a.format.is_some() {
+        v.format = a.format.clone();
+    }
+    if a.size.is_some() {
+        v.size = a.size.clone();
+    }
+    if a.fps.is_some() {
+        v.fps = a.fps;
+    }
+    let mut check = Config::default();
+    check.source.v4l2 = Some(v.clone());
+    check.validate()?;
+    if a.frames == 0 {
+        anyhow::bail!("--frames must be at least 1");
+    }
+    let camera = cfg.publish.camera.clone();
+    let say: Arc<dyn Fn(&str) + Send + Sync> = Arc::new(|line: &str| eprintln!("pinhole: {line}"));
+    let source = V4l2Source::open(&v, &camera, say)?;
+    let StreamFormat::Raw { width, height, .. } = source.stream_format() else {
+        anyhow::bail!(
+            "`{}` is a developed format; `pinhole record` keeps RAW sensor data (pick a Bayer or \
+             mono format with --format, see `pinhole cameras --devices`)",
+            pinhole::sources::fourcc::name(source.fourcc()).trim_end()
+        );
+    };
+    let (path, id) = source
+        .node()
+        .map(|(p, i)| (p.display().to_string(), i.to_string()))
+        .unwrap_or_default();
+    let fps = (source.frame_interval_s() > 0.0).then(|| 1.0 / source.frame_interval_s());
+    let calibration = pinhole::app::calibration_path(&cfg, None).map(|p| p.to_owned());
+    let mut recorder = Recorder::create(
+        &a.out,
+        RecorderOptions {
+            camera: camera.clone(),
+            source: Some(format!("{path} ({id})")),
+            format: Some(
+                pinhole::sources::fourcc::name(source.fourcc())
+                    .trim_end()
+                    .to_string(),
+            ),
+            fps,
+            calibration,
+            frame_size: Some((*width, *height)),
+            ..RecorderOptions::default()
+        },
+    )?;
+    eprintln!(
+        "pinhole: recording {} frames of {} {width}x{height}{} from {path} to {}",
+        a.frames,
+        pinhole::sources::fourcc::name(source.fourcc()).trim_end(),
+        fps.map_or(String::new(), |f| format!(" at {f:.2} fps")),
+        a.out.display()
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing signal handlers")?;
+    }
+    let mut source = source.with_limit(Some(a.frames));
+    let status = source.status();
+    let started = Instant::now();
+    let mut failure = None;
+    let mut bad = 0u64;
+    while let Some(item) = source.next_frame(&stop) {
+        let c = match item {
+            SourceFrame::Frame(c) => c,
+            SourceFrame::Bad(e) => {
+                bad += 1;
+                if bad == 1 {
+                    eprintln!("pinhole: skipped: {e}");
+                }
+                continue;
+            }
+        };
+        let Pixels::Buffer(b) = &c.pixels else {
+            continue;
+        };
+        let Some(image) = b.raw_image() else { continue };
+        let stamp = FrameStamp {
+            timestamp_ns: c.monotonic_ns.unwrap_or_else(pinhole::share::monotonic_ns),
+            sequence: c.driver_sequence.unwrap_or(0),
+            exposure_s: c.exposure_s,
+            gain: c.gain,
+        };
+        match recorder.push(&image, stamp) {
+            Ok(Pushed::Queued) | Ok(Pushed::Dropped) => {}
+            Err(e) if matches!(e, pinhole::Error::Io { .. }) => {
+                failure = Some(e.to_string());
+                break;
+            }
+            Err(e) => eprintln!("pinhole: frame not recorded: {e}"),
+        }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+    let report = recorder.finish()?;
+    let secs = started.elapsed().as_secs_f64();
+    let driver_dropped = status.map_or(0, |s| s.driver_dropped.load(Ordering::Relaxed));
+    println!(
+        "{}: {} frames written ({:.1} MB) in {secs:.2} s ({:.1} fps); {} dropped by the writer's \
+         queue, {driver_dropped} dropped by the driver, {bad} bad",
+        report.dir.display(),
+        report.frames_written,
+        report.bytes_written as f64 / 1e6,
+        report.frames_written as f64 / secs.max(1e-9),
+        report.frames_dropped,
+    );
+    if let Some(e) = report.error.or(failure) {
+        anyhow::bail!(
+            "recording stopped: {e} (the {} finished frames are intact)",
+            report.frames_written
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,112 @@
+#!/usr/bin/env bash
+# pinhole's live-capture tests against the kernel's vivid driver, in the VM (run by .ci/run,
+# runnable by hand from the repo root). Two VM runs:
+#   1. tests/vivid.rs, built with --features v4l2: Bayer orders and depths on single- and
+#      multi-planar nodes, grey, timestamps, drops, controls, disconnect/fatal error/unbind;
+#   2. the command line as a user runs it: `cameras --devices`, `record` then `replay` of the
+#      recording, `run` on RAW and on YUYV/NV12 cameras with `subscribe` reading the frames.
+# Exit status 0 when every check passed.
+set -euo pipefail
+
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+repo=$(cd "$here/../.." && pwd)
+cd "$repo"
+
+failures=0
+ok() { printf 'ok   - %s\n' "$*"; }
+bad() {
+    printf 'FAIL - %s\n' "$*"
+    failures=$((failures + 1))
+}
+
+echo "== building with --features v4l2"
+cargo build --features v4l2 --bin pinhole
+cargo test --features v4l2 --test vivid --no-run --message-format=json >target/vivid-build.json
+test_bin=$(sed -n 's/.*"executable":"\([^"]*vivid-[0-9a-f]*\)".*/\1/p' target/vivid-build.json | tail -n 1)
+[[ -x $test_bin ]] || { echo "no vivid test binary built"; exit 1; }
+
+"$here/prepare.sh" -q
+
+echo "== run 1: tests/vivid.rs in the VM"
+status=0
+"$here/run.sh" --timeout 600 --bin "$test_bin" -- \
+    "PINHOLE_VIVID=1 $(basename "$test_bin") --test-threads=1 --nocapture" || status=$?
+if [[ $status == 0 ]]; then ok "tests/vivid.rs passed in the VM"; else bad "tests/vivid.rs: exit status $status"; fi
+
+echo "== run 2: the command line in the VM"
+work=$repo/target/vivid-cli
+rm -rf "$work"
+mkdir -p "$work"
+cat >"$work/raw.toml" <<TOML
+# A raw Bayer sensor (vivid's single-planar node, found by its stable id).
+[source.v4l2]
+id = "platform:vivid-000/vivid-000-vid-cap"
+format = "RG10"
+size = "320x180"
+fps = 15
+controls = { osd_text_mode = "None" }
+[isp]
+white_balance = "none"
+[isp.undistort]
+enabled = false
+[publish]
+enabled = true
+camera = "raw"
+TOML
+sed -e 's/vivid-000/vivid-001/g' -e 's/"RG10"/"YUYV"/' -e 's/camera = "raw"/camera = "yuyv"/' \
+    "$work/raw.toml" >"$work/yuyv.toml"
+sed -e 's/"RG10"/"NV12"/' -e 's/camera = "raw"/camera = "nv12"/' "$work/raw.toml" >"$work/nv12.toml"
+
+cat >"$work/guest.sh" <<GUEST
+set -u
+w=$work
+cd \$w
+pinhole cameras --devices >devices.txt 2>&1; echo \$? >devices.rc
+pinhole record --device /dev/video0 --format RG12 --size 320x180 --fps 15 --frames 20 -o rec >record.txt 2>&1; echo \$? >record.rc
+pinhole replay rec --json >replay.json 2>replay.err; echo \$? >replay.rc
+for cam in raw yuyv nv12; do
+    pinhole run --config \$cam.toml --frames 150 >run-\$cam.txt 2>&1 &
+    sleep 4
+    pinhole subscribe \$cam --count 5 --save sub-\$cam >sub-\$cam.txt 2>&1; echo \$? >sub-\$cam.rc
+    wait
+done
+GUEST
+status=0
+"$here/run.sh" --timeout 600 --bin target/debug/pinhole -- sh "$work/guest.sh" || status=$?
+[[ $status == 0 ]] || bad "the command-line run: exit status $status"
+
+rc() { cat "$work/$1.rc" 2>/dev/null || echo missing; }
+if [[ $(rc devices) == 0 ]] && grep -q 'platform:vivid-001/vivid-001-vid-cap' "$work/devices.txt" &&
+    grep -q 'multi-planar' "$work/devices.txt" && grep -q 'test_pattern' "$work/devices.txt"; then
+    ok "cameras --devices lists both nodes with stable ids, planes and controls"
+else
+    bad "cameras --devices: $(head -c 400 "$work/devices.txt" 2>/dev/null)"
+fi
+frames=$(ls "$work"/rec/frame_*.dng 2>/dev/null | wc -l)
+if [[ $(rc record) == 0 && $frames == 20 ]] && grep -q 'sequence' "$work/rec/recording.toml"; then
+    ok "record wrote 20 DNG frames with driver sequences: $(tail -n 1 "$work/record.txt")"
+else
+    bad "record: rc $(rc record), $frames frames: $(cat "$work/record.txt" 2>/dev/null)"
+fi
+if [[ $(rc replay) == 0 ]] && grep -q '"frames_out": *20' "$work/replay.json"; then
+    ok "replay of the recording developed all 20 frames"
+else
+    bad "replay: rc $(rc replay): $(cat "$work/replay.json" "$work/replay.err" 2>/dev/null | head -c 600)"
+fi
+for cam in raw yuyv nv12; do
+    saved=$(ls "$work/sub-$cam"/*.png 2>/dev/null | wc -l)
+    if [[ $(rc sub-$cam) == 0 && $saved -ge 5 ]]; then
+        ok "run on the $cam camera published frames that subscribe read ($saved saved)"
+    else
+        bad "run/subscribe $cam: rc $(rc sub-$cam): $(cat "$work/sub-$cam.txt" "$work/run-$cam.txt" 2>/dev/null | head -c 800)"
+    fi
+done
+echo "---- run reports"
+cat "$work"/run-*.txt 2>/dev/null | grep -E 'frames out of|camera ' || true
+
+if [[ $failures == 0 ]]; then
+    echo "vivid: all checks passed"
+else
+    echo "vivid: $failures check(s) failed"
+    exit 1
+fi
