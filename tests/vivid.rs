@@ -71,10 +71,12 @@ fn next(src: &mut V4l2Source) -> Captured {
 
 /// The ISP with every colour stage off: demosaiced values at the sensor's scale, 8-bit out.
 fn plain_isp() -> IspConfig {
-    let mut isp = IspConfig::default();
-    isp.white_balance = WhiteBalance::None;
-    isp.color_matrix = pinhole::config::ColorCorrection::None;
-    isp.gamma = pinhole::config::Gamma::Linear;
+    let mut isp = IspConfig {
+        white_balance: WhiteBalance::None,
+        color_matrix: pinhole::config::ColorCorrection::None,
+        gamma: pinhole::config::Gamma::Linear,
+        ..IspConfig::default()
+    };
     isp.undistort.enabled = false;
     isp
 }

@@ -91,10 +91,13 @@ pub fn find_by_id(id: &str) -> Option<Node> {
         .find(|n| n.info.id == id && n.info.caps.is_capture())
 }
 
+/// Frame rates offered at one frame size.
+pub type SizeRates = ((u32, u32), FrameIntervals);
+
 /// What one node offers, for `pinhole cameras --devices`.
 pub struct NodeOffer {
     pub info: NodeInfo,
-    pub formats: Vec<(FormatDesc, FrameSizes, Vec<((u32, u32), FrameIntervals)>)>,
+    pub formats: Vec<(FormatDesc, FrameSizes, Vec<SizeRates>)>,
     pub controls: Vec<(ControlDesc, Option<i64>)>,
     pub current: Option<PixFormat>,
     pub interval: Option<(u32, u32)>,

@@ -1,0 +1,44 @@
+//! The commented example configs in `config/` parse and validate as shipped (a typo there is
+//! the first thing a new user meets).
+
+use pinhole::config::Config;
+
+fn load(name: &str) -> Config {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("config")
+        .join(name);
+    Config::load(&path).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+#[test]
+fn the_camera_examples_name_a_v4l2_source() {
+    for name in ["v4l2-raw.toml", "v4l2-webcam.toml"] {
+        let cfg = load(name);
+        let v = cfg.source.v4l2.as_ref().expect("a [source.v4l2] section");
+        assert!(v.device.is_some() || v.id.is_some(), "{name}");
+        assert!(v.format.is_some() && v.size().unwrap().is_some(), "{name}");
+        assert!(cfg.source.path.is_none(), "{name}");
+    }
+    load("pinhole.toml");
+}
+
+#[test]
+fn a_camera_config_with_mistakes_is_refused_by_key() {
+    let bad = [
+        ("[source.v4l2]\nformat = \"RG10\"\n", "source.v4l2"),
+        ("[source.v4l2]\ndevice = \"/dev/video0\"\nsize = \"big\"\n", "source.v4l2.size"),
+        ("[source.v4l2]\ndevice = \"/dev/video0\"\nfps = -3\n", "source.v4l2.fps"),
+        ("[source.v4l2]\ndevice = \"/dev/video0\"\nbuffers = 1\n", "source.v4l2.buffers"),
+        ("[source.v4l2]\ndevice = \"/dev/video0\"\nformat = \"TOOLONG\"\n", "source.v4l2.format"),
+        ("[source.v4l2]\ndevice = \"/dev/video0\"\n[source.v4l2.controls]\n\"Exposure Time\" = 3\n", "source.v4l2.controls"),
+        ("[source]\npath = \"rec\"\n[source.v4l2]\ndevice = \"/dev/video0\"\n", "source.path"),
+        ("[source.v4l2]\ndevice = \"/dev/video0\"\nexposure = 3\n", "exposure"),
+    ];
+    for (text, key) in bad {
+        let e = Config::parse(text)
+            .err()
+            .unwrap_or_else(|| panic!("accepted: {text}"))
+            .to_string();
+        assert!(e.contains(key), "{text}: {e}");
+    }
+}
