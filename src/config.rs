@@ -205,6 +205,9 @@ pub struct V4l2Config {
     /// The `gain`/`analogue_gain` control value that means a gain of 1 (driver-specific);
     /// unset: headers carry no gain.
     pub gain_unity: Option<f64>,
+    /// RAW sensors: run auto exposure through the exposure and gain controls (those whose
+    /// units are known). Setting either control in `controls` fixes that one.
+    pub auto_exposure: bool,
 }
 
 impl Default for V4l2Config {
@@ -221,6 +224,7 @@ impl Default for V4l2Config {
             control_delay: 2,
             exposure_unit_s: None,
             gain_unity: None,
+            auto_exposure: true,
         }
     }
 }

@@ -435,3 +435,62 @@ fn disconnect_fatal_error_and_unbind_are_each_recovered() {
         3
     );
 }
+
+#[test]
+fn auto_exposure_drives_the_gain_control_from_the_frames_statistics() {
+    if !in_vm() {
+        return;
+    }
+    // vivid has a gain control (0..=255) but no exposure one; say 16 is unity so the loop
+    // can use it. Its 75% colour bars average far above the metering target, so the loop
+    // darkens: the gain goes down to its minimum, step by damped step.
+    let mut cfg = config(SINGLE, "RG10", "320x180", 30.0);
+    cfg.controls
+        .insert("gain_automatic".into(), ControlValue::Bool(false));
+    cfg.gain_unity = Some(16.0);
+    let gain_control = || {
+        let node = device::find_by_id(SINGLE).unwrap();
+        let cs = ioctl::query_controls(node.handle.fd()).unwrap();
+        let c = cs
+            .iter()
+            .find(|c| device::control_key(&c.name) == "gain")
+            .unwrap();
+        ioctl::get_control(node.handle.fd(), c.id, c.kind).unwrap()
+    };
+    let mut src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
+    assert!(
+        src.auto_exposure_on(),
+        "a gain control with known units runs auto exposure"
+    );
+    let feedback = src.exposure_feedback();
+    let mut gains = Vec::new();
+    for _ in 0..60 {
+        let c = next(&mut src);
+        let Pixels::Buffer(b) = &c.pixels else {
+            panic!("a driver buffer")
+        };
+        // What the develop stage measures and hands back in a running graph.
+        feedback.offer(
+            pinhole::isp::exposure::ExposureStats::measure(&b.raw_image().unwrap()).unwrap(),
+        );
+        gains.push(c.gain.unwrap_or(f32::NAN));
+    }
+    eprintln!("gain in the headers: {:?}", &gains[..]);
+    assert!(gains[0] > 0.2, "starts where the camera was: {gains:?}");
+    assert_eq!(
+        *gains.last().unwrap(),
+        1.0 / 16.0,
+        "ends at the minimum: {gains:?}"
+    );
+    assert!(
+        gains.windows(2).all(|w| w[1] <= w[0]),
+        "darkens monotonically: {gains:?}"
+    );
+    // The control itself, read back from the driver, is where the headers say.
+    assert_eq!(gain_control(), 1);
+    // A fixed gain in the config turns it off.
+    cfg.controls.insert("gain".into(), ControlValue::Int(16));
+    drop(src);
+    let src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
+    assert!(!src.auto_exposure_on());
+}

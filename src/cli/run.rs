@@ -30,10 +30,14 @@ pub struct Args {
     pub frames: Option<u64>,
 }
 
+/// Applies a re-read config to the running source (a camera's controls); says what it did.
+type Reload = Box<dyn Fn(&Config) -> String + Send>;
+
 type Opened = (
     Arc<pinhole::isp::plan::IspPlan>,
     Box<dyn pinhole::sources::FrameSource>,
     Option<PathBuf>,
+    Option<Reload>,
 );
 
 /// The configured source (a camera, or a recording to replay) and the plan for its frames.
@@ -52,6 +56,7 @@ fn open_source(cfg: &Config, a: &Args) -> Result<Opened> {
         prepared.plan,
         Box::new(prepared.source),
         prepared.calibration,
+        None,
     ))
 }
 
@@ -76,7 +81,30 @@ fn open_camera(cfg: &Config, a: &Args) -> Result<Opened> {
         );
     }
     let source = prepared.source.with_limit(a.frames);
-    Ok((prepared.plan, Box::new(source), prepared.calibration))
+    let mailbox = source.controls();
+    let reload: Reload = Box::new(move |cfg: &Config| match &cfg.source.v4l2 {
+        Some(v) => {
+            mailbox.send(
+                v.controls
+                    .iter()
+                    .map(|(k, v)| (k.clone(), v.clone()))
+                    .collect(),
+            );
+            format!(
+                "reload: {} camera control(s) applied between two frames",
+                v.controls.len()
+            )
+        }
+        None => {
+            "reload: the config no longer names a camera; restart to change the source".to_string()
+        }
+    });
+    Ok((
+        prepared.plan,
+        Box::new(source),
+        prepared.calibration,
+        Some(reload),
+    ))
 }
 
 #[cfg(not(feature = "v4l2"))]
@@ -102,7 +130,7 @@ pub fn run(a: Args) -> Result<()> {
             a.config.display()
         );
     }
-    let (plan, source, calibration) = open_source(&cfg, &a)?;
+    let (plan, source, calibration, reload) = open_source(&cfg, &a)?;
     for n in &plan.notes {
         eprintln!("pinhole: note: {n}");
     }
@@ -115,6 +143,28 @@ pub fn run(a: Args) -> Result<()> {
     let hup = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&hup))
         .context("installing the SIGHUP handler")?;
+    // SIGHUP also re-reads the config for the camera's controls (applied without restarting
+    // the stream); a config that does not load is refused and the running one kept.
+    let hup_controls = Arc::new(AtomicBool::new(false));
+    signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&hup_controls))
+        .context("installing the SIGHUP handler")?;
+    let reload_stop = Arc::new(AtomicBool::new(false));
+    let reloader = reload.map(|reload| {
+        let (stop, path) = (Arc::clone(&reload_stop), a.config.clone());
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                if hup_controls.swap(false, Ordering::Relaxed) {
+                    match Config::load(&path) {
+                        Ok(c) => eprintln!("pinhole: {}", reload(&c)),
+                        Err(e) => {
+                            eprintln!("pinhole: reload refused, the running config stays: {e}")
+                        }
+                    }
+                }
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        })
+    });
 
     // Follow the calibration file: a new calibration is rectified with and republished
     // without restarting (subscribers stay connected).
@@ -206,6 +256,10 @@ pub fn run(a: Args) -> Result<()> {
     );
     // The graph has ended (by signal, frame limit or error): the watcher ends with it.
     watch_stop.store(true, Ordering::Relaxed);
+    reload_stop.store(true, Ordering::Relaxed);
+    if let Some(r) = reloader {
+        let _ = r.join();
+    }
     if let Some(w) = watcher {
         let _ = w.join();
     }

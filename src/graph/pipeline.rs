@@ -186,6 +186,7 @@ pub fn run(
 
     let raw_link = Arc::new(Link::<RawMsg>::new(depth));
     let live = source.is_live();
+    let feedback = source.feedback();
     let warnings = Arc::new(std::sync::Mutex::new(Vec::<String>::new()));
 
     let mut handles = Vec::new();
@@ -301,6 +302,8 @@ pub fn run(
             on_bad: opts.on_bad_frame,
             warnings: Arc::clone(&warnings),
             recalibration: opts.recalibration.clone(),
+            feedback: feedback.clone(),
+            live,
         };
         let sink = if terminal { make_sink.take() } else { None };
         let name = match step {
@@ -362,6 +365,10 @@ struct StageCtx {
     on_bad: OnBadFrame,
     warnings: Arc<std::sync::Mutex<Vec<String>>>,
     recalibration: Option<Arc<RectificationSlot>>,
+    /// A live source that wants exposure statistics from the develop stage.
+    feedback: Option<Arc<crate::sources::Feedback>>,
+    /// Frames come from a camera: estimated white balance is smoothed over frames.
+    live: bool,
 }
 
 fn stage_loop(
@@ -430,6 +437,11 @@ fn stage_loop(
     let stopped = || ctx.stop.load(Ordering::Relaxed);
     // MJPEG webcams: one decoder per stream, its buffers reused.
     let mut mjpeg = crate::isp::mjpeg::MjpegDecoder::new();
+    // Live video: estimated white balance follows the scene over ~8 frames, so it does not
+    // flicker from frame to frame.
+    let mut wb_smoother = (ctx.live && step == Step::Develop)
+        .then(|| crate::isp::wb_smoothing::GainSmoother::new(8.0, 0.0).ok())
+        .flatten();
     // The calibration this stage undistorts with; a new one may arrive between frames.
     let mut rect = plan.rectification.clone();
 
@@ -486,7 +498,12 @@ fn stage_loop(
             break;
         }
         if let Some(frame) = &image {
-            match plan.frame_params(frame) {
+            if let Some(fb) = &ctx.feedback {
+                if let Ok(stats) = crate::isp::exposure::ExposureStats::measure(frame) {
+                    fb.offer(stats);
+                }
+            }
+            match plan.frame_params_smoothed(frame, wb_smoother.as_mut()) {
                 Ok(p) => {
                     info.wb_gains = p.gains;
                     params = Some(p);

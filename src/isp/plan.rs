@@ -326,6 +326,16 @@ impl IspPlan {
     }
 
     pub fn frame_params(&self, frame: &RawImage) -> Result<FrameParams> {
+        self.frame_params_smoothed(frame, None)
+    }
+
+    /// As `frame_params`; an estimated white balance (grey-world and the like) goes through
+    /// `smoother` first, so that live video does not change colour from frame to frame.
+    pub fn frame_params_smoothed(
+        &self,
+        frame: &RawImage,
+        smoother: Option<&mut super::wb_smoothing::GainSmoother>,
+    ) -> Result<FrameParams> {
         if frame.width != self.width || frame.height != self.height || frame.layout != self.layout {
             return Err(Error::Invalid(format!(
                 "frame is {}x{} {:?} but the stream started as {}x{} {:?}",
@@ -339,6 +349,14 @@ impl IspPlan {
             // A file without AsShotNeutral is still worth developing; say so once in `notes`.
             Err(_) if self.config.white_balance == WhiteBalance::AsShot => [1.0; 3],
             Err(e) => return Err(e),
+        };
+        let estimated = matches!(
+            self.config.white_balance,
+            WhiteBalance::GreyWorld | WhiteBalance::ShadesOfGrey | WhiteBalance::GreyEdge
+        );
+        let gains = match smoother {
+            Some(s) if estimated => s.update(gains),
+            _ => gains,
         };
         let ccm = match (self.config.color_matrix, frame.layout) {
             (ColorCorrection::None, _) | (_, SampleLayout::Mono) => IDENTITY,

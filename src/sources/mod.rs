@@ -75,6 +75,30 @@ impl Captured {
     }
 }
 
+/// What the graph tells a live source about the frames it develops: the newest exposure
+/// statistics (one slot, the newest replaces an unread one; never a lock on the frame path).
+pub struct Feedback {
+    exposure: crossbeam::queue::ArrayQueue<crate::isp::exposure::ExposureStats>,
+}
+
+impl Default for Feedback {
+    fn default() -> Self {
+        Self {
+            exposure: crossbeam::queue::ArrayQueue::new(1),
+        }
+    }
+}
+
+impl Feedback {
+    pub fn offer(&self, stats: crate::isp::exposure::ExposureStats) {
+        self.exposure.force_push(stats);
+    }
+
+    pub fn take(&self) -> Option<crate::isp::exposure::ExposureStats> {
+        self.exposure.pop()
+    }
+}
+
 /// What a source yields.
 pub enum SourceFrame {
     Frame(Captured),
@@ -92,6 +116,11 @@ pub trait FrameSource: Send {
     }
     /// The state the daemon reports; `None` for sources that have none to report (replay).
     fn status(&self) -> Option<Arc<SourceStatus>> {
+        None
+    }
+    /// Where the develop stage reports exposure statistics, for sources that run auto
+    /// exposure.
+    fn feedback(&self) -> Option<Arc<Feedback>> {
         None
     }
 }

@@ -64,6 +64,21 @@ cd \$w
 pinhole cameras --devices >devices.txt 2>&1; echo \$? >devices.rc
 pinhole record --device /dev/video0 --format RG12 --size 320x180 --fps 15 --frames 20 -o rec >record.txt 2>&1; echo \$? >record.rc
 pinhole replay rec --json >replay.json 2>replay.err; echo \$? >replay.rc
+# Reload: controls changed in the config and SIGHUP apply without restarting the stream; a
+# config that does not parse is refused and the running one kept.
+cp raw.toml reload.toml
+sed -i 's/camera = "raw"/camera = "reload"/' reload.toml
+pinhole run --config reload.toml --frames 120 >run-reload.txt 2>&1 &
+pid=\$!
+sleep 3
+sed -i 's/controls = { osd_text_mode = "None" }/controls = { osd_text_mode = "None", brightness = 50 }/' reload.toml
+kill -HUP \$pid
+sleep 1
+v4l2-ctl -d /dev/video0 -C brightness >reload-brightness.txt 2>&1
+echo 'this is = not toml [' >>reload.toml
+kill -HUP \$pid
+sleep 1
+wait \$pid; echo \$? >reload.rc
 for cam in raw yuyv nv12; do
     pinhole run --config \$cam.toml --frames 150 >run-\$cam.txt 2>&1 &
     sleep 4
@@ -101,6 +116,13 @@ for cam in raw yuyv nv12; do
         bad "run/subscribe $cam: rc $(rc sub-$cam): $(cat "$work/sub-$cam.txt" "$work/run-$cam.txt" 2>/dev/null | head -c 800)"
     fi
 done
+if [[ $(rc reload) == 0 ]] && grep -q 'brightness: 50' "$work/reload-brightness.txt" &&
+    grep -q 'reload: 2 camera control' "$work/run-reload.txt" &&
+    grep -q 'reload refused' "$work/run-reload.txt" && grep -q 'frames out of 120' "$work/run-reload.txt"; then
+    ok "SIGHUP applied a changed control while streaming and refused a broken config, the run went on"
+else
+    bad "reload: rc $(rc reload): $(cat "$work/reload-brightness.txt" "$work/run-reload.txt" 2>/dev/null | head -c 800)"
+fi
 echo "---- run reports"
 cat "$work"/run-*.txt 2>/dev/null | grep -E 'frames out of|camera ' || true
 

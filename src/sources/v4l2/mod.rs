@@ -23,8 +23,11 @@ use crossbeam::queue::ArrayQueue;
 
 use crate::config::{ControlValue, V4l2Config};
 use crate::error::{Error, Result};
+use crate::sources::auto_exposure::{AeConfig, AutoExposure, Settings};
 use crate::sources::buffer::StreamFormat;
-use crate::sources::{Captured, FrameSource, Pixels, SourceFrame, SourceState, SourceStatus};
+use crate::sources::{
+    Captured, Feedback, FrameSource, Pixels, SourceFrame, SourceState, SourceStatus,
+};
 
 use device::Node;
 use ioctl::{ControlDesc, ControlKind};
@@ -99,6 +102,10 @@ pub struct V4l2Source {
     /// Stop after this many frames (`--frames`).
     limit: Option<u64>,
     emitted: u64,
+    /// Exposure statistics from the develop stage, and the loop that turns them into control
+    /// writes (RAW streams with exposure or gain controls of known units).
+    feedback: Arc<Feedback>,
+    ae: Option<AutoExposure>,
 }
 
 fn io_err(what: &str, path: &std::path::Path, e: io::Error) -> Error {
@@ -192,9 +199,12 @@ impl V4l2Source {
             say,
             limit: None,
             emitted: 0,
+            feedback: Arc::new(Feedback::default()),
+            ae: None,
         };
         src.status.set(SourceState::Starting, "");
         let conn = src.start(node, true)?;
+        src.ae = src.auto_exposure(&conn);
         src.conn = Some(conn);
         src.status.set(SourceState::Streaming, "");
         Ok(src)
@@ -225,6 +235,16 @@ impl V4l2Source {
         self.conn
             .as_ref()
             .map(|c| (c.node.info.path.as_path(), c.node.info.id.as_str()))
+    }
+
+    /// Whether auto exposure runs (and so wants statistics through `feedback`).
+    pub fn auto_exposure_on(&self) -> bool {
+        self.ae.is_some()
+    }
+
+    /// Where the develop stage's exposure statistics go.
+    pub fn exposure_feedback(&self) -> Arc<Feedback> {
+        Arc::clone(&self.feedback)
     }
 
     /// Where control changes for the running source go (reload, auto exposure).
@@ -335,6 +355,102 @@ impl V4l2Source {
         ExposureControls { exposure, gain }
     }
 
+    /// The exposure loop for this camera, if it can run one: a RAW stream, `auto_exposure` on,
+    /// and an exposure or gain control whose units are known and that the config leaves free.
+    fn auto_exposure(&self, conn: &Connection) -> Option<AutoExposure> {
+        if !self.cfg.auto_exposure || !matches!(self.format, StreamFormat::Raw { .. }) {
+            return None;
+        }
+        let free = |c: &Option<(ControlDesc, f64)>| {
+            c.as_ref()
+                .filter(|(d, _)| {
+                    !self
+                        .cfg
+                        .controls
+                        .contains_key(&device::control_key(&d.name))
+                })
+                .filter(|(d, _)| !d.read_only())
+                .cloned()
+        };
+        let (exposure, gain) = (free(&conn.expo.exposure), free(&conn.expo.gain));
+        if exposure.is_none() && gain.is_none() {
+            return None;
+        }
+        let (now_e, now_g) = read_exposure(conn);
+        let interval = (self.interval_s > 0.0).then_some(self.interval_s as f32);
+        let e_range = match &exposure {
+            Some((d, unit)) => [
+                d.minimum.max(1) as f32 * *unit as f32,
+                d.maximum.max(1) as f32 * *unit as f32,
+            ],
+            None => {
+                let e = now_e.or(interval).unwrap_or(1.0 / 30.0);
+                [e, e]
+            }
+        };
+        let g_range = match &gain {
+            Some((d, scale)) => [
+                d.minimum.max(1) as f32 * *scale as f32,
+                d.maximum.max(1) as f32 * *scale as f32,
+            ],
+            None => {
+                let g = now_g.unwrap_or(1.0);
+                [g, g]
+            }
+        };
+        let mut cfg = AeConfig::new(e_range, g_range);
+        cfg.frame_interval_s = interval;
+        cfg.control_delay_frames = self.cfg.control_delay.max(1);
+        let current = Settings {
+            exposure_s: now_e.unwrap_or(e_range[0]).clamp(e_range[0], e_range[1]),
+            gain: now_g.unwrap_or(g_range[0]).clamp(g_range[0], g_range[1]),
+        };
+        match AutoExposure::new(cfg, current) {
+            Ok(ae) => Some(ae),
+            Err(e) => {
+                (self.say)(&format!("auto exposure off: {e}"));
+                None
+            }
+        }
+    }
+
+    /// Runs the exposure loop on the newest statistics; writes its request to the controls.
+    fn run_auto_exposure(&mut self) {
+        let (Some(ae), Some(conn)) = (self.ae.as_mut(), self.conn.as_ref()) else {
+            return;
+        };
+        let Some(stats) = self.feedback.take() else {
+            return;
+        };
+        let in_force = Settings {
+            exposure_s: self.current.0.unwrap_or(ae.config().exposure_s[0]),
+            gain: self.current.1.unwrap_or(ae.config().gain[0]),
+        };
+        let Some(req) = ae.update(&stats, Some(in_force)) else {
+            return;
+        };
+        let fd = conn.node.handle.fd();
+        let write = |c: &Option<(ControlDesc, f64)>, v: f32| {
+            if let Some((d, unit)) = c {
+                let raw = (f64::from(v) / unit).round() as i64;
+                let _ = ioctl::set_control(fd, d.id, d.kind, raw.clamp(d.minimum, d.maximum));
+            }
+        };
+        write(&conn.expo.exposure, req.exposure_s);
+        write(&conn.expo.gain, req.gain);
+        let now = read_exposure(conn);
+        self.schedule(now);
+    }
+
+    /// Exposure/gain just written apply from `control_delay` frames on.
+    fn schedule(&mut self, now: (Option<f32>, Option<f32>)) {
+        let from = self.last_global.map_or(0, |s| s + 1) + u64::from(self.cfg.control_delay);
+        if self.in_force.len() == self.in_force.capacity() {
+            self.in_force.pop_front();
+        }
+        self.in_force.push_back((from, now.0, now.1));
+    }
+
     /// Applies queued control changes; records when exposure/gain changes take effect.
     fn apply_pending(&mut self) {
         let Some(conn) = &self.conn else { return };
@@ -350,11 +466,7 @@ impl V4l2Source {
         }
         if changed {
             let now = read_exposure(conn);
-            let from = self.last_global.map_or(0, |s| s + 1) + u64::from(self.cfg.control_delay);
-            if self.in_force.len() == self.in_force.capacity() {
-                self.in_force.pop_front();
-            }
-            self.in_force.push_back((from, now.0, now.1));
+            self.schedule(now);
         }
     }
 
@@ -578,6 +690,7 @@ impl FrameSource for V4l2Source {
                 continue;
             }
             self.apply_pending();
+            self.run_auto_exposure();
             let conn = self.conn.as_ref().expect("connected");
             let fd = conn.ring.fd();
             let mut pfd = libc::pollfd {
@@ -679,5 +792,9 @@ impl FrameSource for V4l2Source {
 
     fn status(&self) -> Option<Arc<SourceStatus>> {
         Some(Arc::clone(&self.status))
+    }
+
+    fn feedback(&self) -> Option<Arc<Feedback>> {
+        self.ae.as_ref().map(|_| Arc::clone(&self.feedback))
     }
 }
