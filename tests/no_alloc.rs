@@ -7,10 +7,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 
 use pinhole::config::{Denoise, IspConfig};
+use pinhole::frame::Packing;
 use pinhole::graph::pipeline::{self, GraphOptions};
 use pinhole::graph::sinks::LocalSink;
 use pinhole::isp::plan::IspPlan;
+use pinhole::sources::buffer::{MemoryRing, StreamFormat};
 use pinhole::sources::replay::RepeatSource;
+use pinhole::sources::{Captured, FrameSource, Pixels, SourceFrame};
 
 struct Counting;
 
@@ -41,7 +44,77 @@ static GLOBAL: Counting = Counting;
 const WARMUP: u64 = 8;
 const MEASURED: u64 = 24;
 
+/// A camera without a driver: MIPI RAW12 rows with a padded stride in a ring of buffers, lent
+/// to the graph and given back when it drops them, as the V4L2 source does.
+struct RingSource {
+    ring: Arc<MemoryRing>,
+    left: u64,
+}
+
+impl FrameSource for RingSource {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<SourceFrame> {
+        if self.left == 0 {
+            return None;
+        }
+        loop {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
+            if let Some(b) = self.ring.lend() {
+                self.left -= 1;
+                // A camera's pace (100 fps), so the graph keeps up and drops nothing.
+                std::thread::sleep(std::time::Duration::from_millis(10));
+                return Some(SourceFrame::Frame(Captured {
+                    pixels: Pixels::Buffer(b),
+                    monotonic_ns: Some(pinhole::share::monotonic_ns()),
+                    recorded_ns: None,
+                    driver_sequence: None,
+                    driver_dropped: 0,
+                    exposure_s: None,
+                    gain: None,
+                    missed: 0,
+                    resumed: false,
+                }));
+            }
+            std::thread::yield_now();
+        }
+    }
+
+    fn is_live(&self) -> bool {
+        true
+    }
+}
+
+fn ring_source(frame: &pinhole::frame::RawFrame, frames: u64) -> RingSource {
+    let (w, h) = (frame.width, frame.height);
+    let stride = Packing::Mipi12.row_bytes(w) + 24;
+    let format = StreamFormat::Raw {
+        width: w,
+        height: h,
+        layout: frame.layout,
+        packing: Packing::Mipi12,
+        stride,
+        meta: frame.meta.clone(),
+    };
+    let ring = MemoryRing::new(format, 6, stride * h, |_, bytes| {
+        for y in 0..h {
+            let row = &mut bytes[y * stride..];
+            for (g, s) in frame.data[y * w..(y + 1) * w].chunks(2).enumerate() {
+                let (a, b) = (s[0], *s.get(1).unwrap_or(&0));
+                row[g * 3] = (a >> 4) as u8;
+                row[g * 3 + 1] = (b >> 4) as u8;
+                row[g * 3 + 2] = ((b & 15) << 4 | (a & 15)) as u8;
+            }
+        }
+    });
+    RingSource { ring, left: frames }
+}
+
 fn count_steady_state(isp: IspConfig, calibrated: bool, threads: usize) -> (u64, u64) {
+    count(isp, calibrated, threads, false)
+}
+
+fn count(isp: IspConfig, calibrated: bool, threads: usize, live: bool) -> (u64, u64) {
     let (w, h) = (320, 240);
     let frame = pinhole::bench_input::bench_frame(w, h);
     let cal = calibrated.then(|| pinhole::bench_input::bench_calibration(w, h));
@@ -53,11 +126,16 @@ fn count_steady_state(isp: IspConfig, calibrated: bool, threads: usize) -> (u64,
         move || -> pinhole::Result<Box<dyn pinhole::graph::sink::FrameSink>> {
             Ok(Box::new(LocalSink::discard(len).with_callback(
                 move |info, _| {
-                    if info.sequence == WARMUP {
+                    // A live source may drop a frame under load: start and stop at the first
+                    // frame at or past the marks.
+                    static STARTED: AtomicBool = AtomicBool::new(false);
+                    if info.sequence < WARMUP {
+                        STARTED.store(false, Ordering::Relaxed);
+                    } else if !STARTED.swap(true, Ordering::Relaxed) {
                         ALLOCATIONS.store(0, Ordering::Relaxed);
                         COUNTING.store(true, Ordering::Relaxed);
                     }
-                    if info.sequence == WARMUP + MEASURED {
+                    if info.sequence >= WARMUP + MEASURED {
                         COUNTING.store(false, Ordering::Relaxed);
                     }
                     seen_in_sink.fetch_add(1, Ordering::Relaxed);
@@ -65,9 +143,15 @@ fn count_steady_state(isp: IspConfig, calibrated: bool, threads: usize) -> (u64,
             )))
         },
     );
+    let n = WARMUP + MEASURED + 8;
+    let source: Box<dyn FrameSource> = if live {
+        Box::new(ring_source(&frame, n))
+    } else {
+        Box::new(RepeatSource::new(Arc::new(frame), n))
+    };
     let report = pipeline::run(
         plan,
-        Box::new(RepeatSource::new(Arc::new(frame), WARMUP + MEASURED + 8)),
+        source,
         sink,
         &GraphOptions::default(),
         Arc::new(AtomicBool::new(false)),
@@ -75,11 +159,12 @@ fn count_steady_state(isp: IspConfig, calibrated: bool, threads: usize) -> (u64,
     .unwrap();
     COUNTING.store(false, Ordering::Relaxed);
     assert_eq!(
-        report.frames_out,
+        report.frames_out + report.frames_dropped,
         WARMUP + MEASURED + 8,
         "{:?}",
         report.error
     );
+    assert!(live || report.frames_dropped == 0);
     (
         ALLOCATIONS.load(Ordering::Relaxed),
         seen.load(Ordering::Relaxed),
@@ -93,6 +178,23 @@ fn count_steady_state(isp: IspConfig, calibrated: bool, threads: usize) -> (u64,
 fn main() {
     running_graph_does_not_allocate();
     println!("no_alloc: running_graph_does_not_allocate ... ok");
+    live_buffers_are_developed_in_place_without_allocating();
+    println!("no_alloc: live_buffers_are_developed_in_place_without_allocating ... ok");
+}
+
+fn live_buffers_are_developed_in_place_without_allocating() {
+    // Live frames in loaned buffers (MIPI-packed, padded rows), grey-world white balance
+    // smoothed over frames as on a camera.
+    let isp = IspConfig {
+        white_balance: pinhole::config::WhiteBalance::GreyWorld,
+        ..IspConfig::default()
+    };
+    let (allocs, frames) = count(isp, true, 2, true);
+    assert!(frames > WARMUP, "{frames} frames developed");
+    assert_eq!(
+        allocs, 0,
+        "live path: {allocs} allocations in {MEASURED} steady-state frames"
+    );
 }
 
 fn running_graph_does_not_allocate() {
