@@ -494,3 +494,48 @@ fn auto_exposure_drives_the_gain_control_from_the_frames_statistics() {
     let src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
     assert!(!src.auto_exposure_on());
 }
+
+#[test]
+fn webcam_formats_convert_to_the_colour_bars() {
+    if !in_vm() {
+        return;
+    }
+    use pinhole::isp::mjpeg::MjpegDecoder;
+    // YUYV, UYVY and NV12 on the single-planar node; YUYV and NV12M (NM12, two planes in two
+    // buffers) on the multi-planar one.
+    for (id, f) in [
+        (SINGLE, "YUYV"),
+        (SINGLE, "UYVY"),
+        (SINGLE, "NV12"),
+        (SINGLE, "RGB3"),
+        (MULTI, "YUYV"),
+        (MULTI, "NM12"),
+    ] {
+        let mut src = V4l2Source::open(&config(id, f, "320x180", 30.0), "vivid", quiet())
+            .unwrap_or_else(|e| panic!("{id} {f}: {e}"));
+        let StreamFormat::Video {
+            format,
+            width,
+            height,
+            ..
+        } = *src.stream_format()
+        else {
+            panic!("{f} is a developed format");
+        };
+        let plan = IspPlan::for_video(&plain_isp(), format, width, height, None, 1).unwrap();
+        let pool = Arc::new(BandPool::new(1));
+        let c = next(&mut src);
+        let Pixels::Buffer(b) = &c.pixels else {
+            panic!("a driver buffer")
+        };
+        let mut rgb = Rgb8Frame::new(width, height);
+        plan.convert_video(
+            &pool.runner(),
+            &b.video_image().unwrap(),
+            &mut rgb.data,
+            &mut MjpegDecoder::new(),
+        )
+        .unwrap_or_else(|e| panic!("{id} {f}: {e}"));
+        check_bars(&rgb, &format!("{id} {f}"));
+    }
+}

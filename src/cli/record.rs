@@ -113,6 +113,8 @@ pub fn run(a: Args) -> Result<()> {
             fps,
             calibration,
             frame_size: Some((*width, *height)),
+            // Half a second of slack at 30 fps: a disk's fsync stalls are absorbed, not dropped.
+            buffers: 16,
             ..RecorderOptions::default()
         },
     )?;

@@ -100,14 +100,19 @@ pub fn run(a: Args) -> Result<()> {
 
 pub fn print_report(name: &str, r: &RunReport) {
     println!(
-        "{name}: {} frames out of {} in {:.3} s ({:.1} fps); {} bad, {} dropped, {} failed",
+        "{name}: {} frames out of {} in {:.3} s ({:.1} fps); {} bad, {} dropped, {} failed{}",
         r.frames_out,
         r.frames_in,
         r.wall.as_secs_f64(),
         r.fps(),
         r.frames_bad,
         r.frames_dropped,
-        r.frames_failed
+        r.frames_failed,
+        if r.driver_dropped > 0 {
+            format!("; the camera's driver dropped {}", r.driver_dropped)
+        } else {
+            String::new()
+        }
     );
     println!(
         "  {:<10} {:>8} {:>10} {:>10} {:>10} {:>8}",

@@ -88,6 +88,8 @@ pub struct RunReport {
     pub frames_bad: u64,
     /// Frames a live source dropped because the graph was behind.
     pub frames_dropped: u64,
+    /// Frames the camera's driver dropped (its sequence jumped), kept apart from the graph's.
+    pub driver_dropped: u64,
     /// Frames the sink refused (e.g. encoding or publishing failed).
     pub frames_failed: u64,
     pub wall: Duration,
@@ -114,6 +116,7 @@ impl RunReport {
             "frames_out": self.frames_out,
             "frames_bad": self.frames_bad,
             "frames_dropped": self.frames_dropped,
+            "driver_dropped": self.driver_dropped,
             "frames_failed": self.frames_failed,
             "wall_s": super::stats::round3(self.wall.as_secs_f64()),
             "fps": super::stats::round3(self.fps()),
@@ -140,6 +143,7 @@ struct Counters {
     frames_out: AtomicU64,
     bad: AtomicU64,
     dropped: AtomicU64,
+    driver_dropped: AtomicU64,
     failed: AtomicU64,
 }
 
@@ -234,6 +238,9 @@ pub fn run(
                 let mono = captured.monotonic_ns.unwrap_or(now_mono).min(now_mono);
                 let wall = now_wall.saturating_sub(now_mono - mono);
                 seq += captured.missed;
+                counters
+                    .driver_dropped
+                    .store(captured.driver_dropped, Ordering::Relaxed);
                 let info = FrameInfo {
                     sequence: seq,
                     resumed: captured.resumed,
@@ -332,6 +339,7 @@ pub fn run(
         frames_out: counters.frames_out.load(Ordering::Relaxed),
         frames_bad: counters.bad.load(Ordering::Relaxed),
         frames_dropped: counters.dropped.load(Ordering::Relaxed),
+        driver_dropped: counters.driver_dropped.load(Ordering::Relaxed),
         frames_failed: counters.failed.load(Ordering::Relaxed),
         wall: started.elapsed(),
         stages,

@@ -131,7 +131,7 @@ impl IspPlan {
             && first.layout != SampleLayout::Mono
         {
             notes.push(format!(
-                "{}: no colour matrix in the file; colours stay camera-native",
+                "{}: no colour matrix is known (a DNG carries one, a V4L2 camera does not); colours stay camera-native",
                 first.meta.camera
             ));
         }
