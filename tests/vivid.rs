@@ -298,15 +298,7 @@ fn controls_are_set_at_start_and_while_streaming_and_read_back() {
         ControlValue::Name("100% Colorbar".into()),
     );
     let mut src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
-    let read = |key: &str| {
-        let node = device::find_by_id(SINGLE).unwrap();
-        let cs = ioctl::query_controls(node.handle.fd()).unwrap();
-        let c = cs
-            .iter()
-            .find(|c| device::control_key(&c.name) == key)
-            .unwrap();
-        ioctl::get_control(node.handle.fd(), c.id, c.kind).unwrap()
-    };
+    let read = |key: &str| control(SINGLE, key, None);
     drop(next(&mut src));
     assert_eq!(read("brightness"), 200);
     assert_eq!(read("horizontal_flip"), 1);
@@ -343,15 +335,26 @@ fn controls_are_set_at_start_and_while_streaming_and_read_back() {
     );
 }
 
-/// Presses one of vivid's fault buttons on its own file handle.
-fn press(id: &str, key: &str) {
+/// Reads (or with `Some`, first sets) a control on a file handle of the test's own.
+fn control(id: &str, key: &str, set: Option<i64>) -> i64 {
     let node = device::find_by_id(id).unwrap();
     let cs = ioctl::query_controls(node.handle.fd()).unwrap();
     let c = cs
         .iter()
         .find(|c| device::control_key(&c.name) == key)
         .unwrap();
-    ioctl::set_control(node.handle.fd(), c.id, c.kind, 1).unwrap();
+    if let Some(v) = set {
+        ioctl::set_control(node.handle.fd(), c.id, c.kind, v).unwrap();
+        if c.kind == ioctl::ControlKind::Button {
+            return v;
+        }
+    }
+    ioctl::get_control(node.handle.fd(), c.id, c.kind).unwrap()
+}
+
+/// Presses one of vivid's fault buttons.
+fn press(id: &str, key: &str) {
+    control(id, key, Some(1));
 }
 
 /// Streams while `fault` runs on another thread, until the source has lost and found its
@@ -448,15 +451,7 @@ fn auto_exposure_drives_the_gain_control_from_the_frames_statistics() {
     cfg.controls
         .insert("gain_automatic".into(), ControlValue::Bool(false));
     cfg.gain_unity = Some(16.0);
-    let gain_control = || {
-        let node = device::find_by_id(SINGLE).unwrap();
-        let cs = ioctl::query_controls(node.handle.fd()).unwrap();
-        let c = cs
-            .iter()
-            .find(|c| device::control_key(&c.name) == "gain")
-            .unwrap();
-        ioctl::get_control(node.handle.fd(), c.id, c.kind).unwrap()
-    };
+    let gain_control = || control(SINGLE, "gain", None);
     let mut src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
     assert!(
         src.auto_exposure_on(),

@@ -411,6 +411,21 @@ fn stage_loop(
         let _ = ctx.fatal.set(msg);
         ctx.stop.store(true, Ordering::Relaxed);
     };
+    // A frame that cannot be developed: counted, kept for the report (the first few), and
+    // the run ends when `on_bad_frame = "stop"` (returns true then).
+    let bad_frame = |msg: String| {
+        ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
+        if ctx.on_bad == OnBadFrame::Stop {
+            fail(msg);
+            return true;
+        }
+        if let Ok(mut w) = ctx.warnings.lock() {
+            if w.len() < 16 {
+                w.push(msg);
+            }
+        }
+        false
+    };
     let mut sink = match make_sink.map(|f| f()) {
         None => None,
         Some(Ok(s)) => Some(s),
@@ -517,16 +532,8 @@ fn stage_loop(
                     params = Some(p);
                 }
                 Err(e) => {
-                    ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
-                    let msg = format!("frame {}: {e}", info.sequence);
-                    if ctx.on_bad == OnBadFrame::Stop {
-                        fail(msg);
+                    if bad_frame(format!("frame {}: {e}", info.sequence)) {
                         break;
-                    }
-                    if let Ok(mut w) = ctx.warnings.lock() {
-                        if w.len() < 16 {
-                            w.push(msg);
-                        }
                     }
                     continue;
                 }
@@ -589,16 +596,8 @@ fn stage_loop(
                         if let Some(s) = sink.as_mut() {
                             s.discard();
                         }
-                        ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
-                        let msg = format!("frame {}: {e}", info.sequence);
-                        if ctx.on_bad == OnBadFrame::Stop {
-                            fail(msg);
+                        if bad_frame(format!("frame {}: {e}", info.sequence)) {
                             break;
-                        }
-                        if let Ok(mut w) = ctx.warnings.lock() {
-                            if w.len() < 16 {
-                                w.push(msg);
-                            }
                         }
                         continue;
                     }
