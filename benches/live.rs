@@ -17,7 +17,7 @@ use pinhole::graph::pipeline::{self, GraphOptions};
 use pinhole::graph::sinks::LocalSink;
 use pinhole::isp::plan::IspPlan;
 use pinhole::sources::buffer::{MemoryRing, StreamFormat};
-use pinhole::sources::{Captured, FrameSource, Pixels, SourceFrame};
+use pinhole::sources::{Captured, FrameSource, SourceFrame};
 
 struct Camera {
     ring: Arc<MemoryRing>,
@@ -41,17 +41,10 @@ impl FrameSource for Camera {
         loop {
             // A driver with no free buffer drops the frame; here we wait for one.
             if let Some(b) = self.ring.lend() {
-                return Some(SourceFrame::Frame(Captured {
-                    pixels: Pixels::Buffer(b),
-                    monotonic_ns: Some(pinhole::share::monotonic_ns()),
-                    recorded_ns: None,
-                    driver_sequence: None,
-                    driver_dropped: 0,
-                    exposure_s: None,
-                    gain: None,
-                    missed: 0,
-                    resumed: false,
-                }));
+                return Some(SourceFrame::Frame(Captured::in_buffer(
+                    b,
+                    pinhole::share::monotonic_ns(),
+                )));
             }
             std::thread::yield_now();
         }

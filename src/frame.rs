@@ -139,6 +139,20 @@ pub struct RawMeta {
 }
 
 impl RawMeta {
+    /// Per-site `black` and `1 / (white - black)` (CFA positions, or R, G, B for LinearRgb),
+    /// which map samples to 0..1; `Err(i)` names a position whose white is not above its black.
+    pub fn level_scales(&self) -> std::result::Result<([f32; 4], [f32; 4]), usize> {
+        let mut inv = [0f32; 4];
+        for (i, v) in inv.iter_mut().enumerate() {
+            let range = self.white_level[i] - self.black_level[i];
+            if !(range.is_finite() && range > 0.0) {
+                return Err(i);
+            }
+            *v = 1.0 / range;
+        }
+        Ok((self.black_level, inv))
+    }
+
     pub fn new(camera: impl Into<String>, bits_per_sample: u8) -> Self {
         let white = ((1u32 << bits_per_sample) - 1) as f32;
         Self {

@@ -13,7 +13,7 @@ use pinhole::graph::sinks::LocalSink;
 use pinhole::isp::plan::IspPlan;
 use pinhole::sources::buffer::{MemoryRing, StreamFormat};
 use pinhole::sources::replay::RepeatSource;
-use pinhole::sources::{Captured, FrameSource, Pixels, SourceFrame};
+use pinhole::sources::{Captured, FrameSource, SourceFrame};
 
 struct Counting;
 
@@ -64,17 +64,10 @@ impl FrameSource for RingSource {
                 self.left -= 1;
                 // A camera's pace (100 fps), so the graph keeps up and drops nothing.
                 std::thread::sleep(std::time::Duration::from_millis(10));
-                return Some(SourceFrame::Frame(Captured {
-                    pixels: Pixels::Buffer(b),
-                    monotonic_ns: Some(pinhole::share::monotonic_ns()),
-                    recorded_ns: None,
-                    driver_sequence: None,
-                    driver_dropped: 0,
-                    exposure_s: None,
-                    gain: None,
-                    missed: 0,
-                    resumed: false,
-                }));
+                return Some(SourceFrame::Frame(Captured::in_buffer(
+                    b,
+                    pinhole::share::monotonic_ns(),
+                )));
             }
             std::thread::yield_now();
         }

@@ -58,20 +58,13 @@ impl ExposureStats {
             )));
         }
         let m = image.meta;
-        let mut black = [0f32; 4];
-        let mut inv = [0f32; 4];
-        for i in 0..4 {
-            let range = m.white_level[i] - m.black_level[i];
-            if !(range.is_finite() && range > 0.0) {
-                return Err(Error::Invalid(format!(
-                    "{}: white level {} is not above black level {} (position {i}); \
-                     exposure cannot be measured",
-                    m.camera, m.white_level[i], m.black_level[i]
-                )));
-            }
-            black[i] = m.black_level[i];
-            inv[i] = 1.0 / range;
-        }
+        let (black, inv) = m.level_scales().map_err(|i| {
+            Error::Invalid(format!(
+                "{}: white level {} is not above black level {} (position {i}); \
+                 exposure cannot be measured",
+                m.camera, m.white_level[i], m.black_level[i]
+            ))
+        })?;
         let norm = |v: u16, i: usize| (f32::from(v) - black[i]) * inv[i];
 
         let mut acc = Accum::new();

@@ -87,22 +87,14 @@ fn estimate(frame: &RawImage, est: Estimator) -> Result<[f32; 3]> {
 /// Per-sample normalisation: (v - black) / (white - black) for each of the 4 CFA positions (or
 /// R, G, B for LinearRgb).
 fn scales(frame: &RawImage) -> Result<([f32; 4], [f32; 4])> {
-    let m = &frame.meta;
-    let mut black = [0f32; 4];
-    let mut inv = [0f32; 4];
-    for i in 0..4 {
-        let range = m.white_level[i] - m.black_level[i];
-        if !(range.is_finite() && range > 0.0) {
-            return Err(Error::Invalid(format!(
-                "{}: white level {} is not above black level {} (CFA position {i}); \
-                 the file's BlackLevel/WhiteLevel tags are inconsistent",
-                m.camera, m.white_level[i], m.black_level[i]
-            )));
-        }
-        black[i] = m.black_level[i];
-        inv[i] = 1.0 / range;
-    }
-    Ok((black, inv))
+    let m = frame.meta;
+    m.level_scales().map_err(|i| {
+        Error::Invalid(format!(
+            "{}: white level {} is not above black level {} (CFA position {i}); \
+             the file's BlackLevel/WhiteLevel tags are inconsistent",
+            m.camera, m.white_level[i], m.black_level[i]
+        ))
+    })
 }
 
 /// The illuminant's camera-native colour (R, G, B; G = 1) as the estimator sees it.

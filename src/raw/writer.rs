@@ -88,18 +88,25 @@ fn ascii(tag: u16, s: &str) -> Tag {
 }
 
 fn rationals(tag: u16, v: &[f32]) -> Tag {
+    rational_tag(tag, v, |x| {
+        // Integers are exact; fractions keep 6 decimals below 4000, 3 above (u32 range).
+        let d: u32 = if x.fract() == 0.0 {
+            1
+        } else if x < 4000.0 {
+            1_000_000
+        } else {
+            1000
+        };
+        let n = (x.max(0.0) as f64 * d as f64).round().min(u32::MAX as f64) as u32;
+        (n, d)
+    })
+}
+/// An unsigned RATIONAL tag whose values `fraction` turns into (numerator, denominator).
+fn rational_tag(tag: u16, v: &[f32], fraction: impl Fn(f32) -> (u32, u32)) -> Tag {
     let data = v
         .iter()
         .flat_map(|&x| {
-            // Integers are exact; fractions keep 6 decimals below 4000, 3 above (u32 range).
-            let d: u32 = if x.fract() == 0.0 {
-                1
-            } else if x < 4000.0 {
-                1_000_000
-            } else {
-                1000
-            };
-            let n = (x.max(0.0) as f64 * d as f64).round().min(u32::MAX as f64) as u32;
+            let (n, d) = fraction(x);
             n.to_le_bytes().into_iter().chain(d.to_le_bytes())
         })
         .collect();
@@ -220,19 +227,7 @@ fn best_rational(x: f64) -> (u32, u32) {
 }
 
 fn exact_rationals(tag: u16, v: &[f32]) -> Tag {
-    let data = v
-        .iter()
-        .flat_map(|&x| {
-            let (n, d) = best_rational(x as f64);
-            n.to_le_bytes().into_iter().chain(d.to_le_bytes())
-        })
-        .collect();
-    Tag {
-        tag,
-        ty: Ty::Rational,
-        count: v.len() as u32,
-        data,
-    }
+    rational_tag(tag, v, |x| best_rational(x as f64))
 }
 
 /// Writes `frame` (a CFA or monochrome frame) as an uncompressed DNG.

@@ -58,6 +58,22 @@ pub struct Captured {
 }
 
 impl Captured {
+    /// A frame in a lent buffer, stamped `monotonic_ns`, with nothing else known (a camera
+    /// without a driver: tests, benchmarks).
+    pub fn in_buffer(buffer: LoanedBuffer, monotonic_ns: u64) -> Self {
+        Self {
+            pixels: Pixels::Buffer(buffer),
+            monotonic_ns: Some(monotonic_ns),
+            recorded_ns: None,
+            driver_sequence: None,
+            driver_dropped: 0,
+            exposure_s: None,
+            gain: None,
+            missed: 0,
+            resumed: false,
+        }
+    }
+
     /// A decoded frame with only a recording's timestamp (what replay yields).
     pub fn decoded(frame: Arc<RawFrame>, recorded_ns: Option<u64>) -> Self {
         let (exposure_s, gain) = (frame.meta.exposure_s, frame.meta.gain);

@@ -112,18 +112,6 @@ fn io_err(what: &str, path: &std::path::Path, e: io::Error) -> Error {
     Error::Invalid(format!("{}: {what}: {e}", path.display()))
 }
 
-/// Errors after which the device is looked for again rather than given up on.
-fn device_lost(e: &io::Error) -> bool {
-    matches!(
-        e.raw_os_error(),
-        Some(libc::ENODEV)
-            | Some(libc::EIO)
-            | Some(libc::EPIPE)
-            | Some(libc::ENXIO)
-            | Some(libc::EBADF)
-    )
-}
-
 impl V4l2Source {
     /// Opens the configured camera, negotiates its format and starts streaming. The camera
     /// must be there now (its format sizes the ISP); later it may come and go.
@@ -324,7 +312,7 @@ impl V4l2Source {
         let planes = pix.planes.len().max(1);
         let ring = MmapRing::start(Arc::clone(&node.handle), t, planes, self.cfg.buffers, fmt)
             .map_err(|e| io_err("starting the stream", &path, e))?;
-        let mut conn = Connection {
+        let conn = Connection {
             node,
             ring,
             controls,
@@ -333,7 +321,6 @@ impl V4l2Source {
         };
         self.current = read_exposure(&conn);
         self.in_force.clear();
-        let _ = &mut conn;
         Ok(conn)
     }
 
@@ -725,10 +712,7 @@ impl FrameSource for V4l2Source {
             let d = match conn.ring.dequeue() {
                 Ok(Some(d)) => d,
                 Ok(None) => continue,
-                Err(e) if device_lost(&e) => {
-                    self.lose(format!("{e}"));
-                    continue;
-                }
+                // ENODEV, EIO, EPIPE or anything else: the stream is gone; look for the camera.
                 Err(e) => {
                     self.lose(format!("dequeuing a buffer: {e}"));
                     continue;
