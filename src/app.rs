@@ -91,6 +91,10 @@ pub struct PreparedReplay {
     pub camera: String,
     /// The calibration file the plan rectifies with, if any.
     pub calibration: Option<PathBuf>,
+    /// The frame the plan was sized from (a reload plans again from it).
+    pub first: Arc<RawFrame>,
+    /// The recording's own calibration file, if it has one.
+    pub recorded_calibration: Option<PathBuf>,
 }
 
 /// A replay source for `path` and the ISP plan for its frames, as `cfg` says: the recording
@@ -102,6 +106,7 @@ pub fn prepare_replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<
         _ => Recording::open(path),
     }?;
     let name = recording.camera.clone();
+    let recorded_calibration = recording.calibration.clone();
     let calibration_file =
         calibration_path(cfg, recording.calibration.as_deref()).map(Path::to_owned);
     let calibration = calibration_file
@@ -134,6 +139,8 @@ pub fn prepare_replay(cfg: &Config, path: &Path, frames: Option<u64>) -> Result<
         calibration: calibration_file,
         plan,
         camera: name,
+        first,
+        recorded_calibration,
     })
 }
 
@@ -214,7 +221,6 @@ pub fn prepare_camera(
     camera: &str,
     say: Arc<dyn Fn(&str) + Send + Sync>,
 ) -> Result<PreparedCamera> {
-    use crate::sources::buffer::StreamFormat;
     let v = cfg
         .source
         .v4l2
@@ -226,8 +232,23 @@ pub fn prepare_camera(
         .as_deref()
         .map(CameraInfo::load)
         .transpose()?;
+    let plan = plan_for_stream(cfg, source.stream_format(), calibration)?;
+    Ok(PreparedCamera {
+        source,
+        plan: Arc::new(plan),
+        calibration: calibration_file,
+    })
+}
+
+/// The ISP plan for a live stream of `format` with `cfg`'s settings.
+pub fn plan_for_stream(
+    cfg: &Config,
+    format: &crate::sources::buffer::StreamFormat,
+    calibration: Option<CameraInfo>,
+) -> Result<IspPlan> {
+    use crate::sources::buffer::StreamFormat;
     let threads = cfg.graph.threads;
-    let plan = match source.stream_format() {
+    match format {
         StreamFormat::Raw {
             width,
             height,
@@ -242,17 +263,12 @@ pub fn prepare_camera(
             meta,
             calibration,
             threads,
-        )?,
+        ),
         StreamFormat::Video {
             format,
             width,
             height,
             ..
-        } => IspPlan::for_video(&cfg.isp, *format, *width, *height, calibration, threads)?,
-    };
-    Ok(PreparedCamera {
-        source,
-        plan: Arc::new(plan),
-        calibration: calibration_file,
-    })
+        } => IspPlan::for_video(&cfg.isp, *format, *width, *height, calibration, threads),
+    }
 }

@@ -35,6 +35,23 @@ impl Config {
         Ok(cfg)
     }
 
+    /// A config from an already parsed TOML table (the daemon's per-camera tables), checked as
+    /// `parse` checks text.
+    pub fn from_table(table: toml::Table) -> Result<Self> {
+        use serde::Deserialize as _;
+        let cfg = Config::deserialize(toml::Value::Table(table)).map_err(|e| {
+            let key = e
+                .message()
+                .split('`')
+                .nth(1)
+                .unwrap_or("(document)")
+                .to_string();
+            Error::config(key, e.message().trim_end().to_string())
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
     pub fn parse(text: &str) -> Result<Self> {
         let cfg: Config = toml::from_str(text).map_err(|e| {
             let key = e
@@ -49,7 +66,8 @@ impl Config {
         Ok(cfg)
     }
 
-    fn resolve_paths(&mut self, dir: &Path) {
+    /// Makes relative paths relative to `dir` (the config file's directory).
+    pub fn resolve_paths(&mut self, dir: &Path) {
         let fix = |p: &mut PathBuf| {
             if p.is_relative() && !p.as_os_str().is_empty() {
                 *p = dir.join(&*p);

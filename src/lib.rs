@@ -3,6 +3,8 @@
 //! Start at `ARCHITECTURE.md` for the map. With `default-features = false, features =
 //! ["subscriber"]` only the subscriber library (`share::subscriber`) is built.
 
+#[cfg(feature = "subscriber")]
+pub mod clock;
 pub mod error;
 #[cfg(feature = "subscriber")]
 pub mod share;
@@ -15,6 +17,8 @@ pub mod bench_input;
 pub mod calib;
 #[cfg(feature = "daemon")]
 pub mod config;
+#[cfg(feature = "daemon")]
+pub mod daemon;
 #[cfg(feature = "daemon")]
 pub mod frame;
 #[cfg(feature = "daemon")]

@@ -20,15 +20,37 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "{:<24} {:>8} {:>11} {:>7}",
-        "CAMERA", "STATE", "SUBSCRIBERS", "LAYOUT"
+        "{:<20} {:<24} {:>7} {:>10} {:>8} {:>8} {:>5} {:>6}",
+        "CAMERA", "STATE", "FPS", "FRAMES", "DROPPED", "DRIVER", "SUBS", "LAYOUT"
     );
     for c in cameras {
-        let state = if c.publishers > 0 { "live" } else { "gone" };
-        println!(
-            "{:<24} {:>8} {:>11} {:>7}",
-            c.camera, state, c.subscribers, c.layout_version
-        );
+        // The daemon's own view when it publishes one; else only what iceoryx2 knows.
+        let status = pinhole::share::read_status(&c.camera).ok().flatten();
+        match status {
+            Some(s) if c.publishers > 0 => {
+                println!(
+                    "{:<20} {:<24} {:>7.1} {:>10} {:>8} {:>8} {:>5} {:>6}",
+                    c.camera,
+                    s.state,
+                    s.fps,
+                    s.frames_published,
+                    s.frames_dropped,
+                    s.driver_dropped,
+                    c.subscribers,
+                    c.layout_version
+                );
+                if !s.reason.is_empty() {
+                    println!("{:<20} ({})", "", s.reason);
+                }
+            }
+            _ => {
+                let state = if c.publishers > 0 { "live" } else { "gone" };
+                println!(
+                    "{:<20} {:<24} {:>7} {:>10} {:>8} {:>8} {:>5} {:>6}",
+                    c.camera, state, "-", "-", "-", "-", c.subscribers, c.layout_version
+                );
+            }
+        }
     }
     Ok(())
 }

@@ -150,6 +150,12 @@ impl BandPool {
     }
 }
 
+impl std::fmt::Debug for BandPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "BandPool({} threads)", self.threads())
+    }
+}
+
 impl Drop for BandPool {
     fn drop(&mut self) {
         self.shared.stop.store(true, Ordering::Relaxed);

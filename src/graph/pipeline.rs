@@ -35,6 +35,19 @@ pub struct GraphOptions {
     /// Where a new calibration can be handed to the running graph (the daemon watches its
     /// calibration file). Only a graph that undistorts takes one.
     pub recalibration: Option<Arc<RectificationSlot>>,
+    /// Where new ISP settings can be handed to the running graph (the daemon's reload): the
+    /// develop stage takes a new plan between two frames. Only plans `IspPlan::same_stages`
+    /// accepts are swapped in; the daemon restarts the graph for the others.
+    pub replan: Option<Arc<PlanSlot>>,
+    /// Counters the caller reads while the graph runs (the daemon's status, watchdog and
+    /// metrics); a run makes its own when this is `None`. They add up over runs.
+    pub counters: Option<Arc<GraphCounters>>,
+    /// Band workers shared with other graphs (one pool for all of the daemon's cameras, so the
+    /// heavy stages of every camera together use as many threads as the box has cores).
+    pub band_pool: Option<Arc<BandPool>>,
+    /// Test hook for the service watchdog: after this many frames the develop stage stops
+    /// making progress (it waits, still honouring `stop`), as a hung stage would.
+    pub stall_after_frames: Option<u64>,
 }
 
 impl Default for GraphOptions {
@@ -43,6 +56,10 @@ impl Default for GraphOptions {
             queue_depth: 2,
             on_bad_frame: OnBadFrame::Skip,
             recalibration: None,
+            replan: None,
+            counters: None,
+            band_pool: None,
+            stall_after_frames: None,
         }
     }
 }
@@ -75,6 +92,37 @@ impl RectificationSlot {
     }
 
     fn take(&self) -> Option<Arc<Rectification>> {
+        self.next.pop()
+    }
+}
+
+/// A mailbox for a new ISP plan, like `RectificationSlot`: the develop stage looks between two
+/// frames (one atomic pop) and develops from the next frame on with what it finds.
+pub struct PlanSlot {
+    next: crossbeam::queue::ArrayQueue<Arc<IspPlan>>,
+}
+
+impl Default for PlanSlot {
+    fn default() -> Self {
+        Self {
+            next: crossbeam::queue::ArrayQueue::new(1),
+        }
+    }
+}
+
+impl std::fmt::Debug for PlanSlot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("PlanSlot")
+    }
+}
+
+impl PlanSlot {
+    /// Replaces any offer not yet taken. The caller has checked `IspPlan::same_stages`.
+    pub fn offer(&self, plan: Arc<IspPlan>) {
+        self.next.force_push(plan);
+    }
+
+    fn take(&self) -> Option<Arc<IspPlan>> {
         self.next.pop()
     }
 }
@@ -137,19 +185,35 @@ struct RgbMsg {
     sigma: Option<f32>,
 }
 
-#[derive(Default)]
-struct Counters {
-    frames_in: AtomicU64,
-    frames_out: AtomicU64,
-    bad: AtomicU64,
-    dropped: AtomicU64,
-    driver_dropped: AtomicU64,
-    failed: AtomicU64,
+/// A graph's frame counts, readable while it runs. `frames_out` is what the watchdog calls
+/// progress; `last_bad` lets a daemon log a bad frame once with a count instead of per frame.
+#[derive(Default, Debug)]
+pub struct GraphCounters {
+    pub frames_in: AtomicU64,
+    pub frames_out: AtomicU64,
+    pub bad: AtomicU64,
+    pub dropped: AtomicU64,
+    pub driver_dropped: AtomicU64,
+    pub failed: AtomicU64,
+    /// Frames the develop stage developed with a plan it took from `GraphOptions::replan`.
+    pub replanned: AtomicU64,
+    /// The latest bad frame's message.
+    pub last_bad: std::sync::Mutex<String>,
+}
+
+impl GraphCounters {
+    fn note_bad(&self, msg: &str) {
+        self.bad.fetch_add(1, Ordering::Relaxed);
+        if let Ok(mut m) = self.last_bad.lock() {
+            m.clear();
+            m.push_str(msg);
+        }
+    }
 }
 
 /// CLOCK_MONOTONIC (what subscribers measure latency against) and the wall clock, now.
 fn now_ns() -> (u64, u64) {
-    (crate::share::monotonic_ns(), crate::share::wall_ns())
+    (crate::clock::monotonic_ns(), crate::clock::wall_ns())
 }
 
 /// Which ISP stages run as their own threads, in order.
@@ -169,8 +233,13 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> Result<RunReport> {
     let depth = opts.queue_depth.max(1);
-    let pool = Arc::new(BandPool::for_stages(plan.bands));
-    let counters = Arc::new(Counters::default());
+    let pool = opts
+        .band_pool
+        .clone()
+        .unwrap_or_else(|| Arc::new(BandPool::for_stages(plan.bands)));
+    let counters = opts.counters.clone().unwrap_or_default();
+    // Counters may add up over runs (the daemon's); the report gives this run's.
+    let base = CountSnapshot::of(&counters);
     let mut steps = vec![Step::Develop];
     if plan.denoise_enabled() {
         steps.push(Step::Denoise);
@@ -208,6 +277,7 @@ pub fn run(
             let _close = CloseOnDrop(&*out);
             let mut stats = StageStats::new("source");
             let mut seq = 0u64;
+            let mut driver_seen = 0u64;
             while !stop.load(Ordering::Relaxed) {
                 let t0 = Instant::now();
                 let Some(item) = source.next_frame(&stop) else {
@@ -216,9 +286,9 @@ pub fn run(
                 let captured = match item {
                     SourceFrame::Frame(c) => c,
                     SourceFrame::Bad(e) => {
-                        counters.bad.fetch_add(1, Ordering::Relaxed);
                         seq += 1;
                         let msg = e.to_string();
+                        counters.note_bad(&msg);
                         if let Ok(mut w) = warnings.lock() {
                             if w.len() < 16 {
                                 w.push(msg.clone());
@@ -238,9 +308,12 @@ pub fn run(
                 let mono = captured.monotonic_ns.unwrap_or(now_mono).min(now_mono);
                 let wall = now_wall.saturating_sub(now_mono - mono);
                 seq += captured.missed;
+                // The source's count is over its own life; the counters add up over runs.
+                let driver_new = captured.driver_dropped.saturating_sub(driver_seen);
+                driver_seen = captured.driver_dropped;
                 counters
                     .driver_dropped
-                    .store(captured.driver_dropped, Ordering::Relaxed);
+                    .fetch_add(driver_new, Ordering::Relaxed);
                 let info = FrameInfo {
                     sequence: seq,
                     resumed: captured.resumed,
@@ -249,7 +322,7 @@ pub fn run(
                     recorded_ns: captured.recorded_ns,
                     driver_sequence: captured.driver_sequence,
                     driver_dropped: captured.driver_dropped,
-                    pipeline_dropped: counters.dropped.load(Ordering::Relaxed),
+                    pipeline_dropped: counters.dropped.load(Ordering::Relaxed) - base.dropped,
                     width: 0,
                     height: 0,
                     stride: 0,
@@ -309,6 +382,8 @@ pub fn run(
             on_bad: opts.on_bad_frame,
             warnings: Arc::clone(&warnings),
             recalibration: opts.recalibration.clone(),
+            replan: opts.replan.clone(),
+            stall_after: opts.stall_after_frames,
             feedback: feedback.clone(),
             live,
         };
@@ -334,18 +409,42 @@ pub fn run(
         }
     }
     let warnings = warnings.lock().map(|w| w.clone()).unwrap_or_default();
+    let now = CountSnapshot::of(&counters);
     Ok(RunReport {
-        frames_in: counters.frames_in.load(Ordering::Relaxed),
-        frames_out: counters.frames_out.load(Ordering::Relaxed),
-        frames_bad: counters.bad.load(Ordering::Relaxed),
-        frames_dropped: counters.dropped.load(Ordering::Relaxed),
-        driver_dropped: counters.driver_dropped.load(Ordering::Relaxed),
-        frames_failed: counters.failed.load(Ordering::Relaxed),
+        frames_in: now.frames_in - base.frames_in,
+        frames_out: now.frames_out - base.frames_out,
+        frames_bad: now.bad - base.bad,
+        frames_dropped: now.dropped - base.dropped,
+        driver_dropped: now.driver_dropped - base.driver_dropped,
+        frames_failed: now.failed - base.failed,
         wall: started.elapsed(),
         stages,
         error: fatal.get().cloned(),
         warnings,
     })
+}
+
+/// The counters at one instant.
+struct CountSnapshot {
+    frames_in: u64,
+    frames_out: u64,
+    bad: u64,
+    dropped: u64,
+    driver_dropped: u64,
+    failed: u64,
+}
+
+impl CountSnapshot {
+    fn of(c: &GraphCounters) -> Self {
+        Self {
+            frames_in: c.frames_in.load(Ordering::Relaxed),
+            frames_out: c.frames_out.load(Ordering::Relaxed),
+            bad: c.bad.load(Ordering::Relaxed),
+            dropped: c.dropped.load(Ordering::Relaxed),
+            driver_dropped: c.driver_dropped.load(Ordering::Relaxed),
+            failed: c.failed.load(Ordering::Relaxed),
+        }
+    }
 }
 
 fn spawn(
@@ -367,12 +466,14 @@ struct StageCtx {
     plan: Arc<IspPlan>,
     runner: BandRunner,
     stop: Arc<AtomicBool>,
-    counters: Arc<Counters>,
+    counters: Arc<GraphCounters>,
     fatal: Arc<std::sync::OnceLock<String>>,
     rgb_pool: Pool<Vec<u8>>,
     on_bad: OnBadFrame,
     warnings: Arc<std::sync::Mutex<Vec<String>>>,
     recalibration: Option<Arc<RectificationSlot>>,
+    replan: Option<Arc<PlanSlot>>,
+    stall_after: Option<u64>,
     /// A live source that wants exposure statistics from the develop stage.
     feedback: Option<Arc<crate::sources::Feedback>>,
     /// Frames come from a camera: estimated white balance is smoothed over frames.
@@ -388,7 +489,8 @@ fn stage_loop(
     make_sink: Option<SinkFactory>,
 ) -> StageStats {
     let mut stats = StageStats::new(name);
-    let plan = &*ctx.plan;
+    // The develop stage may take a new plan between frames (`GraphOptions::replan`).
+    let mut plan = Arc::clone(&ctx.plan);
     // Closing both links on the way out, whichever way that is, lets the neighbours finish:
     // the producer stops waiting for room, the consumer drains and ends.
     match &input {
@@ -414,7 +516,7 @@ fn stage_loop(
     // A frame that cannot be developed: counted, kept for the report (the first few), and
     // the run ends when `on_bad_frame = "stop"` (returns true then).
     let bad_frame = |msg: String| {
-        ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
+        ctx.counters.note_bad(&msg);
         if ctx.on_bad == OnBadFrame::Stop {
             fail(msg);
             return true;
@@ -497,6 +599,28 @@ fn stage_loop(
                 }
             }
         };
+        if step == Step::Develop {
+            if let Some(new) = ctx.replan.as_deref().and_then(PlanSlot::take) {
+                // Scratch is sized by the plan (its method and size): made again, once per
+                // reload, never per frame.
+                plane = vec![0f32; new.plane_len()];
+                dev_scratch = (0..new.bands).map(|_| new.develop_scratch()).collect();
+                wb_smoother = (ctx.live)
+                    .then(|| crate::isp::wb_smoothing::GainSmoother::new(8.0, 0.0).ok())
+                    .flatten();
+                plan = new;
+                ctx.counters.replanned.fetch_add(1, Ordering::Relaxed);
+            }
+            if let Some(n) = ctx.stall_after {
+                if ctx.counters.frames_in.load(Ordering::Relaxed) > n {
+                    // The hook's hung stage: no more frames, but a clean stop still works.
+                    while !stopped() {
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                    break;
+                }
+            }
+        }
         let t0 = Instant::now();
         let mut params: Option<FrameParams> = None;
         // The RAW view of a decoded frame or of a driver's buffer, read in place.
@@ -513,7 +637,8 @@ fn stage_loop(
         if video.is_some() {
             params = Some(plan.video_params());
         } else if raw.is_some() && image.is_none() {
-            ctx.counters.bad.fetch_add(1, Ordering::Relaxed);
+            ctx.counters
+                .note_bad("the source's buffer is not the kind the plan was made for");
             fail(format!(
                 "frame {}: the source's buffer is not the kind the plan was made for",
                 info.sequence

@@ -261,6 +261,20 @@ impl IspPlan {
     }
 
     /// Size of the frames the plan produces.
+    /// Whether `other` can take this plan's place in a running graph between two frames: the
+    /// same input shape and kind, the same stages and the same output size, so every buffer,
+    /// queue and stage thread made for this one fits it. Anything else needs a new graph.
+    pub fn same_stages(&self, other: &IspPlan) -> bool {
+        self.width == other.width
+            && self.height == other.height
+            && self.layout == other.layout
+            && self.video == other.video
+            && self.bands == other.bands
+            && self.denoise_enabled() == other.denoise_enabled()
+            && self.rectification.is_some() == other.rectification.is_some()
+            && self.output_size() == other.output_size()
+    }
+
     pub fn output_size(&self) -> (usize, usize) {
         match &self.rectification {
             Some(r) => (r.width, r.height),

@@ -17,12 +17,16 @@
 //! - `pinhole/<camera>/jpeg` or `/png` (publish-subscribe and event), when the daemon's config
 //!   sets `output.encode`: the same frames encoded, with the raw frame's header (`encoded`).
 //!
+//! - `pinhole/<camera>/status` (publish-subscribe, history 1): the daemon's view of the camera
+//!   (state, rate, drops, subscribers), refreshed every second (`status`).
+//!
 //! The frames and camera_info services carry the attribute `pinhole.layout_version`; a subscriber
 //! refuses a service with another version before it maps anything.
 
 pub mod encoded;
 mod header;
 mod publisher;
+pub mod status;
 mod subscriber;
 
 pub use encoded::{Codec, EncodedFrame, EncodedSubscriber};
@@ -33,6 +37,7 @@ pub use header::{
 pub use publisher::{
     PublishOptions, Publisher, PublisherStats, MAX_BORROWED_PER_SUBSCRIBER, MAX_FRAME_BYTES,
 };
+pub use status::{read_status, CameraStatus, StatusPublisher};
 pub use subscriber::{list_cameras, CameraEntry, Frame, Subscriber};
 
 use std::path::PathBuf;
@@ -103,27 +108,7 @@ pub(crate) fn create_node() -> Result<Node<Ipc>> {
     Ok(node)
 }
 
-/// CLOCK_MONOTONIC in nanoseconds, the clock frame timestamps use.
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC exists on every Linux.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    if rc != 0 {
-        return 0;
-    }
-    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
-}
-
-/// Wall clock in nanoseconds since the Unix epoch (0 if the clock is before 1970).
-pub fn wall_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
-}
+pub use crate::clock::{monotonic_ns, wall_ns};
 
 /// Where an address lies in shared memory: the backing file in `/dev/shm` and the offset into
 /// that file. Two processes that see the same location for their pointers look at the same

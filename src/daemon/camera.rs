@@ -1,0 +1,799 @@
+//! One camera of the daemon: a thread that opens the camera's source, runs its graph into its
+//! publisher, and opens it again when the stream must change or fails. What the rest of the
+//! daemon sees of it (`CameraShared`) is atomics and small locks, read by the supervisor for
+//! the status line, the watchdog and the metrics.
+//!
+//! A camera that cannot be opened (unplugged, not yet enumerated, a recording not yet there) is
+//! *waiting*: it is tried again every `RETRY_INTERVAL` and that counts as progress for the
+//! watchdog. One camera's failure never touches the others: each has its own threads, queues,
+//! pools and publisher; only the band workers of the heavy stages are shared.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::config::{Config, Encoding};
+use crate::error::Result;
+use crate::frame::RawFrame;
+use crate::geometry::CameraInfo;
+use crate::graph::bands::BandPool;
+use crate::graph::pipeline::{self, GraphCounters, GraphOptions, PlanSlot, RectificationSlot};
+use crate::graph::recalibrate::CalibrationWatch;
+use crate::graph::sink::{FrameInfo, FrameSink};
+use crate::isp::plan::{IspPlan, Rectification};
+use crate::share::encoded::{spawn_encoder, EncoderOptions};
+use crate::share::{CameraInfoMsg, Codec, PublishOptions, Publisher};
+use crate::sources::{FrameSource, SourceState, SourceStatus};
+
+use super::log::{Level, Log};
+
+/// How long a camera that could not be opened waits before it tries again.
+pub const RETRY_INTERVAL: Duration = Duration::from_secs(1);
+
+/// What the daemon gives every camera.
+#[derive(Clone)]
+pub struct CameraContext {
+    pub log: Arc<Log>,
+    pub band_pool: Arc<BandPool>,
+    /// Stop after this many frames (`pinhole run --frames`).
+    pub frames: Option<u64>,
+    /// The watchdog test hook (`PINHOLE_TEST_STALL_AFTER_FRAMES`).
+    pub stall_after_frames: Option<u64>,
+}
+
+/// How to plan again for the same stream with other settings.
+#[derive(Clone)]
+enum Recipe {
+    /// The recording's first frame and its own calibration (used when the config names none).
+    Replay(Arc<RawFrame>, Option<PathBuf>),
+    #[cfg_attr(not(feature = "v4l2"), allow(dead_code))]
+    Stream(crate::sources::buffer::StreamFormat),
+}
+
+impl Recipe {
+    /// The calibration file `cfg` undistorts with for this stream.
+    fn calibration(&self, cfg: &Config) -> Option<PathBuf> {
+        let recorded = match self {
+            Recipe::Replay(_, c) => c.as_deref(),
+            Recipe::Stream(_) => None,
+        };
+        crate::app::calibration_path(cfg, recorded).map(PathBuf::from)
+    }
+
+    fn plan(&self, cfg: &Config) -> Result<IspPlan> {
+        let calibration = self
+            .calibration(cfg)
+            .as_deref()
+            .map(CameraInfo::load)
+            .transpose()?;
+        match self {
+            Recipe::Replay(first, _) => {
+                IspPlan::new(&cfg.isp, &first.image(), calibration, cfg.graph.threads)
+            }
+            Recipe::Stream(format) => crate::app::plan_for_stream(cfg, format, calibration),
+        }
+    }
+}
+
+/// What a running graph lends the supervisor for a reload.
+struct Running {
+    plan: Arc<IspPlan>,
+    recipe: Recipe,
+    replan: Arc<PlanSlot>,
+    recalibration: Arc<RectificationSlot>,
+    graph_stop: Arc<AtomicBool>,
+    source_status: Option<Arc<SourceStatus>>,
+    #[cfg(feature = "v4l2")]
+    controls: Option<Arc<crate::sources::v4l2::ControlMailbox>>,
+    /// The calibration file followed, its watcher's stop flag and "look now" flag.
+    watch: Option<(PathBuf, Arc<AtomicBool>, Arc<AtomicBool>)>,
+    frames_at_start: u64,
+}
+
+/// A camera as the supervisor sees it.
+pub struct CameraShared {
+    pub name: String,
+    pub counters: Arc<GraphCounters>,
+    /// The runner's own state; while a graph runs, the source's state refines it.
+    state: AtomicU8,
+    reason: Mutex<String>,
+    /// Times the camera's graph was started again (reload, failure).
+    pub restarts: AtomicU64,
+    pub subscribers: AtomicUsize,
+    stop: AtomicBool,
+    restart: AtomicBool,
+    config: Mutex<Config>,
+    running: Mutex<Option<Running>>,
+    /// When the state last counted as progress (ns, CLOCK_MONOTONIC) and the frame count then.
+    progress: Mutex<(u64, u64)>,
+}
+
+/// A camera and its thread.
+pub struct Camera {
+    pub shared: Arc<CameraShared>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl Camera {
+    pub fn start(name: &str, config: Config, ctx: CameraContext) -> std::io::Result<Self> {
+        let shared = Arc::new(CameraShared {
+            name: name.to_string(),
+            counters: Arc::new(GraphCounters::default()),
+            state: AtomicU8::new(SourceState::Starting as u8),
+            reason: Mutex::new(String::new()),
+            restarts: AtomicU64::new(0),
+            subscribers: AtomicUsize::new(0),
+            stop: AtomicBool::new(false),
+            restart: AtomicBool::new(false),
+            config: Mutex::new(config),
+            running: Mutex::new(None),
+            progress: Mutex::new((crate::clock::monotonic_ns(), 0)),
+        });
+        let s = Arc::clone(&shared);
+        let thread = std::thread::Builder::new()
+            .name(format!("pinhole-cam-{name}"))
+            .spawn(move || runner(s, ctx))?;
+        Ok(Self {
+            shared,
+            thread: Some(thread),
+        })
+    }
+
+    /// Asks the camera to stop (its graph finishes the frames in flight).
+    pub fn request_stop(&self) {
+        self.shared.stop.store(true, Ordering::Relaxed);
+        if let Ok(r) = self.shared.running.lock() {
+            if let Some(r) = r.as_ref() {
+                r.graph_stop.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Whether the camera's thread has ended (stopped, or its source ended for good).
+    pub fn finished(&self) -> bool {
+        self.thread.as_ref().is_none_or(|t| t.is_finished())
+    }
+
+    pub fn join(mut self) {
+        self.request_stop();
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// What a reload did to one camera.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Applied {
+    Nothing,
+    /// Applied in the running graph from the next frame (what, for the log).
+    Live(String),
+    /// The graph (and stream) is started again with the new config.
+    Restarted(String),
+}
+
+impl CameraShared {
+    pub fn state(&self) -> SourceState {
+        let own = state_from(self.state.load(Ordering::Relaxed));
+        if own != SourceState::Streaming {
+            return own;
+        }
+        let running = self.running.lock().ok();
+        let Some(r) = running.as_ref().and_then(|r| r.as_ref()) else {
+            return SourceState::Starting;
+        };
+        if let Some(st) = &r.source_status {
+            if st.state() == SourceState::Waiting {
+                return SourceState::Waiting;
+            }
+        }
+        if self.counters.frames_out.load(Ordering::Relaxed) > r.frames_at_start {
+            SourceState::Streaming
+        } else {
+            SourceState::Starting
+        }
+    }
+
+    /// Times the live source found its device again after losing it.
+    pub fn reconnects(&self) -> u64 {
+        self.running
+            .lock()
+            .ok()
+            .and_then(|r| {
+                r.as_ref()
+                    .and_then(|r| r.source_status.as_ref())
+                    .map(|s| s.reconnects.load(Ordering::Relaxed))
+            })
+            .unwrap_or(0)
+    }
+
+    pub fn reason(&self) -> String {
+        if let Ok(r) = self.running.lock() {
+            if let Some(st) = r.as_ref().and_then(|r| r.source_status.as_ref()) {
+                if st.state() == SourceState::Waiting {
+                    return st.reason();
+                }
+            }
+        }
+        self.reason.lock().map(|r| r.clone()).unwrap_or_default()
+    }
+
+    fn set_state(&self, state: SourceState, reason: &str) {
+        self.state.store(state as u8, Ordering::Relaxed);
+        if let Ok(mut r) = self.reason.lock() {
+            r.clear();
+            r.push_str(reason);
+        }
+    }
+
+    /// Seconds since the camera last made progress: a frame published, or a state in which no
+    /// frames are expected (waiting for its device, retrying, ended). The watchdog withholds
+    /// its ping when this grows.
+    pub fn stalled_for(&self, now_ns: u64) -> Duration {
+        let frames = self.counters.frames_out.load(Ordering::Relaxed);
+        let idle_ok = matches!(
+            self.state(),
+            SourceState::Waiting | SourceState::Failed | SourceState::Stopped
+        );
+        let Ok(mut p) = self.progress.lock() else {
+            return Duration::ZERO;
+        };
+        if idle_ok || frames != p.1 {
+            *p = (now_ns, frames);
+        }
+        Duration::from_nanos(now_ns.saturating_sub(p.0))
+    }
+
+    /// Starts counting the stall window afresh (after a reload or restart).
+    fn progress_now(&self) {
+        if let Ok(mut p) = self.progress.lock() {
+            *p = (
+                crate::clock::monotonic_ns(),
+                self.counters.frames_out.load(Ordering::Relaxed),
+            );
+        }
+    }
+
+    pub fn config(&self) -> Config {
+        self.config
+            .lock()
+            .map(|c| c.clone())
+            .unwrap_or_else(|e| e.into_inner().clone())
+    }
+
+    /// The frame interval the source announced (0 if unknown): a slow camera is not stalled.
+    pub fn frame_interval(&self) -> Duration {
+        let cfg = self.config();
+        let fps = cfg
+            .source
+            .v4l2
+            .as_ref()
+            .and_then(|v| v.fps)
+            .or(cfg.source.rate)
+            .unwrap_or(0.0);
+        if fps > 0.0 {
+            Duration::from_secs_f64(1.0 / fps)
+        } else {
+            Duration::ZERO
+        }
+    }
+
+    /// Asks the calibration watcher to look at its file now (SIGHUP).
+    pub fn poke_calibration(&self) {
+        if let Ok(r) = self.running.lock() {
+            if let Some((_, _, hup)) = r.as_ref().and_then(|r| r.watch.as_ref()) {
+                hup.store(true, Ordering::Relaxed);
+            }
+        }
+    }
+
+    /// Applies a new config: in the running graph when it can (ISP settings, controls, a
+    /// calibration), else by starting the camera's graph again. A new config whose plan
+    /// cannot be made is refused (the error), and the running one kept.
+    pub fn reconfigure(&self, new: Config) -> Result<Applied> {
+        let old = self.config();
+        if old == new {
+            return Ok(Applied::Nothing);
+        }
+        let restart = |why: String| {
+            if let Ok(mut c) = self.config.lock() {
+                *c = new.clone();
+            }
+            self.restart.store(true, Ordering::Relaxed);
+            if let Ok(r) = self.running.lock() {
+                if let Some(r) = r.as_ref() {
+                    r.graph_stop.store(true, Ordering::Relaxed);
+                }
+            }
+            Ok(Applied::Restarted(why))
+        };
+        if let Some(why) = needs_new_stream(&old, &new) {
+            return restart(why);
+        }
+        let mut running = self.running.lock().unwrap_or_else(|e| e.into_inner());
+        let Some(r) = running.as_mut() else {
+            // Not streaming (waiting, failed): the next attempt uses the new config.
+            drop(running);
+            return restart("not running: the next start uses it".into());
+        };
+        let mut done = Vec::new();
+        if old.isp != new.isp {
+            let plan = r.recipe.plan(&new)?;
+            if !r.plan.same_stages(&plan) {
+                drop(running);
+                return restart(
+                    "the ISP settings change the graph's stages (denoise, undistortion or the \
+                     output size)"
+                        .into(),
+                );
+            }
+            let plan = Arc::new(plan);
+            let new_calibration = r.recipe.calibration(&new);
+            if rect_changed(&r.plan, &plan) {
+                if let Some(rect) = &plan.rectification {
+                    r.recalibration.offer(Arc::clone(rect));
+                }
+            }
+            r.replan.offer(Arc::clone(&plan));
+            r.plan = plan;
+            done.push("ISP settings");
+            // A different calibration file: follow that one from now on.
+            if r.watch.as_ref().map(|w| &w.0) != new_calibration.as_ref() {
+                if let Some((_, stop, _)) = r.watch.take() {
+                    stop.store(true, Ordering::Relaxed);
+                }
+                if let Some(file) = new_calibration {
+                    r.watch = start_watch(&self.name, &file, &r.plan, &r.recalibration, None);
+                }
+                done.push("calibration file");
+            }
+        }
+        #[cfg(feature = "v4l2")]
+        {
+            let controls = |c: &Config| c.source.v4l2.as_ref().map(|v| v.controls.clone());
+            if controls(&old) != controls(&new) {
+                if let (Some(mb), Some(v)) = (&r.controls, &new.source.v4l2) {
+                    mb.send(
+                        v.controls
+                            .iter()
+                            .map(|(k, v)| (k.clone(), v.clone()))
+                            .collect(),
+                    );
+                    done.push("camera controls");
+                }
+            }
+        }
+        drop(running);
+        if let Ok(mut c) = self.config.lock() {
+            *c = new;
+        }
+        self.progress_now();
+        Ok(Applied::Live(done.join(", ")))
+    }
+}
+
+fn rect_changed(a: &IspPlan, b: &IspPlan) -> bool {
+    let id = |p: &IspPlan| {
+        p.rectification.as_ref().map(|r: &Arc<Rectification>| {
+            (r.calibration_id, r.new_intrinsics.fx, r.new_intrinsics.fy)
+        })
+    };
+    id(a) != id(b)
+}
+
+/// Which part of a config change needs the stream opened again (None: it can be applied to
+/// the running graph).
+fn needs_new_stream(old: &Config, new: &Config) -> Option<String> {
+    let mut a = old.clone();
+    let b = new.clone();
+    // What the running graph can take: ISP settings and camera controls.
+    a.isp = b.isp.clone();
+    if let (Some(va), Some(vb)) = (a.source.v4l2.as_mut(), b.source.v4l2.as_ref()) {
+        va.controls = vb.controls.clone();
+    }
+    if a == b {
+        return None;
+    }
+    let what = [
+        (a.source != b.source, "source"),
+        (a.graph != b.graph, "graph"),
+        (a.output != b.output, "output"),
+        (a.publish != b.publish, "publish"),
+    ]
+    .iter()
+    .filter(|(changed, _)| *changed)
+    .map(|(_, name)| *name)
+    .collect::<Vec<_>>()
+    .join(", ");
+    Some(format!("[{what}] changed"))
+}
+
+fn state_from(v: u8) -> SourceState {
+    match v {
+        1 => SourceState::Streaming,
+        2 => SourceState::Waiting,
+        3 => SourceState::Failed,
+        4 => SourceState::Stopped,
+        _ => SourceState::Starting,
+    }
+}
+
+/// A source opened for a camera, with what a reload needs.
+struct Opened {
+    plan: Arc<IspPlan>,
+    source: Box<dyn FrameSource>,
+    calibration: Option<PathBuf>,
+    recipe: Recipe,
+    #[cfg(feature = "v4l2")]
+    controls: Option<Arc<crate::sources::v4l2::ControlMailbox>>,
+}
+
+fn open(cfg: &Config, name: &str, ctx: &CameraContext) -> Result<Opened> {
+    if cfg.source.v4l2.is_some() {
+        return open_camera(cfg, name, ctx);
+    }
+    let path = cfg.source.path.clone().ok_or_else(|| {
+        crate::error::Error::config(
+            "source.path",
+            "not set: name a recording to replay or configure [source.v4l2]",
+        )
+    })?;
+    let prepared = crate::app::prepare_replay(cfg, &path, ctx.frames)?;
+    Ok(Opened {
+        plan: prepared.plan,
+        source: Box::new(prepared.source),
+        calibration: prepared.calibration,
+        recipe: Recipe::Replay(prepared.first, prepared.recorded_calibration),
+        #[cfg(feature = "v4l2")]
+        controls: None,
+    })
+}
+
+#[cfg(feature = "v4l2")]
+fn open_camera(cfg: &Config, name: &str, ctx: &CameraContext) -> Result<Opened> {
+    let log = Arc::clone(&ctx.log);
+    let cam = name.to_string();
+    let say: Arc<dyn Fn(&str) + Send + Sync> =
+        Arc::new(move |line: &str| log.write(Level::Notice, Some(&cam), Some("source"), line));
+    let prepared = crate::app::prepare_camera(cfg, name, say)?;
+    if let Some((path, id)) = prepared.source.node() {
+        let fps = prepared.source.frame_interval_s();
+        ctx.log.info(
+            Some(name),
+            &format!(
+                "camera {} ({id}): {} {}x{} at {:.2} fps",
+                path.display(),
+                crate::sources::fourcc::name(prepared.source.fourcc()).trim_end(),
+                prepared.plan.width,
+                prepared.plan.height,
+                if fps > 0.0 { 1.0 / fps } else { 0.0 }
+            ),
+        );
+    }
+    let recipe = Recipe::Stream(prepared.source.stream_format().clone());
+    let source = prepared.source.with_limit(ctx.frames);
+    let controls = Some(source.controls());
+    Ok(Opened {
+        plan: prepared.plan,
+        source: Box::new(source),
+        calibration: prepared.calibration,
+        recipe,
+        controls,
+    })
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn open_camera(_cfg: &Config, _name: &str, _ctx: &CameraContext) -> Result<Opened> {
+    Err(crate::error::Error::config(
+        "source.v4l2",
+        "needs a pinhole built with `--features v4l2` (libclang at build time: apt-get \
+         install libclang-dev)",
+    ))
+}
+
+/// Starts following a calibration file for the running graph.
+fn start_watch(
+    name: &str,
+    file: &std::path::Path,
+    plan: &Arc<IspPlan>,
+    slot: &Arc<RectificationSlot>,
+    log: Option<Arc<Log>>,
+) -> Option<(PathBuf, Arc<AtomicBool>, Arc<AtomicBool>)> {
+    let watch = CalibrationWatch::new(file, Arc::clone(plan), Arc::clone(slot)).ok()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let hup = Arc::new(AtomicBool::new(false));
+    let cam = name.to_string();
+    let log = log.unwrap_or_else(|| Arc::new(Log::stderr()));
+    watch
+        .spawn(Arc::clone(&stop), Arc::clone(&hup), move |line| {
+            log.write(Level::Notice, Some(&cam), Some("undistort"), &line)
+        })
+        .ok()?;
+    Some((file.to_owned(), stop, hup))
+}
+
+/// The publisher, counting subscribers for the status line and metrics now and then.
+struct CountingSink {
+    inner: Publisher,
+    shared: Arc<CameraShared>,
+    commits: u32,
+}
+
+impl FrameSink for CountingSink {
+    fn loan(&mut self, len: usize) -> Result<&mut [u8]> {
+        self.inner.loan(len)
+    }
+
+    fn commit(&mut self, info: &FrameInfo) -> Result<()> {
+        self.commits = self.commits.wrapping_add(1);
+        if self.commits % 16 == 1 {
+            self.shared
+                .subscribers
+                .store(self.inner.subscriber_count(), Ordering::Relaxed);
+        }
+        self.inner.commit(info)
+    }
+
+    fn discard(&mut self) {
+        self.inner.discard()
+    }
+
+    fn rectification_changed(&mut self, rect: &Rectification) -> Result<()> {
+        self.inner.rectification_changed(rect)
+    }
+
+    fn idle(&mut self) {
+        self.inner.idle()
+    }
+}
+
+/// The camera's thread: open, run, and open again, until asked to stop or the source ends.
+fn runner(shared: Arc<CameraShared>, ctx: CameraContext) {
+    let name = shared.name.clone();
+    let log = Arc::clone(&ctx.log);
+    let mut first = true;
+    while !shared.stop.load(Ordering::Relaxed) {
+        shared.restart.store(false, Ordering::Relaxed);
+        if !first {
+            shared.restarts.fetch_add(1, Ordering::Relaxed);
+        }
+        first = false;
+        let cfg = shared.config();
+        shared.set_state(SourceState::Starting, "");
+        let opened = match open(&cfg, &name, &ctx) {
+            Ok(o) => o,
+            Err(e) => {
+                let live = cfg.source.v4l2.is_some();
+                let (state, what) = if live {
+                    (SourceState::Waiting, "waiting for the camera")
+                } else {
+                    (SourceState::Failed, "cannot open the source")
+                };
+                shared.set_state(state, &e.to_string());
+                log.repeating(
+                    Level::Warning,
+                    Some(&name),
+                    Some("source"),
+                    "open",
+                    &format!(
+                        "{what} (trying again every {} s): {e}",
+                        RETRY_INTERVAL.as_secs()
+                    ),
+                );
+                wait(&shared, RETRY_INTERVAL);
+                continue;
+            }
+        };
+        log.clear_repeat(Some(&name), "open");
+        for n in &opened.plan.notes {
+            log.info(Some(&name), &format!("note: {n}"));
+        }
+        if let Err(e) = run_graph(&shared, &ctx, &cfg, opened) {
+            shared.set_state(SourceState::Failed, &e.to_string());
+            log.repeating(
+                Level::Error,
+                Some(&name),
+                None,
+                "run",
+                &format!(
+                    "stopped: {e}; starting again in {} s",
+                    RETRY_INTERVAL.as_secs()
+                ),
+            );
+            wait(&shared, RETRY_INTERVAL);
+            continue;
+        }
+        if shared.restart.load(Ordering::Relaxed) {
+            continue;
+        }
+        // The source ended (a recording without `loop`, the frame limit): nothing to retry.
+        break;
+    }
+    shared.set_state(SourceState::Stopped, "");
+}
+
+/// Sleeps up to `d`, waking early for a stop or restart.
+fn wait(shared: &CameraShared, d: Duration) {
+    let until = Instant::now() + d;
+    while Instant::now() < until
+        && !shared.stop.load(Ordering::Relaxed)
+        && !shared.restart.load(Ordering::Relaxed)
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Runs one graph for the camera until it ends; an error says why it ended early.
+fn run_graph(
+    shared: &Arc<CameraShared>,
+    ctx: &CameraContext,
+    cfg: &Config,
+    opened: Opened,
+) -> Result<()> {
+    let name = shared.name.clone();
+    let log = Arc::clone(&ctx.log);
+    let plan = opened.plan;
+    let graph_stop = Arc::new(AtomicBool::new(false));
+    let replan = Arc::new(PlanSlot::default());
+    let recalibration = Arc::new(RectificationSlot::default());
+    let watch = opened
+        .calibration
+        .as_deref()
+        .and_then(|f| start_watch(&name, f, &plan, &recalibration, Some(Arc::clone(&log))));
+    let source_status = opened.source.status();
+    *shared.running.lock().unwrap_or_else(|e| e.into_inner()) = Some(Running {
+        plan: Arc::clone(&plan),
+        recipe: opened.recipe,
+        replan: Arc::clone(&replan),
+        recalibration: Arc::clone(&recalibration),
+        graph_stop: Arc::clone(&graph_stop),
+        source_status,
+        #[cfg(feature = "v4l2")]
+        controls: opened.controls,
+        watch,
+        frames_at_start: shared.counters.frames_out.load(Ordering::Relaxed),
+    });
+    // A stop that came while opening.
+    if shared.stop.load(Ordering::Relaxed) || shared.restart.load(Ordering::Relaxed) {
+        graph_stop.store(true, Ordering::Relaxed);
+    }
+    shared.set_state(SourceState::Streaming, "");
+    shared.progress_now();
+
+    let (w, h) = plan.output_size();
+    let codec = match cfg.output.encode {
+        Encoding::None => None,
+        Encoding::Jpeg => Some(Codec::Jpeg),
+        Encoding::Png => Some(Codec::Png),
+    };
+    let mut opts = PublishOptions {
+        max_frame_bytes: plan.output_len(),
+        history: cfg.publish.history,
+        ..PublishOptions::default()
+    };
+    let encoder_stop = Arc::new(AtomicBool::new(false));
+    let encoder = match codec {
+        Some(codec) => {
+            opts.max_subscribers += 1;
+            let log = Arc::clone(&log);
+            let cam = name.clone();
+            Some(
+                spawn_encoder(
+                    EncoderOptions {
+                        camera: name.clone(),
+                        codec,
+                        jpeg_quality: cfg.output.jpeg_quality,
+                        max_bytes: plan.output_len(),
+                        max_subscribers: PublishOptions::default().max_subscribers,
+                    },
+                    Arc::clone(&encoder_stop),
+                    move |line| log.write(Level::Notice, Some(&cam), Some("encode"), &line),
+                )
+                .map_err(|e| crate::error::Error::Share(format!("starting the encoder: {e}")))?,
+            )
+        }
+        None => None,
+    };
+    let info_msg = match &plan.rectification {
+        Some(r) => CameraInfoMsg::rectified(r),
+        None => CameraInfoMsg::uncalibrated(w, h),
+    };
+    let cam = name.clone();
+    let sink_log = Arc::clone(&log);
+    let sink_shared = Arc::clone(shared);
+    let sink: pipeline::SinkFactory = Box::new(move || {
+        let p = Publisher::new(&cam, &opts)?;
+        p.publish_camera_info(&info_msg)?;
+        sink_log.info(
+            Some(&cam),
+            &format!(
+                "publishing pinhole/{cam}/frames ({w}x{h} RGB8), shared memory budget {:.1} MiB",
+                p.shm_budget_bytes() as f64 / (1 << 20) as f64
+            ),
+        );
+        Ok(Box::new(CountingSink {
+            inner: p,
+            shared: sink_shared,
+            commits: 0,
+        }))
+    });
+    let report = pipeline::run(
+        plan,
+        opened.source,
+        sink,
+        &GraphOptions {
+            queue_depth: cfg.graph.queue_depth,
+            on_bad_frame: cfg.source.on_bad_frame,
+            recalibration: Some(recalibration),
+            replan: Some(replan),
+            counters: Some(Arc::clone(&shared.counters)),
+            band_pool: Some(Arc::clone(&ctx.band_pool)),
+            stall_after_frames: ctx.stall_after_frames,
+        },
+        graph_stop,
+    );
+    let running = shared
+        .running
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .take();
+    if let Some((_, stop, _)) = running.and_then(|r| r.watch) {
+        stop.store(true, Ordering::Relaxed);
+    }
+    encoder_stop.store(true, Ordering::Relaxed);
+    if let Some(e) = encoder {
+        if let Ok(r) = e.join() {
+            log.info(
+                Some(&name),
+                &format!(
+                    "encoder: {} frames encoded, {} skipped",
+                    r.frames_encoded, r.frames_skipped
+                ),
+            );
+        }
+    }
+    let report = report?;
+    log.info(
+        Some(&name),
+        &format!(
+            "graph ended: {} frames in, {} out, {} bad, {} dropped by the pipeline, {} by the \
+             driver, {:.1} fps",
+            report.frames_in,
+            report.frames_out,
+            report.frames_bad,
+            report.frames_dropped,
+            report.driver_dropped,
+            report.fps()
+        ),
+    );
+    match report.error {
+        Some(e) if !shared.stop.load(Ordering::Relaxed) => Err(crate::error::Error::Invalid(e)),
+        _ => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn what_needs_a_new_stream() {
+        let base = Config::parse("[source]\npath = \"rec\"\n").unwrap();
+        let mut isp = base.clone();
+        isp.isp.demosaic = "bilinear".into();
+        assert_eq!(needs_new_stream(&base, &isp), None);
+        let mut src = base.clone();
+        src.source.looping = !src.source.looping;
+        assert_eq!(
+            needs_new_stream(&base, &src).as_deref(),
+            Some("[source] changed")
+        );
+        let mut publish = base.clone();
+        publish.publish.history += 1;
+        assert!(needs_new_stream(&base, &publish)
+            .unwrap()
+            .contains("publish"));
+    }
+}

@@ -1,0 +1,351 @@
+//! `pinhole run` as a service, without systemd: the notify protocol is checked on a bound
+//! datagram socket given as `NOTIFY_SOCKET` (what systemd does), with several cameras in one
+//! daemon, a reload on SIGHUP, a stalled graph withholding the watchdog ping, a camera that
+//! cannot be opened not holding up the others, and a clean exit on SIGTERM.
+//! (`tools/systemd/vm-test.sh` runs the packaged unit under real systemd in a VM.)
+
+use std::io::{BufRead, BufReader};
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use pinhole::share::Subscriber;
+
+const WAIT: Duration = Duration::from_secs(120);
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_pinhole")
+}
+
+fn tmpdir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("pinhole-svc-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A small synthetic recording (with a calibration, so undistortion runs too).
+fn recording(dir: &Path) -> PathBuf {
+    let out = dir.join("rec");
+    let st = Command::new(bin())
+        .args(["synth", "--size", "160x120", "--frames", "3", "--out"])
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    out
+}
+
+/// The daemon with its notify socket, its stderr lines and its datagrams as channels.
+struct Service {
+    child: Child,
+    lines: mpsc::Receiver<String>,
+    notes: mpsc::Receiver<String>,
+    log: Vec<String>,
+    _dir: PathBuf,
+}
+
+impl Drop for Service {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+impl Service {
+    fn start(dir: &Path, config: &Path, env: &[(&str, &str)]) -> Self {
+        let sock_path = dir.join("notify.sock");
+        let _ = std::fs::remove_file(&sock_path);
+        let sock = UnixDatagram::bind(&sock_path).unwrap();
+        let mut cmd = Command::new(bin());
+        cmd.arg("run")
+            .arg("--config")
+            .arg(config)
+            .env("NOTIFY_SOCKET", &sock_path)
+            .env_remove("JOURNAL_STREAM")
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        let mut child = cmd.spawn().unwrap();
+        let (tx, lines) = mpsc::channel();
+        let err = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for l in BufReader::new(err).lines().map_while(|l| l.ok()) {
+                if tx.send(l).is_err() {
+                    break;
+                }
+            }
+        });
+        let (ntx, notes) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = vec![0u8; 4096];
+            while let Ok(n) = sock.recv(&mut buf) {
+                if ntx
+                    .send(String::from_utf8_lossy(&buf[..n]).into_owned())
+                    .is_err()
+                {
+                    break;
+                }
+            }
+        });
+        Self {
+            child,
+            lines,
+            notes,
+            log: Vec::new(),
+            _dir: dir.to_owned(),
+        }
+    }
+
+    /// The next datagram that satisfies `f` (earlier ones are skipped).
+    fn note(&mut self, what: &str, f: impl Fn(&str) -> bool) -> String {
+        let t0 = Instant::now();
+        loop {
+            self.drain_lines();
+            match self.notes.recv_timeout(Duration::from_millis(200)) {
+                Ok(n) if f(&n) => return n,
+                Ok(_) => {}
+                Err(_) => assert!(
+                    t0.elapsed() < WAIT,
+                    "no notification {what}; log:\n{}",
+                    self.log.join("\n")
+                ),
+            }
+        }
+    }
+
+    /// Waits for a stderr line containing `text`.
+    fn line(&mut self, text: &str) -> String {
+        let t0 = Instant::now();
+        if let Some(l) = self.log.iter().find(|l| l.contains(text)) {
+            return l.clone();
+        }
+        loop {
+            match self.lines.recv_timeout(Duration::from_millis(200)) {
+                Ok(l) => {
+                    self.log.push(l.clone());
+                    if l.contains(text) {
+                        return l;
+                    }
+                }
+                Err(_) => assert!(
+                    t0.elapsed() < WAIT,
+                    "no log line with `{text}`; log:\n{}",
+                    self.log.join("\n")
+                ),
+            }
+        }
+    }
+
+    fn drain_lines(&mut self) {
+        while let Ok(l) = self.lines.try_recv() {
+            self.log.push(l);
+        }
+    }
+
+    fn signal(&self, sig: i32) {
+        assert_eq!(unsafe { libc::kill(self.child.id() as i32, sig) }, 0);
+    }
+
+    /// SIGTERM, then the exit status and the notifications sent meanwhile.
+    fn stop(mut self) -> (std::process::ExitStatus, Vec<String>) {
+        self.signal(libc::SIGTERM);
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            assert!(t0.elapsed() < WAIT, "daemon did not stop on SIGTERM");
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        std::thread::sleep(Duration::from_millis(100));
+        let notes: Vec<String> = self.notes.try_iter().collect();
+        (status, notes)
+    }
+}
+
+fn connect(camera: &str) -> Subscriber {
+    let t0 = Instant::now();
+    loop {
+        match Subscriber::connect(camera) {
+            Ok(s) => return s,
+            Err(e) if t0.elapsed() > WAIT => panic!("{camera} never came up: {e}"),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    }
+}
+
+fn camera_table(name: &str, rec: &Path, extra: &str) -> String {
+    format!(
+        "[[camera]]\nname = \"{name}\"\n[camera.source]\npath = {:?}\n{extra}\n",
+        rec.display().to_string()
+    )
+}
+
+const DEFAULTS: &str = "[source]\npacing = \"fixed\"\nrate = 30.0\nloop = true\n\
+                        [isp]\ndemosaic = \"bilinear\"\n[graph]\nthreads = 1\n";
+
+#[test]
+fn two_cameras_notify_reload_and_stop() {
+    let dir = tmpdir("multi");
+    let rec = recording(&dir);
+    let (a, b, c) = (
+        format!("svca{}", std::process::id()),
+        format!("svcb{}", std::process::id()),
+        format!("svcc{}", std::process::id()),
+    );
+    let cfg = dir.join("pinhole.toml");
+    let wb = |gains: &str| format!("[camera.isp]\nwhite_balance = {gains}\n");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{DEFAULTS}{}{}",
+            camera_table(&a, &rec, &wb("[1.0, 1.0, 1.0]")),
+            camera_table(&b, &rec, "")
+        ),
+    )
+    .unwrap();
+    let mut svc = Service::start(&dir, &cfg, &[("WATCHDOG_USEC", "2000000")]);
+
+    // READY once both cameras publish, with both in STATUS.
+    let ready = svc.note("READY=1", |n| n.contains("READY=1"));
+    assert!(ready.contains(&a) && ready.contains(&b), "{ready}");
+    svc.note("WATCHDOG=1", |n| n == "WATCHDOG=1");
+    let mut sub_a = connect(&a);
+    let _sub_b = connect(&b);
+    let f = sub_a
+        .next_frame(Duration::from_secs(30))
+        .unwrap()
+        .expect("camera a publishes");
+    assert_eq!(f.header().wb_gains, [1.0, 1.0, 1.0]);
+    drop(f);
+
+    // Reload: a's white balance changes in its running graph, b goes, c comes.
+    std::fs::write(
+        &cfg,
+        format!(
+            "{DEFAULTS}{}{}",
+            camera_table(&a, &rec, &wb("[2.0, 1.0, 1.5]")),
+            camera_table(&c, &rec, "")
+        ),
+    )
+    .unwrap();
+    let sent = Instant::now();
+    svc.signal(libc::SIGHUP);
+    let reloading = svc.note("RELOADING=1", |n| n.starts_with("RELOADING=1"));
+    assert!(reloading.contains("\nMONOTONIC_USEC="), "{reloading}");
+    svc.note("READY=1 after the reload", |n| n.contains("READY=1"));
+    let applied = svc.line("reload applied");
+    assert!(applied.contains(&format!("{a}: ISP settings")), "{applied}");
+    assert!(applied.contains(&format!("{b}: removed")), "{applied}");
+    assert!(applied.contains(&format!("{c}: added")), "{applied}");
+    // The first frame with the new gains; no frame is restarted (a's sequence goes on).
+    let mut last_seq = 0;
+    let latency = loop {
+        let f = sub_a
+            .next_frame(Duration::from_secs(30))
+            .unwrap()
+            .expect("a keeps publishing through the reload");
+        let h = *f.header();
+        assert!(h.sequence >= last_seq, "a's stream was not restarted");
+        last_seq = h.sequence;
+        if h.wb_gains == [2.0, 1.0, 1.5] {
+            break sent.elapsed();
+        }
+    };
+    eprintln!(
+        "SIGHUP to the first frame with the new settings: {:.1} ms",
+        latency.as_secs_f64() * 1e3
+    );
+    let mut sub_c = connect(&c);
+    assert!(sub_c.next_frame(Duration::from_secs(30)).unwrap().is_some());
+
+    // A config that does not parse is refused and the running one kept.
+    std::fs::write(
+        &cfg,
+        "[[camera]]\nname = \"x\"\n[camera.isp]\ndemosaic = \"magic\"\n",
+    )
+    .unwrap();
+    svc.signal(libc::SIGHUP);
+    svc.note("READY=1 after a refused reload", |n| n.contains("READY=1"));
+    let refused = svc.line("reload refused");
+    assert!(refused.contains("demosaic"), "{refused}");
+    assert!(sub_a.next_frame(Duration::from_secs(30)).unwrap().is_some());
+
+    let (status, notes) = svc.stop();
+    assert!(status.success(), "exit {status:?}");
+    assert!(notes.iter().any(|n| n == "STOPPING=1"), "{notes:?}");
+}
+
+#[test]
+fn a_stalled_graph_withholds_the_watchdog_and_a_missing_source_does_not() {
+    let dir = tmpdir("stall");
+    let rec = recording(&dir);
+    let (ok, missing) = (
+        format!("svcok{}", std::process::id()),
+        format!("svcmiss{}", std::process::id()),
+    );
+    let cfg = dir.join("pinhole.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{DEFAULTS}{}{}",
+            camera_table(&ok, &rec, ""),
+            camera_table(&missing, &dir.join("not-there"), "")
+        ),
+    )
+    .unwrap();
+
+    // Without the hook: the camera that cannot be opened is reported, the other one
+    // publishes, READY comes, and the watchdog is pinged (a missing source is not a stall).
+    {
+        let mut svc = Service::start(&dir, &cfg, &[("WATCHDOG_USEC", "1000000")]);
+        let ready = svc.note("READY=1", |n| n.contains("READY=1"));
+        assert!(ready.contains(&format!("{missing}: failed")), "{ready}");
+        svc.line("cannot open the source");
+        let mut sub = connect(&ok);
+        assert!(sub.next_frame(Duration::from_secs(30)).unwrap().is_some());
+        for _ in 0..3 {
+            svc.note("WATCHDOG=1", |n| n == "WATCHDOG=1");
+        }
+        let (status, _) = svc.stop();
+        assert!(status.success());
+    }
+
+    // With the hook the graph stops after 5 frames: the daemon says so and stops pinging,
+    // while its status updates go on (the supervisor is alive; it withholds the ping).
+    let mut svc = Service::start(
+        &dir,
+        &cfg,
+        &[
+            ("WATCHDOG_USEC", "1000000"),
+            ("PINHOLE_TEST_STALL_AFTER_FRAMES", "5"),
+        ],
+    );
+    svc.note("READY=1", |n| n.contains("READY=1"));
+    let stalled = svc.line("stalled: no frame published");
+    assert!(
+        stalled.contains(&ok) && stalled.contains("watchdog"),
+        "{stalled}"
+    );
+    // Datagrams sent before the stall was seen may still be queued: drop them.
+    std::thread::sleep(Duration::from_millis(300));
+    while svc.notes.try_recv().is_ok() {}
+    let mut statuses = 0;
+    while statuses < 4 {
+        let n = svc.note("STATUS=", |n| n.starts_with("STATUS=") || n == "WATCHDOG=1");
+        assert_ne!(n, "WATCHDOG=1", "a stalled daemon pinged the watchdog");
+        statuses += 1;
+    }
+    let (status, _) = svc.stop();
+    assert!(
+        status.success(),
+        "a stalled daemon still stops cleanly: {status:?}"
+    );
+}
