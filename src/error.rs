@@ -38,6 +38,10 @@ pub enum Error {
     /// A subscriber asked for a camera nobody publishes.
     #[error("no camera `{camera}` is being published on this machine ({available}); start `pinhole run` or check `pinhole cameras`")]
     NoSuchCamera { camera: String, available: String },
+    /// This user may not open the daemon's shared memory (not in the daemon's group); the
+    /// message says which group to join.
+    #[error("{0}")]
+    AccessDenied(String),
     /// The publisher of a camera went away (stopped or crashed).
     #[error(
         "camera `{camera}`: the publishing daemon is gone; restart `pinhole run` and reconnect"

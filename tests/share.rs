@@ -432,8 +432,9 @@ fn errors_name_the_problem() {
     use iceoryx2::prelude::*;
     let cam = camera("version");
     let node = NodeBuilder::new()
+        .config(&pinhole::share::ipc::config("test").unwrap())
         .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
+        .create::<pinhole::share::ipc::FileService>()
         .unwrap();
     let name = ServiceName::new(&format!("pinhole/{cam}/frames")).unwrap();
     let _service = node

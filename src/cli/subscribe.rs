@@ -7,7 +7,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{bail, Context};
-use pinhole::share::{list_cameras, Codec, EncodedSubscriber, Subscriber};
+use pinhole::error::Error;
+use pinhole::share::{list_cameras, Codec, EncodedSubscriber, SubscribeOptions, Subscriber};
 
 #[derive(clap::Args)]
 pub struct Args {
@@ -29,6 +30,10 @@ pub struct Args {
     /// output.encode) instead of raw frames; --save writes the files as they are.
     #[arg(long, value_name = "CODEC")]
     pub encoded: Option<String>,
+    /// Exit when the daemon goes away instead of waiting for it to come back (raw frames;
+    /// without this flag a restarted daemon's frames follow, after a "daemon gone" line).
+    #[arg(long)]
+    pub no_reconnect: bool,
 }
 
 fn run_encoded(args: &Args, camera: &str, codec: &str, stop: &AtomicBool) -> anyhow::Result<()> {
@@ -124,7 +129,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(codec) = &args.encoded {
         return run_encoded(&args, &camera, codec, &stop);
     }
-    let mut sub = Subscriber::connect(&camera)?;
+    let options = SubscribeOptions {
+        reconnect: !args.no_reconnect,
+    };
+    let mut sub = Subscriber::connect_with(&camera, options)?;
     match sub.wait_camera_info(Duration::from_millis(200))? {
         Some(info) => println!(
             "{camera}: {}x{} {} calibration {:#x} K=[{:.1} {:.1} {:.1}; {:.1} {:.1} {:.1}]",
@@ -150,23 +158,41 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     while sub.received() < wanted && !stop.load(Ordering::Relaxed) {
         let frame = if args.poll {
             let started = std::time::Instant::now();
-            while !sub.has_frame()? && started.elapsed() < slice {
+            while sub.is_connected() && !sub.has_frame()? && started.elapsed() < slice {
                 std::hint::spin_loop();
             }
-            sub.try_next_frame()?
+            if !sub.is_connected() {
+                std::thread::sleep(slice.min(pinhole::share::RECONNECT_INTERVAL));
+            }
+            sub.try_next_frame()
         } else {
-            sub.next_frame(slice)?
+            sub.next_frame(slice)
+        };
+        let frame = match frame {
+            Err(Error::DaemonGone { .. }) if !args.no_reconnect => {
+                println!("{camera}: daemon gone; waiting for it to come back");
+                continue;
+            }
+            other => other?,
         };
         let Some(frame) = frame else {
             idle += slice;
             if idle >= timeout {
+                let state = if sub.is_connected() {
+                    "no frame"
+                } else {
+                    "daemon gone, no frame"
+                };
                 bail!(
-                    "camera `{camera}`: no frame for {:.1} s",
+                    "camera `{camera}`: {state} for {:.1} s",
                     timeout.as_secs_f64()
                 );
             }
             continue;
         };
+        if frame.first_after_reconnect() {
+            println!("{camera}: daemon back, frames again");
+        }
         idle = Duration::ZERO;
         let h = *frame.header();
         let latency_us = frame.latency_ns() as f64 / 1e3;

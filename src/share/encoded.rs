@@ -110,7 +110,7 @@ impl EncodedSubscriber {
     /// does not encode (the stream exists only with `output.encode` set).
     pub fn connect(camera: &str, codec: Codec) -> Result<Self> {
         validate_camera_name(camera)?;
-        let node = create_node()?;
+        let node = create_node(&encoded_service_name(camera, codec))?;
         let name = service_name(&encoded_service_name(camera, codec))?;
         let service = node
             .service_builder(&name)
@@ -289,7 +289,7 @@ mod encoder {
                 Err(e) => return Err(e),
             }
         };
-        let node = create_node()?;
+        let node = create_node(&encoded_service_name(&opts.camera, opts.codec))?;
         let name = service_name(&encoded_service_name(&opts.camera, opts.codec))?;
         let service = node
             .service_builder(&name)

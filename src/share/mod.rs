@@ -22,6 +22,7 @@
 
 pub mod encoded;
 mod header;
+pub mod ipc;
 mod publisher;
 mod subscriber;
 
@@ -33,7 +34,10 @@ pub use header::{
 pub use publisher::{
     PublishOptions, Publisher, PublisherStats, MAX_BORROWED_PER_SUBSCRIBER, MAX_FRAME_BYTES,
 };
-pub use subscriber::{list_cameras, CameraEntry, Frame, Subscriber};
+pub use subscriber::{
+    list_cameras, CameraEntry, Frame, SubscribeOptions, Subscriber, LIVENESS_INTERVAL,
+    RECONNECT_INTERVAL,
+};
 
 use std::path::PathBuf;
 
@@ -41,10 +45,11 @@ use iceoryx2::prelude::*;
 
 use crate::error::{Error, Result};
 
-/// The iceoryx2 service flavour used on both sides. The thread-safe variant makes `Publisher`
-/// and `Subscriber` `Send`, so the daemon can build the publisher on one thread and hand it to
-/// the graph's last stage on another. It shares the IPC resources of `ipc::Service`.
-pub(crate) type Ipc = ipc_threadsafe::Service;
+/// The iceoryx2 service flavour used on both sides: `ipc::FileService`, iceoryx2's thread-safe
+/// inter-process service with its state in files under one directory whose mode decides who
+/// may read frames (see `ipc`). Thread-safe, so `Publisher` and `Subscriber` are `Send` and the
+/// daemon can build the publisher on one thread and hand it to the graph's last stage.
+pub(crate) type Ipc = ipc::FileService;
 
 /// Attribute key holding `LAYOUT_VERSION` on the frames and camera_info services.
 pub const VERSION_ATTRIBUTE: &str = "pinhole.layout_version";
@@ -90,10 +95,14 @@ pub(crate) fn attr_value(value: &str) -> Result<iceoryx2::service::attribute::At
         .map_err(|e| Error::Share(format!("attribute value `{value}`: {e:?}")))
 }
 
-/// A node that leaves signal handling to the host process: the daemon has its own SIGINT and
-/// SIGTERM handling, and a library must not steal an application's signals.
-pub(crate) fn create_node() -> Result<Node<Ipc>> {
+/// A node in pinhole's iceoryx2 directory (`ipc::config`) that leaves signal handling to the
+/// host process: the daemon has its own SIGINT and SIGTERM handling, and a library must not
+/// steal an application's signals. `what` names the service the caller is after, for the
+/// error a user outside the daemon's group gets.
+pub(crate) fn create_node(what: &str) -> Result<Node<Ipc>> {
+    let config = ipc::config(what)?;
     let node = NodeBuilder::new()
+        .config(&config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(|e| Error::Share(format!("cannot create an iceoryx2 node: {e:?}")))?;
@@ -125,8 +134,8 @@ pub fn wall_ns() -> u64 {
         .unwrap_or(0)
 }
 
-/// Where an address lies in shared memory: the backing file in `/dev/shm` and the offset into
-/// that file. Two processes that see the same location for their pointers look at the same
+/// Where an address lies in shared memory: the backing file (under the iceoryx2 directory, on a
+/// tmpfs) and the offset into that file. Two processes that see the same location for their pointers look at the same
 /// physical bytes; this is how the tests prove that no frame is copied.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ShmLocation {
@@ -135,8 +144,9 @@ pub struct ShmLocation {
 }
 
 /// Looks `addr` up in this process's `/proc/self/maps`; `None` if it is not inside a mapping of
-/// a file under `/dev/shm`.
+/// a file under `/dev/shm` or pinhole's iceoryx2 directory.
 pub fn shm_location(addr: *const u8) -> Option<ShmLocation> {
+    let root = ipc::root("shared memory").ok().map(|r| r.path);
     let maps = std::fs::read_to_string("/proc/self/maps").ok()?;
     let addr = addr as usize;
     for line in maps.lines() {
@@ -154,7 +164,10 @@ pub fn shm_location(addr: *const u8) -> Option<ShmLocation> {
         if addr < start || addr >= end {
             continue;
         }
-        if !path.starts_with("/dev/shm/") {
+        let in_root = root
+            .as_ref()
+            .is_some_and(|r| std::path::Path::new(path).starts_with(r));
+        if !path.starts_with("/dev/shm/") && !in_root {
             return None;
         }
         let offset = u64::from_str_radix(offset, 16).ok()?;

@@ -154,7 +154,7 @@ impl Publisher {
     pub fn new(camera: &str, opts: &PublishOptions) -> Result<Self> {
         validate_camera_name(camera)?;
         opts.validate()?;
-        let node = create_node()?;
+        let node = create_node(&frames_service_name(camera))?;
         let version = LAYOUT_VERSION.to_string();
         let (version_key, version_value) = (attr_key(VERSION_ATTRIBUTE)?, attr_value(&version)?);
         let (camera_key, camera_value) = (attr_key(CAMERA_ATTRIBUTE)?, attr_value(camera)?);

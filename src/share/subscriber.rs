@@ -7,6 +7,7 @@
 use std::marker::PhantomData;
 use std::time::{Duration, Instant};
 
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
@@ -50,7 +51,7 @@ fn attribute(config: &StaticConfig, key: &str) -> Option<String> {
 
 /// Cameras whose frames services exist, sorted by name.
 pub fn list_cameras() -> Result<Vec<CameraEntry>> {
-    let node = create_node()?;
+    let node = create_node("the camera list")?;
     let mut names = Vec::new();
     Ipc::list(node.config(), |details| {
         let cfg = &details.static_details;
@@ -101,8 +102,24 @@ pub fn list_cameras() -> Result<Vec<CameraEntry>> {
     Ok(out)
 }
 
-/// Receives one camera's frames and camera model.
-pub struct Subscriber {
+/// How a `Subscriber` behaves when its daemon goes away.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SubscribeOptions {
+    /// After `DaemonGone`, keep trying to connect again (from the next `next_frame` or
+    /// `try_next_frame` on, at most every `RECONNECT_INTERVAL`), so frames resume by themselves
+    /// when the daemon comes back. Off: `DaemonGone` is final.
+    pub reconnect: bool,
+}
+
+/// How often a reconnecting subscriber looks for its daemon while it is gone.
+pub const RECONNECT_INTERVAL: Duration = Duration::from_millis(100);
+/// How long a subscriber waits without frames before it checks that its publisher still lives
+/// (removing dead processes' ports: a SIGKILLed daemon unregisters nothing itself).
+pub const LIVENESS_INTERVAL: Duration = Duration::from_millis(200);
+
+/// One connection to one publisher: a daemon that restarts is another `Link`.
+struct Link {
+    // Field order is drop order: ports before their services, services before the node.
     frames: IoxSubscriber<Ipc, [u8], FrameHeader>,
     info: IoxSubscriber<Ipc, CameraInfoWire, ()>,
     listener: Listener<Ipc>,
@@ -110,11 +127,27 @@ pub struct Subscriber {
     _info_service: publish_subscribe::PortFactory<Ipc, CameraInfoWire, ()>,
     _event_service: event::PortFactory<Ipc>,
     node: Node<Ipc>,
+    /// The publisher this link was made for; a sample from any other is from a new daemon.
+    publisher: UniquePublisherId,
+    /// Samples published before this instant are never delivered (0 on the first link, which
+    /// takes the service's history on purpose).
+    not_before_ns: u64,
+}
+
+/// Receives one camera's frames and camera model.
+pub struct Subscriber {
+    link: Option<Link>,
+    options: SubscribeOptions,
     camera: String,
     camera_info: Option<CameraInfoMsg>,
     last_sequence: Option<u64>,
     received: u64,
     dropped: u64,
+    reconnects: u64,
+    /// A reconnection happened and no frame of the new daemon was delivered yet.
+    fresh_link: bool,
+    last_liveness_check: Instant,
+    next_attempt: Instant,
 }
 
 /// One received frame, read in place in shared memory.
@@ -122,6 +155,7 @@ pub struct Frame<'a> {
     sample: Sample<Ipc, [u8], FrameHeader>,
     gap: u64,
     received_monotonic_ns: u64,
+    first_after_reconnect: bool,
     _subscriber: PhantomData<&'a mut Subscriber>,
 }
 
@@ -149,6 +183,11 @@ impl Frame<'_> {
         self.gap
     }
 
+    /// The first frame of a daemon this subscriber reconnected to (after `DaemonGone`).
+    pub fn first_after_reconnect(&self) -> bool {
+        self.first_after_reconnect
+    }
+
     /// CLOCK_MONOTONIC (ns) when this subscriber took the frame.
     pub fn received_monotonic_ns(&self) -> u64 {
         self.received_monotonic_ns
@@ -167,9 +206,9 @@ impl Frame<'_> {
     }
 }
 
-fn open_error(camera: &str, what: &str, e: PublishSubscribeOpenError) -> Error {
+fn open_error(camera: &str, what: &str, e: PublishSubscribeOpenError, describe: bool) -> Error {
     match e {
-        PublishSubscribeOpenError::DoesNotExist => no_such_camera(camera),
+        PublishSubscribeOpenError::DoesNotExist => no_such_camera(camera, describe),
         PublishSubscribeOpenError::IncompatibleTypes
         | PublishSubscribeOpenError::IncompatibleAttributes => Error::VersionMismatch {
             camera: camera.to_owned(),
@@ -182,17 +221,23 @@ fn open_error(camera: &str, what: &str, e: PublishSubscribeOpenError) -> Error {
     }
 }
 
-fn no_such_camera(camera: &str) -> Error {
-    let available = match list_cameras() {
-        Ok(list) if list.is_empty() => "no cameras are published".to_owned(),
-        Ok(list) => format!(
-            "published: {}",
-            list.iter()
-                .map(|c| c.camera.as_str())
-                .collect::<Vec<_>>()
-                .join(", ")
-        ),
-        Err(e) => format!("cannot list cameras: {e}"),
+/// `describe`: list the cameras that are published (costs a node; not worth it while a
+/// reconnecting subscriber polls for its daemon).
+fn no_such_camera(camera: &str, describe: bool) -> Error {
+    let available = if !describe {
+        "not yet back".to_owned()
+    } else {
+        match list_cameras() {
+            Ok(list) if list.is_empty() => "no cameras are published".to_owned(),
+            Ok(list) => format!(
+                "published: {}",
+                list.iter()
+                    .map(|c| c.camera.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+            Err(e) => format!("cannot list cameras: {e}"),
+        }
     };
     Error::NoSuchCamera {
         camera: camera.to_owned(),
@@ -200,14 +245,38 @@ fn no_such_camera(camera: &str) -> Error {
     }
 }
 
-impl Subscriber {
-    /// Connects to `camera`. Fails with `NoSuchCamera` if nobody publishes it,
-    /// `VersionMismatch` if the daemon uses another layout, `DaemonGone` if its services are
-    /// only kept alive by other subscribers.
-    pub fn connect(camera: &str) -> Result<Self> {
-        validate_camera_name(camera)?;
-        let node = create_node()?;
-        let frames_name = service_name(&frames_service_name(camera))?;
+/// The id of a live publisher of `service`, after removing dead processes' ports (a SIGKILLed
+/// daemon leaves its publisher registered until someone does).
+fn live_publisher(
+    node: &Node<Ipc>,
+    service: &publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>,
+    wanted: Option<UniquePublisherId>,
+) -> Option<UniquePublisherId> {
+    let find = || {
+        let mut found = None;
+        service.dynamic_config().list_publishers(|p| {
+            if wanted.is_none_or(|w| w == p.publisher_id) {
+                found = Some(p.publisher_id);
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        found
+    };
+    find()?;
+    let _ = node.try_cleanup_dead_nodes();
+    find()
+}
+
+impl Link {
+    /// Connects to the camera's current publisher. `history`: take the frames the service
+    /// keeps for late joiners (the first connection); a reconnection takes only frames
+    /// published after it began.
+    fn open(camera: &str, history: bool, describe: bool) -> Result<Self> {
+        let frames_text = frames_service_name(camera);
+        let node = create_node(&frames_text)?;
+        let frames_name = service_name(&frames_text)?;
+        let not_before_ns = if history { 0 } else { monotonic_ns() };
 
         // Read the version attribute before opening with our types, so a mismatch is reported
         // as such and not as a type error.
@@ -221,7 +290,7 @@ impl Subscriber {
                 "camera `{camera}`: cannot read service details: {e:?}"
             ))
         })?
-        .ok_or_else(|| no_such_camera(camera))?;
+        .ok_or_else(|| no_such_camera(camera, describe))?;
         let version = attribute(&details.static_details, VERSION_ATTRIBUTE);
         if version.as_deref() != Some(LAYOUT_VERSION.to_string().as_str()) {
             return Err(Error::VersionMismatch {
@@ -236,12 +305,22 @@ impl Subscriber {
             .publish_subscribe::<[u8]>()
             .user_header::<FrameHeader>()
             .open()
-            .map_err(|e| open_error(camera, "frames", e))?;
+            .map_err(|e| open_error(camera, "frames", e, describe))?;
+        // Known before our port exists: a restarted daemon that comes up after this sees our
+        // port and sends to it, and its samples then show another publisher id.
+        let publisher =
+            live_publisher(&node, &frames_service, None).ok_or_else(|| Error::DaemonGone {
+                camera: camera.to_owned(),
+            })?;
         let cfg = frames_service.static_config();
-        let history = cfg.history_size().min(cfg.subscriber_max_buffer_size());
+        let history_len = if history {
+            cfg.history_size().min(cfg.subscriber_max_buffer_size())
+        } else {
+            0
+        };
         let frames = frames_service
             .subscriber_builder()
-            .history_request(history)
+            .history_request(history_len)
             .create()
             .map_err(|e| {
                 Error::Share(format!(
@@ -255,7 +334,7 @@ impl Subscriber {
             .service_builder(&info_name)
             .publish_subscribe::<CameraInfoWire>()
             .open()
-            .map_err(|e| open_error(camera, "camera_info", e))?;
+            .map_err(|e| open_error(camera, "camera_info", e, describe))?;
         let info = info_service
             .subscriber_builder()
             .history_request(1)
@@ -272,7 +351,7 @@ impl Subscriber {
                 .open()
                 .map_err(|e| match e {
                     // The daemon makes it last: one that is still starting has not made it yet.
-                    EventOpenError::DoesNotExist => no_such_camera(camera),
+                    EventOpenError::DoesNotExist => no_such_camera(camera, describe),
                     e => Error::Share(format!(
                         "camera `{camera}`: cannot open the frame event service: {e:?}"
                     )),
@@ -282,8 +361,7 @@ impl Subscriber {
                 "camera `{camera}`: cannot listen for frames: {e:?}"
             ))
         })?;
-
-        let mut subscriber = Self {
+        Ok(Self {
             frames,
             info,
             listener,
@@ -291,13 +369,56 @@ impl Subscriber {
             _info_service: info_service,
             _event_service: event_service,
             node,
+            publisher,
+            not_before_ns,
+        })
+    }
+
+    fn publisher_alive(&self) -> bool {
+        live_publisher(&self.node, &self.frames_service, Some(self.publisher)).is_some()
+    }
+}
+
+/// Whether a failed reconnection attempt is worth repeating: the daemon is not (fully) back
+/// yet. Another layout version, a user outside the daemon's group or a bad name are not.
+fn transient(e: &Error) -> bool {
+    !matches!(
+        e,
+        Error::VersionMismatch { .. } | Error::AccessDenied(_) | Error::Invalid(_)
+    )
+}
+
+impl Subscriber {
+    /// Connects to `camera`. Fails with `NoSuchCamera` if nobody publishes it,
+    /// `VersionMismatch` if the daemon uses another layout, `DaemonGone` if its services are
+    /// only kept alive by other subscribers, `AccessDenied` if this user is not in the
+    /// daemon's group. `DaemonGone` from `next_frame` is final; see `connect_with`.
+    pub fn connect(camera: &str) -> Result<Self> {
+        Self::connect_with(camera, SubscribeOptions::default())
+    }
+
+    /// `connect` with options. With `reconnect`, `next_frame` reports `DaemonGone` once when
+    /// the daemon stops, crashes or is replaced by a restarted one, and then delivers the new
+    /// daemon's frames when it is back. Never a stale sample: the connection to the old daemon
+    /// (its queue, its history, its camera_info) is dropped at `DaemonGone`, the new connection
+    /// takes no history, and a sample published before it began is not delivered.
+    pub fn connect_with(camera: &str, options: SubscribeOptions) -> Result<Self> {
+        validate_camera_name(camera)?;
+        let link = Link::open(camera, true, true)?;
+        let now = Instant::now();
+        let mut subscriber = Self {
+            link: Some(link),
+            options,
             camera: camera.to_owned(),
             camera_info: None,
             last_sequence: None,
             received: 0,
             dropped: 0,
+            reconnects: 0,
+            fresh_link: false,
+            last_liveness_check: now,
+            next_attempt: now,
         };
-        subscriber.check_publisher()?;
         // The daemon hands its camera_info history to new subscribers within milliseconds
         // (it services connections on every frame and every few ms while idle); waiting for
         // it here means `camera_info()` right after `connect` already has the model.
@@ -314,12 +435,23 @@ impl Subscriber {
         self.received
     }
 
-    /// Frames missed so far (sum of `Frame::gap`).
+    /// Frames missed so far (sum of `Frame::gap`; not counted across a daemon restart).
     pub fn dropped(&self) -> u64 {
         self.dropped
     }
 
-    /// The newest camera model received, if the daemon has published one.
+    /// Whether the subscriber is connected to a live daemon (as far as it knows: a crash is
+    /// noticed within `LIVENESS_INTERVAL` of waiting for frames).
+    pub fn is_connected(&self) -> bool {
+        self.link.is_some()
+    }
+
+    /// Times a reconnecting subscriber found its daemon again.
+    pub fn reconnects(&self) -> u64 {
+        self.reconnects
+    }
+
+    /// The newest camera model received from the current daemon, if it has published one.
     pub fn camera_info(&mut self) -> Result<Option<CameraInfoMsg>> {
         self.poll_camera_info()?;
         Ok(self.camera_info.clone())
@@ -339,8 +471,11 @@ impl Subscriber {
     }
 
     fn poll_camera_info(&mut self) -> Result<()> {
+        let Some(link) = &self.link else {
+            return Ok(());
+        };
         loop {
-            match self.info.receive() {
+            match link.info.receive() {
                 Ok(Some(sample)) => {
                     let wire = *sample.payload();
                     if wire.layout_version != LAYOUT_VERSION {
@@ -367,57 +502,115 @@ impl Subscriber {
         }
     }
 
-    /// Returns `DaemonGone` if no publisher is registered, after removing dead processes so a
-    /// crashed daemon is noticed too.
-    fn check_publisher(&self) -> Result<()> {
-        if self.frames_service.dynamic_config().number_of_publishers() == 0 {
-            return Err(Error::DaemonGone {
-                camera: self.camera.clone(),
-            });
+    fn gone(&self) -> Error {
+        Error::DaemonGone {
+            camera: self.camera.clone(),
         }
-        let _ = self.node.try_cleanup_dead_nodes();
-        if self.frames_service.dynamic_config().number_of_publishers() == 0 {
-            return Err(Error::DaemonGone {
-                camera: self.camera.clone(),
-            });
-        }
-        Ok(())
     }
 
-    fn receive_sample(&mut self) -> Result<Option<(FrameSample, u64)>> {
-        let sample = match self.frames.receive() {
-            Ok(Some(s)) => s,
-            Ok(None) => return Ok(None),
-            Err(e) => {
-                return Err(Error::Share(format!(
-                    "camera `{}`: cannot receive a frame: {e:?}",
-                    self.camera
-                )))
+    /// Drops the connection to a daemon that is gone, with everything it delivered: nothing
+    /// queued by it can be read afterwards.
+    fn lose_link(&mut self) -> Error {
+        self.link = None;
+        self.camera_info = None;
+        self.last_sequence = None;
+        self.next_attempt = Instant::now() + RECONNECT_INTERVAL;
+        self.gone()
+    }
+
+    /// Checks the publisher if no frame came for `LIVENESS_INTERVAL` (or `force`).
+    fn check_liveness(&mut self, force: bool) -> Result<()> {
+        let now = Instant::now();
+        if !force && now < self.last_liveness_check + LIVENESS_INTERVAL {
+            return Ok(());
+        }
+        self.last_liveness_check = now;
+        match &self.link {
+            Some(link) if link.publisher_alive() => Ok(()),
+            Some(_) => Err(self.lose_link()),
+            None => Err(self.gone()),
+        }
+    }
+
+    /// With `reconnect`, and not more often than `RECONNECT_INTERVAL`: tries to connect to the
+    /// camera's (new) daemon. `Ok(false)` while it is not back.
+    fn try_reconnect(&mut self) -> Result<bool> {
+        if !self.options.reconnect {
+            return Err(self.gone());
+        }
+        let now = Instant::now();
+        if now < self.next_attempt {
+            return Ok(false);
+        }
+        self.next_attempt = now + RECONNECT_INTERVAL;
+        match Link::open(&self.camera, false, false) {
+            Ok(link) => {
+                self.link = Some(link);
+                self.reconnects += 1;
+                self.fresh_link = true;
+                self.last_liveness_check = Instant::now();
+                self.poll_camera_info()?;
+                Ok(true)
             }
-        };
-        let header = *sample.user_header();
-        if header.layout_version != LAYOUT_VERSION {
-            return Err(self.version_mismatch(header.layout_version));
+            Err(e) if transient(&e) => Ok(false),
+            Err(e) => Err(e),
         }
-        header.validate(sample.payload().len())?;
-        let gap = sequence_gap(&mut self.last_sequence, header.sequence);
-        self.received += 1;
-        self.dropped += gap;
-        Ok(Some((sample, gap)))
     }
 
-    fn wrap(&self, sample: FrameSample, gap: u64) -> Frame<'_> {
+    /// A sample from the current link, if one is queued. `Err(DaemonGone)` when it comes from
+    /// another publisher than the link's (a restarted daemon found our old port).
+    fn receive_sample(&mut self) -> Result<Option<(FrameSample, u64)>> {
+        loop {
+            let Some(link) = &self.link else {
+                return Ok(None);
+            };
+            let sample = match link.frames.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => return Ok(None),
+                Err(e) => {
+                    return Err(Error::Share(format!(
+                        "camera `{}`: cannot receive a frame: {e:?}",
+                        self.camera
+                    )))
+                }
+            };
+            if sample.origin() != link.publisher {
+                drop(sample);
+                return Err(self.lose_link());
+            }
+            let header = *sample.user_header();
+            if header.publish_monotonic_ns < link.not_before_ns {
+                continue;
+            }
+            if header.layout_version != LAYOUT_VERSION {
+                return Err(self.version_mismatch(header.layout_version));
+            }
+            header.validate(sample.payload().len())?;
+            let gap = sequence_gap(&mut self.last_sequence, header.sequence);
+            self.received += 1;
+            self.dropped += gap;
+            self.last_liveness_check = Instant::now();
+            return Ok(Some((sample, gap)));
+        }
+    }
+
+    fn wrap(&mut self, sample: FrameSample, gap: u64) -> Frame<'_> {
+        let first_after_reconnect = std::mem::take(&mut self.fresh_link);
         Frame {
             sample,
             gap,
             received_monotonic_ns: monotonic_ns(),
+            first_after_reconnect,
             _subscriber: PhantomData,
         }
     }
 
     /// Whether a frame is queued (cheap: for busy polling before `try_next_frame`).
     pub fn has_frame(&self) -> Result<bool> {
-        self.frames.has_samples().map_err(|e| {
+        let Some(link) = &self.link else {
+            return Ok(false);
+        };
+        link.frames.has_samples().map_err(|e| {
             Error::Share(format!(
                 "camera `{}`: cannot check for frames: {e:?}",
                 self.camera
@@ -425,17 +618,40 @@ impl Subscriber {
         })
     }
 
-    /// The next frame if one is queued, without waiting (for busy polling).
+    /// The next frame if one is queued, without waiting (for busy polling). Checks the
+    /// publisher every `LIVENESS_INTERVAL` without frames, and reconnects like `next_frame`.
     pub fn try_next_frame(&mut self) -> Result<Option<Frame<'_>>> {
-        Ok(self.receive_sample()?.map(|(s, gap)| self.wrap(s, gap)))
+        if self.link.is_none() && !self.try_reconnect()? {
+            return Ok(None);
+        }
+        match self.receive_sample()? {
+            Some((s, gap)) => Ok(Some(self.wrap(s, gap))),
+            None => {
+                self.check_liveness(false)?;
+                Ok(None)
+            }
+        }
     }
 
     /// Blocks on the frame event until a frame arrives or `timeout` passes (`Ok(None)`).
-    /// Returns `DaemonGone` when the publisher has stopped or died.
+    /// Returns `DaemonGone` when the publisher has stopped or died (noticed within
+    /// `LIVENESS_INTERVAL` without frames, or at the first frame of a restarted daemon);
+    /// with `SubscribeOptions::reconnect` the calls after that wait for the daemon to come back.
     pub fn next_frame(&mut self, timeout: Duration) -> Result<Option<Frame<'_>>> {
         let deadline = Instant::now() + timeout;
         let mut checked_info = false;
         loop {
+            if self.link.is_none() {
+                if !self.try_reconnect()? {
+                    let now = Instant::now();
+                    if now >= deadline {
+                        return Ok(None);
+                    }
+                    std::thread::sleep(self.next_attempt.min(deadline) - now);
+                    continue;
+                }
+                checked_info = false;
+            }
             if let Some((sample, gap)) = self.receive_sample()? {
                 if !checked_info {
                     self.poll_camera_info()?;
@@ -447,14 +663,16 @@ impl Subscriber {
                 checked_info = true;
             }
             let now = Instant::now();
+            self.check_liveness(now >= deadline)?;
             if now >= deadline {
-                self.check_publisher()?;
                 return Ok(None);
             }
+            let wake = deadline.min(self.last_liveness_check + LIVENESS_INTERVAL);
+            let Some(link) = &self.link else { continue };
             // Events that arrive between `receive` and here are kept by the listener, so the
             // wait returns at once for them: no frame is slept through.
-            self.listener
-                .timed_wait(|_| {}, deadline - now)
+            link.listener
+                .timed_wait(|_| {}, wake.saturating_duration_since(now))
                 .map_err(|e| {
                     Error::Share(format!(
                         "camera `{}`: waiting for a frame failed: {e:?}",
