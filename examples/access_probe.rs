@@ -90,7 +90,7 @@ fn publish(camera: &str) -> Result<(), Error> {
 }
 
 /// Holds what it made until the process is killed.
-fn squat(camera: &str, dirs: &[String]) {
+fn squat(camera: &str, dirs: &[String]) -> ! {
     use iceoryx2::prelude::*;
     let mut held: Vec<Box<dyn std::any::Any>> = Vec::new();
     match Publisher::new(camera, &PublishOptions::for_frame(W as usize, H as usize)) {

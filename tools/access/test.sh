@@ -1,0 +1,235 @@
+#!/usr/bin/env bash
+# Who can read the daemon's frames, tested with real users (issues 18 and 19).
+#
+# User `pinhole` runs `pinhole run` on a bundled recording with the packaged layout
+# (/run/pinhole/iceoryx2, pinhole:pinhole 2770, nothing configured anywhere); `alice` (in group
+# pinhole) reads frames and camera_info; `mallory` (not in it) is refused with a clear message,
+# cannot publish fake frames, and squatting everything she can before the daemon starts does not
+# stop it. Then the daemon is SIGKILLed under a reconnecting `pinhole subscribe` of alice's, and
+# finally the fallback without /run/pinhole (each user's own /dev/shm/pinhole-<uid>) is covered.
+#
+# Run as root (CI does). It works in a private mount namespace with its own /run, /tmp and
+# /dev/shm, so it neither sees nor leaves anything on the machine; the users it adds (marked
+# with the comment below) are removed at the end, and a re-run first removes any a failed run
+# left behind.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+repo=$(pwd)
+MARK="pinhole access test"
+
+if [[ $(id -u) != 0 ]]; then
+    echo "tools/access/test.sh: run as root (it adds the users pinhole, alice and mallory)" >&2
+    exit 1
+fi
+
+if [[ -z ${PINHOLE_ACCESS_INNER:-} ]]; then
+    step() { printf '\n--- %s\n' "$1"; }
+    step "build pinhole and examples/access_probe"
+    cargo build --bin pinhole --example access_probe
+    export PINHOLE_ACCESS_INNER=1
+    exec unshare --mount --propagation private "$0" "$@"
+fi
+
+mount -t tmpfs -o mode=1777 tmpfs /dev/shm
+mount -t tmpfs -o mode=1777 tmpfs /tmp
+mount -t tmpfs -o mode=755 tmpfs /run
+unset PINHOLE_IPC_ROOT
+
+fails=0
+pass() { printf '  ok    %s\n' "$1"; }
+fail() { printf '  FAIL  %s\n' "$1"; fails=$((fails + 1)); }
+step() { printf '\n--- %s\n' "$1"; }
+check() { # check NAME COMMAND...: passes when the command succeeds
+    local name=$1
+    shift
+    if "$@"; then pass "$name"; else fail "$name"; fi
+}
+
+remove_users() {
+    local u p
+    for u in alice mallory pinhole; do
+        if getent passwd "$u" | cut -d: -f5 | grep -qx "$MARK"; then
+            # Only this script runs programs as these users: end what a failed run left.
+            for p in $(ps -o pid= -u "$u"); do kill -9 "$p" 2>/dev/null || true; done
+            sleep 0.2
+            userdel "$u" || echo "could not remove user $u" >&2
+        fi
+    done
+    if [[ -f /etc/group ]] && getent group pinhole >/dev/null && [[ -z $(getent group pinhole | cut -d: -f4) ]] \
+        && ! getent passwd | cut -d: -f4 | grep -qx "$(getent group pinhole | cut -d: -f3)"; then
+        groupdel pinhole 2>/dev/null || true
+    fi
+}
+
+pids=()
+cleanup() {
+    for p in "${pids[@]}"; do kill -9 "$p" 2>/dev/null || true; done
+    wait 2>/dev/null || true
+    remove_users
+}
+trap cleanup EXIT
+
+step "users"
+remove_users
+getent group pinhole >/dev/null || groupadd pinhole
+for u in pinhole alice mallory; do
+    if getent passwd "$u" >/dev/null; then
+        echo "user $u exists and is not ours (comment is not '$MARK'): refusing to touch it" >&2
+        exit 1
+    fi
+done
+useradd -M -N -g pinhole -c "$MARK" -s /usr/sbin/nologin pinhole
+useradd -M -N -g users -G pinhole -c "$MARK" -s /usr/sbin/nologin alice
+useradd -M -N -g users -c "$MARK" -s /usr/sbin/nologin mallory
+echo "pinhole: $(id pinhole)"
+echo "alice:   $(id alice)"
+echo "mallory: $(id mallory)"
+pinhole_uid=$(id -u pinhole)
+
+work=$(mktemp -d /tmp/pinhole-access.XXXXXX)
+chmod 755 "$work"
+install -m 755 target/debug/pinhole target/debug/examples/access_probe "$work/"
+cp -r recordings/synth-720p-rggb12 "$work/rec"
+chmod -R a+rX "$work/rec"
+cat >"$work/daemon.toml" <<EOF
+[source]
+path = "$work/rec"
+pacing = "fixed"
+rate = 20.0
+loop = true
+
+[publish]
+enabled = true
+camera = "cam0"
+EOF
+chmod 644 "$work/daemon.toml"
+bin=$work/pinhole
+probe=$work/access_probe
+# "${as_USER[@]}" CMD...: CMD as USER with USER's groups. setpriv execs (runuser forks and stays
+# the parent), so $! of a background command is the command's own pid and a kill reaches it.
+as_user() { echo setpriv "--reuid=$1" "--regid=$(id -g "$1")" --init-groups env -u PINHOLE_IPC_ROOT; }
+read -ra as_pinhole <<<"$(as_user pinhole)"
+read -ra as_alice <<<"$(as_user alice)"
+read -ra as_mallory <<<"$(as_user mallory)"
+
+# wait_for FILE TEXT: up to 120 s for TEXT to appear in FILE
+wait_for() {
+    local i
+    for ((i = 0; i < 1200; i++)); do
+        grep -q -- "$2" "$1" 2>/dev/null && return 0
+        sleep 0.1
+    done
+    echo "    (no '$2' in $1:)"; sed 's/^/    | /' "$1" || true
+    return 1
+}
+
+start_daemon() { # start_daemon LOG: as user pinhole, in the background; sets $daemon
+    "${as_pinhole[@]}" "$bin" run --config "$work/daemon.toml" >"$1" 2>&1 &
+    daemon=$!
+    pids+=("$daemon")
+}
+
+step "packaged layout: /run/pinhole/iceoryx2 pinhole:pinhole 2770"
+install -d -o pinhole -g pinhole -m 0755 /run/pinhole
+install -d -o pinhole -g pinhole -m 2770 /run/pinhole/iceoryx2
+ls -ld /run/pinhole /run/pinhole/iceoryx2
+
+step "mallory squats before the daemon starts"
+"${as_mallory[@]}" "$probe" squat cam0 "/dev/shm/pinhole-$pinhole_uid" >"$work/squat.log" 2>&1 &
+pids+=($!)
+check "squatter ready" wait_for "$work/squat.log" SQUATTING
+sed 's/^/    | /' "$work/squat.log"
+check "mallory cannot create pinhole's services" grep -q "NOT SQUATTED pinhole services:.*group \`pinhole\`" "$work/squat.log"
+check "mallory has nothing in /run/pinhole/iceoryx2" test -z "$(find /run/pinhole/iceoryx2 -user mallory)"
+
+step "daemon (user pinhole) comes up anyway"
+start_daemon "$work/daemon1.log"
+check "alice reads camera_info and frames" \
+    bash -c "runuser -u alice -- '$probe' subscribe cam0 5 120 >'$work/alice.log' 2>&1"
+sed 's/^/    | /' "$work/alice.log"
+check "alice got camera_info" grep -q "^INFO 1280x720" "$work/alice.log"
+check "alice got 5 frames" grep -q "^FRAMES 5 " "$work/alice.log"
+check "alice: pinhole subscribe --count 3" \
+    bash -c "runuser -u alice -- '$bin' subscribe cam0 --count 3 --no-reconnect >'$work/alice-cli.log' 2>&1"
+check "alice: pinhole cameras lists cam0 as live" \
+    bash -c "runuser -u alice -- '$bin' cameras | grep -E '^cam0 +live'"
+echo "    daemon's files (the directory's mode is the only gate):"
+find /run/pinhole/iceoryx2 -maxdepth 2 | head -12 | xargs ls -ld | sed 's/^/    | /'
+check "daemon keeps nothing in /dev/shm" test -z "$(find /dev/shm -user pinhole)"
+check "daemon keeps nothing in /tmp" test -z "$(find /tmp -user pinhole)"
+
+step "mallory (not in group pinhole)"
+set +e
+"${as_mallory[@]}" "$probe" subscribe cam0 1 1 >"$work/m-sub.log" 2>&1
+rc_sub=$?
+"${as_mallory[@]}" "$probe" publish cam0 >"$work/m-pub.log" 2>&1 &
+mpub=$!
+pids+=("$mpub")
+sleep 2
+kill -0 "$mpub" 2>/dev/null && mpub_alive=1 || mpub_alive=0
+wait "$mpub" 2>/dev/null
+rc_pub=$?
+"${as_mallory[@]}" "$bin" subscribe cam0 --count 1 >"$work/m-cli.log" 2>&1
+rc_cli=$?
+"${as_mallory[@]}" "$bin" cameras >"$work/m-cameras.log" 2>&1
+rc_cameras=$?
+set -e
+for f in m-sub m-pub m-cli m-cameras; do sed "s/^/    | $f: /" "$work/$f.log"; done
+check "mallory's subscriber is refused (exit 3)" test "$rc_sub" = 3
+check "the message names the group to join" grep -q "add the user to group \`pinhole\`" "$work/m-sub.log"
+check "the message is one line" test "$(wc -l <"$work/m-sub.log")" = 1
+check "mallory cannot publish (refused, exit 3)" test "$mpub_alive$rc_pub" = 03
+check "pinhole subscribe tells mallory which group" grep -q "group \`pinhole\`" "$work/m-cli.log"
+check "pinhole cameras tells mallory which group" grep -q "group \`pinhole\`" "$work/m-cameras.log"
+check "pinhole subscribe and cameras fail for mallory" test "$rc_cli$rc_cameras" != 00
+check "alice still gets the daemon's frames (not mallory's 0xEE)" \
+    bash -c "runuser -u alice -- '$probe' subscribe cam0 3 30 | grep -q '^FRAMES 3 '"
+
+step "daemon SIGKILLed and restarted under alice's pinhole subscribe"
+"${as_alice[@]}" "$bin" subscribe cam0 --count 60 --timeout 60 >"$work/alice-reconnect.log" 2>&1 &
+sub=$!
+pids+=("$sub")
+check "alice's subscriber is receiving" wait_for "$work/alice-reconnect.log" "^seq"
+kill -9 "$daemon"
+wait "$daemon" 2>/dev/null || true
+check "alice sees the daemon gone" wait_for "$work/alice-reconnect.log" "daemon gone"
+start_daemon "$work/daemon2.log"
+check "alice's frames resume" wait_for "$work/alice-reconnect.log" "daemon back"
+check "alice's subscriber finishes its 60 frames" wait "$sub"
+grep -E "gone|back" "$work/alice-reconnect.log" | sed 's/^/    | /'
+
+step "fallback without /run/pinhole: each user's own /dev/shm/pinhole-<uid>"
+kill -TERM "$daemon"
+wait "$daemon" 2>/dev/null || true
+rm -rf /run/pinhole
+set +e
+"${as_pinhole[@]}" "$bin" run --config "$work/daemon.toml" >"$work/daemon3.log" 2>&1 &
+d3=$!
+pids+=("$d3")
+sleep 5
+kill -0 "$d3" 2>/dev/null && d3_alive=1 || d3_alive=0
+set -e
+sed 's/^/    | /' "$work/daemon3.log" | tail -3
+check "mallory's /dev/shm/pinhole-$pinhole_uid makes the daemon refuse with a clear message" \
+    bash -c "test $d3_alive = 0 && grep -q 'not to this user alone' '$work/daemon3.log'"
+kill -9 "${pids[@]}" 2>/dev/null || true
+rm -rf "/dev/shm/pinhole-$pinhole_uid"
+start_daemon "$work/daemon4.log"
+check "pinhole's own session still works (pinhole subscribes)" \
+    bash -c "runuser -u pinhole -- '$probe' subscribe cam0 3 120 | grep -q '^FRAMES 3 '"
+ls -ld "/dev/shm/pinhole-$pinhole_uid" | sed 's/^/    | /'
+set +e
+"${as_alice[@]}" "$probe" subscribe cam0 1 2 >"$work/alice-fallback.log" 2>&1
+set -e
+sed 's/^/    | /' "$work/alice-fallback.log"
+check "alice does not see pinhole's private daemon" grep -q "no camera \`cam0\`" "$work/alice-fallback.log"
+check "nothing under stock iceoryx2's /tmp/iceoryx2 belongs to pinhole" test -z "$(find /tmp/iceoryx2 -user pinhole 2>/dev/null)"
+echo "    stock iceoryx2's /tmp/iceoryx2 is whoever made it first (here mallory's squatter):"
+ls -ld /tmp/iceoryx2 2>/dev/null | sed 's/^/    | /' || true
+
+echo
+if ((fails > 0)); then
+    echo "tools/access/test.sh: $fails check(s) failed"
+    exit 1
+fi
+echo "tools/access/test.sh: all checks passed"
