@@ -224,6 +224,16 @@ fn daemon_killed_and_restarted_twenty_times() {
     );
 
     for (i, log) in logs.iter().enumerate() {
+        let frames = log
+            .iter()
+            .filter(|e| matches!(e, Event::Frame { .. }))
+            .count();
+        eprintln!(
+            "subscriber {i}: {frames} frames over {} daemons; {} entries in {} before and after",
+            KILLS + 1,
+            baseline,
+            root.display()
+        );
         let gones = log.iter().filter(|e| matches!(e, Event::Gone)).count();
         assert_eq!(gones, KILLS, "subscriber {i}: one `gone` per kill");
         let mut round = 0usize;
