@@ -14,7 +14,6 @@
 # left behind.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-repo=$(pwd)
 MARK="pinhole access test"
 
 if [[ $(id -u) != 0 ]]; then
@@ -26,6 +25,11 @@ if [[ -z ${PINHOLE_ACCESS_INNER:-} ]]; then
     step() { printf '\n--- %s\n' "$1"; }
     step "build pinhole and examples/access_probe"
     cargo build --bin pinhole --example access_probe
+    if ! unshare --mount --propagation private true 2>/dev/null; then
+        echo "tools/access/test.sh: needs a private mount namespace (unshare --mount, CAP_SYS_ADMIN)" \
+            "so it can give the test its own /run, /tmp and /dev/shm; not run" >&2
+        exit 1
+    fi
     export PINHOLE_ACCESS_INNER=1
     exec unshare --mount --propagation private "$0" "$@"
 fi
