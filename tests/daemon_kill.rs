@@ -138,6 +138,27 @@ fn foreign_shm_mappings(pid: u32, root: &Path) -> Vec<String> {
         .collect()
 }
 
+/// Removes the test's directories however the test ends.
+struct Dirs(Vec<PathBuf>);
+
+impl Drop for Dirs {
+    fn drop(&mut self) {
+        for d in &self.0 {
+            let _ = std::fs::remove_dir_all(d);
+        }
+    }
+}
+
+/// The running daemon; killed if the test fails while it runs.
+struct Daemon(Child);
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 #[test]
 fn daemon_killed_and_restarted_twenty_times() {
     let root = PathBuf::from(format!("/dev/shm/pinhole-test-kill-{}", std::process::id()));
@@ -146,6 +167,7 @@ fn daemon_killed_and_restarted_twenty_times() {
     std::env::set_var(ipc::ROOT_ENV, &root);
     let dir = std::env::temp_dir().join(format!("pinhole-kill-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
+    let _dirs = Dirs(vec![root.clone(), dir.clone()]);
     let config = dir.join("daemon.toml");
     let rec = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("recordings/synth-720p-rggb12");
     let mut f = std::fs::File::create(&config).unwrap();
@@ -159,35 +181,35 @@ fn daemon_killed_and_restarted_twenty_times() {
     drop(f);
 
     let stop = Arc::new(AtomicBool::new(false));
-    let mut daemon = start_daemon(&config, &root);
+    let mut daemon = Daemon(start_daemon(&config, &root));
     let mut readers: Vec<Reader> = (0..2).map(|_| start_reader(Arc::clone(&stop))).collect();
-    wait_until("first frames", Some(&mut daemon), || {
+    wait_until("first frames", Some(&mut daemon.0), || {
         readers
             .iter()
             .all(|r| r.frames_since_gone() >= FRAMES_PER_DAEMON)
     });
     assert!(
-        foreign_shm_mappings(daemon.id(), &root).is_empty(),
+        foreign_shm_mappings(daemon.0.id(), &root).is_empty(),
         "daemon maps /dev/shm outside its directory: {:?}",
-        foreign_shm_mappings(daemon.id(), &root)
+        foreign_shm_mappings(daemon.0.id(), &root)
     );
     let baseline = ipc::count_entries(&root);
     assert!(baseline > 0, "nothing in {}", root.display());
 
     let mut killed_at = Vec::new();
     for round in 0..KILLS {
-        daemon.kill().unwrap(); // SIGKILL while frames flow
-        daemon.wait().unwrap();
+        daemon.0.kill().unwrap(); // SIGKILL while frames flow
+        daemon.0.wait().unwrap();
         killed_at.push(monotonic_ns());
         if round % 2 == 1 {
             wait_until("the subscribers to see the daemon gone", None, || {
                 readers.iter().all(|r| r.gones() > round)
             });
         }
-        daemon = start_daemon(&config, &root);
+        daemon.0 = start_daemon(&config, &root);
         wait_until(
             &format!("frames after restart {}", round + 1),
-            Some(&mut daemon),
+            Some(&mut daemon.0),
             || {
                 readers
                     .iter()
@@ -210,8 +232,8 @@ fn daemon_killed_and_restarted_twenty_times() {
         r.thread.take().unwrap().join().unwrap();
     }
     // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(daemon.id() as i32, libc::SIGTERM) };
-    let status = daemon.wait().unwrap();
+    unsafe { libc::kill(daemon.0.id() as i32, libc::SIGTERM) };
+    let status = daemon.0.wait().unwrap();
     assert_eq!(
         after,
         baseline,
@@ -269,6 +291,4 @@ fn daemon_killed_and_restarted_twenty_times() {
             }
         }
     }
-    let _ = std::fs::remove_dir_all(&dir);
-    let _ = std::fs::remove_dir_all(&root);
 }
