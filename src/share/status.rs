@@ -5,6 +5,7 @@
 //! A fixed-size record: a status reader must never trust a length it is given, so the text
 //! fields are bounded arrays and their lengths are clamped on the way out.
 
+use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
 use super::{create_node, service_name, validate_camera_name, Ipc};
@@ -13,6 +14,9 @@ use crate::error::{Error, Result};
 /// Bytes of the state name and of the reason.
 const STATE_BYTES: usize = 24;
 const REASON_BYTES: usize = 160;
+
+/// How long a reader waits for the daemon's next status (it publishes one a second).
+const READ_WAIT: std::time::Duration = std::time::Duration::from_millis(1500);
 
 /// `pinhole/<camera>/status`
 pub fn status_service_name(camera: &str) -> String {
@@ -155,7 +159,7 @@ pub struct StatusPublisher {
 impl StatusPublisher {
     pub fn new(camera: &str) -> Result<Self> {
         validate_camera_name(camera)?;
-        let node = create_node()?;
+        let node = create_node(&status_service_name(camera))?;
         let service = open_service(&node, camera, true)?;
         let publisher = service
             .publisher_builder()
@@ -170,6 +174,8 @@ impl StatusPublisher {
     }
 
     pub fn publish(&self, status: &CameraStatus) -> Result<()> {
+        // Readers that joined since the last update get the history sample now.
+        let _ = self.publisher.update_connections();
         self.publisher
             .send_copy(CameraStatusWire::from_status(status))
             .map(|_| ())
@@ -181,7 +187,7 @@ impl StatusPublisher {
 /// daemon of another version, or the camera is not published).
 pub fn read_status(camera: &str) -> Result<Option<CameraStatus>> {
     validate_camera_name(camera)?;
-    let node = create_node()?;
+    let node = create_node(&status_service_name(camera))?;
     let Ok(service) = open_service(&node, camera, false) else {
         return Ok(None);
     };
@@ -189,17 +195,24 @@ pub fn read_status(camera: &str) -> Result<Option<CameraStatus>> {
         .subscriber_builder()
         .create()
         .map_err(|e| Error::Share(format!("{camera}: the status subscriber: {e:?}")))?;
-    // History 1: the latest sample arrives with the connection.
-    let mut latest = None;
-    while let Some(sample) = subscriber
-        .receive()
-        .map_err(|e| Error::Share(format!("{camera}: reading the status: {e:?}")))?
-    {
-        if sample.payload().layout_version == super::LAYOUT_VERSION {
-            latest = Some(sample.payload().status());
+    // History 1: the latest sample reaches a new reader when the daemon next updates its
+    // connections, which it does with every status (once a second).
+    let deadline = std::time::Instant::now() + READ_WAIT;
+    loop {
+        let mut latest = None;
+        while let Some(sample) = subscriber
+            .receive()
+            .map_err(|e| Error::Share(format!("{camera}: reading the status: {e:?}")))?
+        {
+            if sample.payload().layout_version == super::LAYOUT_VERSION {
+                latest = Some(sample.payload().status());
+            }
         }
+        if latest.is_some() || std::time::Instant::now() >= deadline {
+            return Ok(latest);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
-    Ok(latest)
 }
 
 #[cfg(test)]
@@ -229,7 +242,6 @@ mod tests {
     #[test]
     fn published_status_is_read_back() {
         let cam = format!("status{}", std::process::id());
-        let p = StatusPublisher::new(&cam).unwrap();
         let s = CameraStatus {
             state: "waiting for the device".into(),
             reason: "/dev/video9: no such device".into(),
@@ -243,8 +255,28 @@ mod tests {
             restarts: 2,
             age_s: 0.0,
         };
-        p.publish(&s).unwrap();
-        let mut got = read_status(&cam).unwrap().expect("a status");
+        let (stop, sent) = (
+            std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
+            s.clone(),
+        );
+        let flag = std::sync::Arc::clone(&stop);
+        let publisher = std::thread::spawn(move || {
+            let p = StatusPublisher::new(&format!("status{}", std::process::id())).unwrap();
+            // As the daemon does: a status every interval (here faster).
+            while !flag.load(std::sync::atomic::Ordering::Relaxed) {
+                p.publish(&sent).unwrap();
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        });
+        let t0 = std::time::Instant::now();
+        let mut got = loop {
+            if let Some(g) = read_status(&cam).unwrap() {
+                break g;
+            }
+            assert!(t0.elapsed().as_secs() < 60, "no status arrived");
+        };
+        stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        publisher.join().unwrap();
         assert!(got.age_s >= 0.0 && got.age_s < 3600.0);
         got.age_s = 0.0;
         assert_eq!(got, s);
