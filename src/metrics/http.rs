@@ -1,0 +1,470 @@
+//! The scrape endpoint: a blocking HTTP/1.1 server on its own thread, one request per
+//! connection. A scraper asks once every few seconds, so there is nothing for an async runtime
+//! or a keep-alive to win; what matters is that a client which sends garbage, too much, or
+//! nothing can neither hold the endpoint nor grow the daemon's memory:
+//! - the request head is read into a fixed buffer ([`Limits::max_head`]) and parsed with
+//!   `httparse`; a head that does not fit is answered 431, one that does not parse 400;
+//! - each connection has a deadline ([`Limits::deadline`]) for reading the request and writing
+//!   the answer, after which it is answered 408 or closed;
+//! - at most [`Limits::max_connections`] are served at once, each on its own short-lived
+//!   thread; more are answered 503 by the accepting thread straight away.
+//!
+//! The accepting socket is non-blocking and polled, and connection reads and writes wait in
+//! short slices, so setting `stop` ends everything within about [`POLL`].
+
+use std::io::{self, Read, Write};
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use super::{parse_listen, Metrics, OPENMETRICS_TEXT, PROMETHEUS_TEXT};
+use crate::error::{Error, Result};
+
+/// How often the accepting thread looks at `stop`, and the slice blocking reads and writes
+/// wait in before they look at it again.
+const POLL: Duration = Duration::from_millis(50);
+
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Limits {
+    /// Bytes of request line and headers; Prometheus sends a few hundred.
+    pub max_head: usize,
+    /// From accept to the last byte of the answer.
+    pub deadline: Duration,
+    pub max_connections: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_head: 8 * 1024,
+            deadline: Duration::from_secs(5),
+            max_connections: 8,
+        }
+    }
+}
+
+/// Header lines kept per request (httparse needs the space up front).
+const MAX_HEADERS: usize = 32;
+
+/// Serves `metrics` on `listen` (`IP:PORT`; port 0 picks a free port) until `stop` is set:
+/// `GET /metrics` answers the scrape (OpenMetrics when the `Accept` header prefers it,
+/// Prometheus text 0.0.4 otherwise), `GET /` points there. Returns the bound address and the
+/// server thread, which ends within a fraction of a second of `stop`, connections included.
+///
+/// The loopback check is the config's ([`super::MetricsConfig::validate`]); this binds what it
+/// is given.
+pub fn serve(
+    listen: &str,
+    metrics: Arc<Metrics>,
+    stop: Arc<AtomicBool>,
+) -> Result<(SocketAddr, JoinHandle<()>)> {
+    serve_with(listen, metrics, stop, Limits::default())
+}
+
+pub(crate) fn serve_with(
+    listen: &str,
+    metrics: Arc<Metrics>,
+    stop: Arc<AtomicBool>,
+    limits: Limits,
+) -> Result<(SocketAddr, JoinHandle<()>)> {
+    let addr = parse_listen(listen)?;
+    let listener = TcpListener::bind(addr).map_err(|e| {
+        Error::config(
+            "metrics.listen",
+            format!(
+                "cannot listen on {addr}: {e}; if another process holds the port, stop it or \
+                 pick another port"
+            ),
+        )
+    })?;
+    let bound = listener
+        .local_addr()
+        .and_then(|a| listener.set_nonblocking(true).map(|()| a))
+        .map_err(|e| Error::config("metrics.listen", format!("{addr}: {e}")))?;
+    let handle = thread::Builder::new()
+        .name("metrics-http".into())
+        .spawn(move || accept_loop(listener, metrics, stop, limits))
+        .map_err(|e| Error::Invalid(format!("cannot start the metrics server thread: {e}")))?;
+    Ok((bound, handle))
+}
+
+/// Counts a connection thread while it lives.
+struct Active(Arc<AtomicUsize>);
+
+impl Drop for Active {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
+fn accept_loop(
+    listener: TcpListener,
+    metrics: Arc<Metrics>,
+    stop: Arc<AtomicBool>,
+    limits: Limits,
+) {
+    let active = Arc::new(AtomicUsize::new(0));
+    while !stop.load(Ordering::Acquire) {
+        let stream = match listener.accept() {
+            Ok((stream, _peer)) => stream,
+            // WouldBlock: nobody is connecting. Anything else (out of descriptors, a
+            // connection reset before accept) is the client's or passes: wait and go on.
+            Err(_) => {
+                thread::sleep(POLL);
+                continue;
+            }
+        };
+        let deadline = Instant::now() + limits.deadline;
+        if stream.set_nonblocking(false).is_err() {
+            continue;
+        }
+        if active.load(Ordering::Acquire) >= limits.max_connections {
+            let mut conn = Conn {
+                stream,
+                deadline,
+                stop: &stop,
+            };
+            let _ = conn.answer(
+                503,
+                "text/plain; charset=utf-8",
+                b"busy: too many open connections to the metrics endpoint; try again\n",
+                false,
+            );
+            continue;
+        }
+        active.fetch_add(1, Ordering::AcqRel);
+        let guard = Active(Arc::clone(&active));
+        let metrics = Arc::clone(&metrics);
+        let stop = Arc::clone(&stop);
+        let spawned = thread::Builder::new()
+            .name("metrics-conn".into())
+            .spawn(move || {
+                let _guard = guard;
+                let mut conn = Conn {
+                    stream,
+                    deadline,
+                    stop: &stop,
+                };
+                let _ = conn.serve_one(&metrics, limits.max_head);
+            });
+        // Not spawned: the closure (stream and guard) was dropped, the client sees a close.
+        drop(spawned);
+    }
+    // Connections notice `stop` within one POLL slice.
+    while active.load(Ordering::Acquire) > 0 {
+        thread::sleep(POLL / 5);
+    }
+}
+
+struct Conn<'a> {
+    stream: TcpStream,
+    deadline: Instant,
+    stop: &'a AtomicBool,
+}
+
+enum Head {
+    Complete,
+    /// The client closed, the deadline passed or the daemon stops: nothing more to read.
+    Gone,
+    TimedOut,
+    TooLarge,
+}
+
+impl Conn<'_> {
+    /// How long the next blocking call may wait, `None` when it is time to give up.
+    fn slice(&self) -> Option<Duration> {
+        if self.stop.load(Ordering::Acquire) {
+            return None;
+        }
+        let left = self.deadline.checked_duration_since(Instant::now())?;
+        (!left.is_zero()).then(|| left.min(POLL))
+    }
+
+    fn serve_one(&mut self, metrics: &Metrics, max_head: usize) -> io::Result<()> {
+        let mut buf = vec![0u8; max_head];
+        let mut len = 0;
+        loop {
+            let mut headers = [httparse::EMPTY_HEADER; MAX_HEADERS];
+            let mut req = httparse::Request::new(&mut headers);
+            match req.parse(&buf[..len]) {
+                Ok(httparse::Status::Complete(_)) => {
+                    let method = req.method.unwrap_or("");
+                    let path = req.path.unwrap_or("");
+                    let accept = req
+                        .headers
+                        .iter()
+                        .filter(|h| h.name.eq_ignore_ascii_case("accept"))
+                        .filter_map(|h| std::str::from_utf8(h.value).ok())
+                        .any(prefers_openmetrics);
+                    return self.respond(metrics, method, path, accept);
+                }
+                Ok(httparse::Status::Partial) => {}
+                Err(httparse::Error::TooManyHeaders) => {
+                    return self.too_large();
+                }
+                Err(e) => {
+                    let body = format!("bad request: {e}; this endpoint answers GET /metrics\n");
+                    return self.answer(400, "text/plain; charset=utf-8", body.as_bytes(), false);
+                }
+            }
+            match self.read_more(&mut buf, &mut len) {
+                Head::Complete => {}
+                Head::Gone => return Ok(()),
+                Head::TimedOut => {
+                    // Give the answer a moment of its own: the deadline is spent.
+                    self.deadline = Instant::now() + POLL * 2;
+                    return self.answer(
+                        408,
+                        "text/plain; charset=utf-8",
+                        b"request timeout: the request did not arrive in time\n",
+                        false,
+                    );
+                }
+                Head::TooLarge => return self.too_large(),
+            }
+        }
+    }
+
+    fn too_large(&mut self) -> io::Result<()> {
+        self.answer(
+            431,
+            "text/plain; charset=utf-8",
+            b"request header fields too large for the metrics endpoint\n",
+            false,
+        )
+    }
+
+    /// Reads what the client sent next into `buf[*len..]`.
+    fn read_more(&mut self, buf: &mut [u8], len: &mut usize) -> Head {
+        if *len == buf.len() {
+            return Head::TooLarge;
+        }
+        loop {
+            let Some(wait) = self.slice() else {
+                return if self.stop.load(Ordering::Acquire) {
+                    Head::Gone
+                } else {
+                    Head::TimedOut
+                };
+            };
+            if self.stream.set_read_timeout(Some(wait)).is_err() {
+                return Head::Gone;
+            }
+            match self.stream.read(&mut buf[*len..]) {
+                Ok(0) => return Head::Gone,
+                Ok(n) => {
+                    *len += n;
+                    return Head::Complete;
+                }
+                Err(e) if is_wait(&e) => continue,
+                Err(_) => return Head::Gone,
+            }
+        }
+    }
+
+    fn respond(&mut self, metrics: &Metrics, method: &str, path: &str, om: bool) -> io::Result<()> {
+        let head_only = method == "HEAD";
+        if method != "GET" && !head_only {
+            return self.answer(
+                405,
+                "text/plain; charset=utf-8",
+                b"method not allowed: this endpoint answers GET /metrics\n",
+                false,
+            );
+        }
+        let path = path.split(['?', '#']).next().unwrap_or("");
+        match path {
+            "/metrics" => {
+                let (body, kind) = if om {
+                    (metrics.render_openmetrics(), OPENMETRICS_TEXT)
+                } else {
+                    (metrics.render(), PROMETHEUS_TEXT)
+                };
+                self.answer(200, kind, body.as_bytes(), head_only)
+            }
+            "/" => self.answer(
+                200,
+                "text/plain; charset=utf-8",
+                b"pinhole metrics: scrape /metrics\n",
+                head_only,
+            ),
+            _ => self.answer(
+                404,
+                "text/plain; charset=utf-8",
+                b"not found: the metrics are at /metrics\n",
+                head_only,
+            ),
+        }
+    }
+
+    fn answer(&mut self, code: u16, kind: &str, body: &[u8], head_only: bool) -> io::Result<()> {
+        let reason = match code {
+            200 => "OK",
+            400 => "Bad Request",
+            404 => "Not Found",
+            405 => "Method Not Allowed",
+            408 => "Request Timeout",
+            431 => "Request Header Fields Too Large",
+            _ => "Service Unavailable",
+        };
+        let allow = if code == 405 {
+            "Allow: GET, HEAD\r\n"
+        } else {
+            ""
+        };
+        let head = format!(
+            "HTTP/1.1 {code} {reason}\r\nContent-Type: {kind}\r\nContent-Length: {}\r\n{allow}\
+             Connection: close\r\n\r\n",
+            body.len()
+        );
+        self.write_all(head.as_bytes())?;
+        if !head_only {
+            self.write_all(body)?;
+        }
+        self.stream.flush()?;
+        // Tell the client we are done, so it does not wait for more.
+        let _ = self.stream.shutdown(std::net::Shutdown::Write);
+        Ok(())
+    }
+
+    /// `write_all` that gives up at the deadline or on `stop` (a client that does not read).
+    fn write_all(&mut self, mut data: &[u8]) -> io::Result<()> {
+        while !data.is_empty() {
+            let Some(wait) = self.slice() else {
+                return Err(io::ErrorKind::TimedOut.into());
+            };
+            self.stream.set_write_timeout(Some(wait))?;
+            match self.stream.write(data) {
+                Ok(0) => return Err(io::ErrorKind::WriteZero.into()),
+                Ok(n) => data = &data[n..],
+                Err(e) if is_wait(&e) => {}
+                Err(e) => return Err(e),
+            }
+        }
+        Ok(())
+    }
+}
+
+fn is_wait(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+    )
+}
+
+/// Whether an `Accept` header ranks OpenMetrics text at least as high as Prometheus text, as
+/// Prometheus' own scrape requests do (`application/openmetrics-text;version=1.0.0;q=0.5,
+/// text/plain;version=0.0.4;q=0.4,*/*;q=0.1`). Only the media types and their `q` matter.
+fn prefers_openmetrics(accept: &str) -> bool {
+    let mut om: f32 = 0.0;
+    let mut text: f32 = 0.0;
+    for range in accept.split(',') {
+        let mut parts = range.split(';');
+        let kind = parts.next().unwrap_or("").trim().to_ascii_lowercase();
+        let q = parts
+            .filter_map(|p| p.trim().strip_prefix("q="))
+            .filter_map(|q| q.trim().parse::<f32>().ok())
+            .next()
+            .unwrap_or(1.0);
+        match kind.as_str() {
+            "application/openmetrics-text" => om = om.max(q),
+            "text/plain" | "text/*" | "*/*" => text = text.max(q),
+            _ => {}
+        }
+    }
+    om > 0.0 && om >= text
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn accept_header_negotiation() {
+        let prom = "application/openmetrics-text;version=1.0.0;q=0.5,\
+                    application/openmetrics-text;version=0.0.1;q=0.4,\
+                    text/plain;version=0.0.4;q=0.3,*/*;q=0.2";
+        assert!(prefers_openmetrics(prom));
+        assert!(prefers_openmetrics("application/openmetrics-text"));
+        assert!(!prefers_openmetrics("text/plain"));
+        assert!(!prefers_openmetrics("*/*"));
+        assert!(!prefers_openmetrics(""));
+        assert!(!prefers_openmetrics(
+            "application/openmetrics-text;q=0.2, text/plain;q=0.9"
+        ));
+        assert!(!prefers_openmetrics("application/openmetrics-text;q=0"));
+    }
+
+    fn exchange(addr: SocketAddr, request: &[u8]) -> String {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.write_all(request).unwrap();
+        let mut out = String::new();
+        s.read_to_string(&mut out).unwrap();
+        out
+    }
+
+    /// A client that starts a request and never finishes it gets 408 at the deadline, and the
+    /// server answers others meanwhile.
+    #[test]
+    fn unfinished_request_times_out() {
+        let stop = Arc::new(AtomicBool::new(false));
+        let limits = Limits {
+            deadline: Duration::from_millis(300),
+            ..Limits::default()
+        };
+        let (addr, server) = serve_with(
+            "127.0.0.1:0",
+            Arc::new(Metrics::new()),
+            stop.clone(),
+            limits,
+        )
+        .unwrap();
+        let mut slow = TcpStream::connect(addr).unwrap();
+        slow.write_all(b"GET /metr").unwrap();
+        assert!(exchange(addr, b"GET / HTTP/1.1\r\n\r\n").starts_with("HTTP/1.1 200 "));
+        let mut out = String::new();
+        slow.read_to_string(&mut out).unwrap();
+        assert!(out.starts_with("HTTP/1.1 408 "), "{out}");
+        stop.store(true, Ordering::Release);
+        server.join().unwrap();
+    }
+
+    /// Past the connection limit a client is told to come back; the server is not held.
+    #[test]
+    fn too_many_connections_get_503() {
+        let stop = Arc::new(AtomicBool::new(false));
+        let limits = Limits {
+            max_connections: 2,
+            ..Limits::default()
+        };
+        let (addr, server) = serve_with(
+            "127.0.0.1:0",
+            Arc::new(Metrics::new()),
+            stop.clone(),
+            limits,
+        )
+        .unwrap();
+        let mut held = Vec::new();
+        for _ in 0..2 {
+            let mut s = TcpStream::connect(addr).unwrap();
+            s.write_all(b"GET / HTTP/1.1\r\n").unwrap();
+            held.push(s);
+        }
+        // Connections are accepted in the order they were made, and counted when accepted.
+        let answer = exchange(addr, b"GET / HTTP/1.1\r\n\r\n");
+        assert!(answer.starts_with("HTTP/1.1 503 "), "{answer}");
+        // Finishing one frees its slot.
+        held[0].write_all(b"\r\n").unwrap();
+        let mut out = String::new();
+        held[0].read_to_string(&mut out).unwrap();
+        assert!(out.starts_with("HTTP/1.1 200 "), "{out}");
+        stop.store(true, Ordering::Release);
+        // Stopping ends the connection still held open.
+        server.join().unwrap();
+        let mut rest = String::new();
+        let _ = held[1].read_to_string(&mut rest);
+        assert!(rest.is_empty(), "{rest}");
+    }
+}
