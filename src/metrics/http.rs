@@ -45,6 +45,9 @@ impl Default for Limits {
     }
 }
 
+/// What a connection reads and throws away after its answer, at most.
+const LINGER_BYTES: usize = 1 << 20;
+
 /// Header lines kept per request (httparse needs the space up front).
 const MAX_HEADERS: usize = 32;
 
@@ -126,6 +129,10 @@ fn accept_loop(
                 deadline,
                 stop: &stop,
             };
+            // Whatever of the request has arrived is read, so that closing does not reset the
+            // connection before the client reads the answer; the accepting thread waits for
+            // nothing more.
+            conn.discard_arrived();
             let _ = conn.answer(
                 503,
                 "text/plain; charset=utf-8",
@@ -147,7 +154,9 @@ fn accept_loop(
                     deadline,
                     stop: &stop,
                 };
-                let _ = conn.serve_one(&metrics, limits.max_head);
+                if conn.serve_one(&metrics, limits.max_head).is_ok() {
+                    conn.linger();
+                }
             });
         // Not spawned: the closure (stream and guard) was dropped, the client sees a close.
         drop(spawned);
@@ -329,6 +338,42 @@ impl Conn<'_> {
         Ok(())
     }
 
+    /// After the answer, reads what the client still sends (the rest of an oversized head, a
+    /// body) until it closes, up to [`LINGER_BYTES`] and the deadline: closing a socket with
+    /// unread data resets the connection, and the client could lose the answer.
+    fn linger(&mut self) {
+        let mut sink = [0u8; 4096];
+        let mut left = LINGER_BYTES;
+        while left > 0 {
+            let Some(wait) = self.slice() else { return };
+            if self.stream.set_read_timeout(Some(wait)).is_err() {
+                return;
+            }
+            match self.stream.read(&mut sink) {
+                Ok(0) => return,
+                Ok(n) => left = left.saturating_sub(n),
+                Err(e) if is_wait(&e) => {}
+                Err(_) => return,
+            }
+        }
+    }
+
+    /// Reads, without waiting, what has already arrived.
+    fn discard_arrived(&mut self) {
+        if self.stream.set_nonblocking(true).is_err() {
+            return;
+        }
+        let mut sink = [0u8; 4096];
+        let mut left = LINGER_BYTES;
+        while left > 0 {
+            match self.stream.read(&mut sink) {
+                Ok(n) if n > 0 => left = left.saturating_sub(n),
+                _ => break,
+            }
+        }
+        let _ = self.stream.set_nonblocking(false);
+    }
+
     /// `write_all` that gives up at the deadline or on `stop` (a client that does not read).
     fn write_all(&mut self, mut data: &[u8]) -> io::Result<()> {
         while !data.is_empty() {
@@ -453,7 +498,8 @@ mod tests {
             held.push(s);
         }
         // Connections are accepted in the order they were made, and counted when accepted.
-        let answer = exchange(addr, b"GET / HTTP/1.1\r\n\r\n");
+        // (This one sends nothing, so its close is clean whenever its request would arrive.)
+        let answer = exchange(addr, b"");
         assert!(answer.starts_with("HTTP/1.1 503 "), "{answer}");
         // Finishing one frees its slot.
         held[0].write_all(b"\r\n").unwrap();
