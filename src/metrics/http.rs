@@ -450,8 +450,8 @@ mod tests {
         out
     }
 
-    /// A client that starts a request and never finishes it gets 408 at the deadline, and the
-    /// server answers others meanwhile.
+    /// A client that starts a request and never finishes it gets 408 at the deadline (that
+    /// the server answers others meanwhile is `tests/metrics.rs`, with the real deadline).
     #[test]
     fn unfinished_request_times_out() {
         let stop = Arc::new(AtomicBool::new(false));
@@ -468,7 +468,6 @@ mod tests {
         .unwrap();
         let mut slow = TcpStream::connect(addr).unwrap();
         slow.write_all(b"GET /metr").unwrap();
-        assert!(exchange(addr, b"GET / HTTP/1.1\r\n\r\n").starts_with("HTTP/1.1 200 "));
         let mut out = String::new();
         slow.read_to_string(&mut out).unwrap();
         assert!(out.starts_with("HTTP/1.1 408 "), "{out}");
