@@ -18,6 +18,7 @@ for m in virtio_pci virtio_blk crc32c_generic ext4 9pnet_virtio 9p; do
     modprobe "$m" || die "modprobe $m failed"
 done
 vivid=""
+# shellcheck disable=SC2013 # the command line is words
 for w in $(cat /proc/cmdline); do
     case $w in pinhole.vivid=*) vivid=${w#pinhole.vivid=} ;; esac
 done
@@ -32,6 +33,7 @@ while [ ! -b /dev/vda ] && [ $i -lt 100 ]; do
     sleep 0.1
     i=$((i + 1))
 done
+# shellcheck disable=SC2012 # for a person to read
 mount -t ext4 -o rw /dev/vda /newroot ||
     die "cannot mount /dev/vda ($(ls /dev | tr '\n' ' '); partitions: $(cat /proc/partitions))"
 umount /proc /sys /dev

@@ -18,7 +18,7 @@ set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 vivid=$(cd "$here/../vivid" && pwd)
-# shellcheck source=../vivid/lib.sh
+# shellcheck source-path=SCRIPTDIR source=../vivid/lib.sh
 . "$vivid/lib.sh"
 
 quiet=0
@@ -174,6 +174,14 @@ UNIT
         dpkg-db-backup.timer; do
         ln -sf /dev/null "$r/etc/systemd/system/$u"
     done
+    # No generators either: none has anything to generate here (no fstab entries, no crypt or
+    # verity devices, no SysV scripts of interest), and under TCG each costs a few tenths of a
+    # second before systemd even queues the boot transaction.
+    mkdir -p "$r/etc/systemd/system-generators"
+    for g in "$r"/usr/lib/systemd/system-generators/*; do
+        ln -sf /dev/null "$r/etc/systemd/system-generators/${g##*/}"
+    done
+    ln -sf /usr/lib/systemd/system/multi-user.target "$r/etc/systemd/system/default.target"
     # The journal in memory only (faster, and the image stays a snapshot).
     mkdir -p "$r/etc/systemd/journald.conf.d"
     printf '[Journal]\nStorage=volatile\n' >"$r/etc/systemd/journald.conf.d/vm.conf"

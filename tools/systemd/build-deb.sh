@@ -1,0 +1,98 @@
+#!/usr/bin/env bash
+# shellcheck disable=SC2015 # "A && ok || bad": ok never fails
+# Build the Debian package with cargo-deb (release build, --features v4l2 as Cargo.toml's
+# [package.metadata.deb] says) and check what is in it: the files, the conffile, the maintainer
+# scripts and what they do. Installs cargo-deb first when it is missing (`cargo install`).
+#
+# usage: build-deb.sh [--print-path] [--no-build DEB]
+#   --print-path   print only the .deb's path on stdout (the build's and the checks' output go
+#                  to stderr); vm-test.sh uses it
+#   --no-build DEB check DEB instead of building one
+set -euo pipefail
+
+here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+repo=$(cd "$here/../.." && pwd)
+cd "$repo"
+
+print_path=0 deb=""
+while [[ $# -gt 0 ]]; do
+    case $1 in
+        --print-path) print_path=1 && shift ;;
+        --no-build) deb=${2?--no-build needs a .deb} && shift 2 ;;
+        *) echo "usage: build-deb.sh [--print-path] [--no-build DEB]" >&2 && exit 2 ;;
+    esac
+done
+# With --print-path everything but the path goes to stderr.
+if [[ $print_path == 1 ]]; then exec 3>&1 1>&2; else exec 3>/dev/null; fi
+
+need() {
+    command -v "$1" >/dev/null 2>&1 ||
+        { echo "build-deb: '$1' not found: install it with 'apt-get install --no-install-recommends $2'" >&2 && exit 1; }
+}
+need dpkg-deb dpkg
+need dpkg-shlibdeps dpkg-dev
+
+if [[ -z $deb ]]; then
+    if ! cargo deb --version >/dev/null 2>&1; then
+        echo "== installing cargo-deb (cargo install cargo-deb --locked)"
+        cargo install cargo-deb --locked
+    fi
+    echo "== cargo deb --strip (release, --features v4l2; the debug info stays out of the package)"
+    out=$(cargo deb --strip 2>&1 | tee /dev/stderr | tail -n 1)
+    deb=$(printf '%s\n' "$out" | grep -E '\.deb$' | tail -n 1)
+    [[ -s $deb ]] || { echo "build-deb: cargo deb made no .deb (last line: $out)" >&2 && exit 1; }
+fi
+
+failures=0
+ok() { printf 'ok   - %s\n' "$*"; }
+bad() {
+    printf 'FAIL - %s\n' "$*"
+    failures=$((failures + 1))
+}
+tmp=$(mktemp -d)
+trap 'rm -rf "$tmp"' EXIT
+dpkg-deb -c "$deb" | awk '{ print $NF }' | sed 's#^\./#/#' >"$tmp/files"
+dpkg-deb -e "$deb" "$tmp/control"
+
+for f in /usr/bin/pinhole /usr/lib/systemd/system/pinhole.service /usr/lib/sysusers.d/pinhole.conf \
+    /etc/pinhole/pinhole.toml /usr/share/pinhole/recordings/synth-720p-rggb12/recording.toml \
+    /usr/share/pinhole/recordings/synth-720p-rggb12/frame_000.dng \
+    /usr/share/pinhole/recordings/synth-720p-rggb12/camera_info.yaml \
+    /usr/share/doc/pinhole/pinhole.toml.example; do
+    grep -qxF "$f" "$tmp/files" && ok "has $f" || bad "missing $f"
+done
+# Every frame the packaged recording lists is in the package.
+rec=/usr/share/pinhole/recordings/synth-720p-rggb12
+# shellcheck disable=SC2013 # file names without spaces, one a word
+for f in $(sed -n 's/^file = "\(.*\)"/\1/p' recordings/synth-720p-rggb12/recording.toml); do
+    grep -qxF "$rec/$f" "$tmp/files" || bad "the recording lists $f, the package lacks it"
+done
+[[ $(cat "$tmp/control/conffiles" 2>/dev/null) == *"/etc/pinhole/pinhole.toml"* ]] &&
+    ok "conffiles: $(tr '\n' ' ' <"$tmp/control/conffiles")" || bad "/etc/pinhole/pinhole.toml is not a conffile"
+for s in postinst prerm postrm; do
+    [[ -x $tmp/control/$s ]] && ok "maintainer script $s" || bad "no maintainer script $s"
+done
+post=$tmp/control/postinst
+grep -q 'systemd-sysusers.*pinhole.conf' "$post" && ok "postinst runs systemd-sysusers pinhole.conf" ||
+    bad "postinst does not run systemd-sysusers"
+grep -q 'daemon-reload' "$post" && ok "postinst reloads systemd" || bad "postinst has no daemon-reload"
+grep -q 'deb-systemd-helper enable pinhole.service' "$post" && ok "postinst enables pinhole.service" ||
+    bad "postinst does not enable pinhole.service"
+# The user must exist before the service starts.
+if [[ $(grep -n 'systemd-sysusers' "$post" | head -n 1 | cut -d: -f1) -lt $(grep -n 'deb-systemd-invoke' "$post" | head -n 1 | cut -d: -f1) ]]; then
+    ok "postinst creates the user before it starts the service"
+else
+    bad "postinst starts the service before systemd-sysusers runs"
+fi
+depends=$(dpkg-deb -f "$deb" Depends)
+[[ $depends == *libc6* && $depends == *systemd* && $depends == *procps* ]] &&
+    ok "Depends: $depends" || bad "Depends lacks libc6, systemd or procps (/bin/kill): $depends"
+cmp -s <(dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/lib/systemd/system/pinhole.service) packaging/pinhole.service &&
+    ok "the unit is packaging/pinhole.service" || bad "the packaged unit differs from packaging/pinhole.service"
+echo "package: $deb ($(du -h "$deb" | cut -f1), $(wc -l <"$tmp/files") entries)"
+
+if [[ $failures != 0 ]]; then
+    echo "build-deb: $failures check(s) failed" >&2
+    exit 1
+fi
+printf '%s\n' "$deb" >&3

@@ -1,0 +1,198 @@
+#!/bin/bash
+# shellcheck disable=SC2015 # "A && ok || bad": ok never fails
+# The checks vm-test.sh runs inside the VM, as root, under a real systemd (PID 1), from the run's
+# control directory (/run/pinhole-vm, 9p). It installs the .deb there with dpkg and checks
+# pinhole.service as a box would run it. One line per check ("ok   - ..." / "FAIL - ..."), the
+# numbers the report needs ("time: ..."), and "N passed, N failed" at the end; exit status 0 when
+# every check passed.
+set -u
+ctl=/run/pinhole-vm
+export SYSTEMD_PAGER="" SYSTEMD_COLORS=0 LC_ALL=C.UTF-8
+passed=0 failed=0
+ok() {
+    printf 'ok   - %s\n' "$*"
+    passed=$((passed + 1))
+}
+bad() {
+    printf 'FAIL - %s\n' "$*"
+    failed=$((failed + 1))
+}
+info() { printf '       %s\n' "$*"; }
+uptime_s() { cut -d' ' -f1 /proc/uptime; }
+prop() { systemctl show -P "$1" pinhole.service; }
+# wait_for SECONDS COMMAND...: poll COMMAND every 0.2 s until it succeeds; 1 when it never did.
+wait_for() {
+    local end=$(($(date +%s) + $1))
+    shift
+    while ! "$@"; do
+        (($(date +%s) < end)) || return 1
+        sleep 0.2
+    done
+}
+is_active() { [[ $(prop ActiveState) == active ]]; }
+journal_since() { journalctl -u pinhole.service --no-pager -o short-monotonic --after-cursor="$1"; }
+cursor() { journalctl --no-pager -n 0 --show-cursor | sed -n 's/^-- cursor: //p'; }
+# The unit's settings that this run changes, in one drop-in each, removed by undrop.
+dropin() {
+    mkdir -p /etc/systemd/system/pinhole.service.d
+    cat >"/etc/systemd/system/pinhole.service.d/$1.conf"
+    systemctl daemon-reload
+}
+undrop() {
+    rm -f "/etc/systemd/system/pinhole.service.d/$1.conf"
+    systemctl daemon-reload
+}
+
+camera=replay0
+echo "guest: $(systemctl --version | head -n 1), kernel $(uname -r), multi-user.target at $(cat "$ctl/t_ready") s"
+
+# --- install -----------------------------------------------------------------------------
+deb=$(find "$ctl" -maxdepth 1 -name "pinhole_*.deb" | head -n 1)
+[[ -n $deb ]] || {
+    bad "no pinhole_*.deb in the control directory"
+    echo "0 passed, 1 failed"
+    exit 1
+}
+if [[ -s $ctl/pre-install.sh ]]; then
+    # A harness override (vm-test.sh --pre-notify), applied before dpkg starts the service.
+    # shellcheck source=/dev/null
+    . "$ctl/pre-install.sh"
+fi
+t0=$(uptime_s)
+if dpkg -i "$deb" >"$ctl/dpkg.log" 2>&1; then
+    ok "dpkg -i $(basename "$deb") ($(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { printf "%.1f", b - a }') s, which includes starting the service)"
+else
+    bad "dpkg -i failed: $(tail -n 5 "$ctl/dpkg.log")"
+fi
+if id pinhole >/dev/null 2>&1 && id -nG pinhole | grep -qw video; then
+    ok "systemd-sysusers made the user pinhole, in groups: $(id -nG pinhole)"
+else
+    bad "user pinhole missing or not in video: $(id pinhole 2>&1)"
+fi
+[[ $(systemctl is-enabled pinhole.service 2>&1) == enabled ]] && ok "pinhole.service is enabled" ||
+    bad "pinhole.service is $(systemctl is-enabled pinhole.service 2>&1), not enabled"
+
+unit=/usr/lib/systemd/system/pinhole.service
+out=$(systemd-analyze verify --man=no "$unit" 2>&1)
+[[ -z $out ]] && ok "systemd-analyze verify $unit: clean" || bad "systemd-analyze verify: $out"
+report=$(systemd-analyze security --offline=yes --no-pager "$unit" 2>&1)
+sec=$(sed -n 's/.*Overall exposure level for [^:]*: \([0-9.]*\).*/\1/p' <<<"$report")
+if [[ -n $sec ]] && awk -v s="$sec" 'BEGIN { exit !(s <= 2.0) }'; then
+    ok "systemd-analyze security: exposure $sec (at most 2.0); open: $(grep '^✗' <<<"$report" | awk '{ printf "%s %s, ", $2, $NF }')"
+else
+    bad "systemd-analyze security: exposure '${sec:-?}', wanted at most 2.0"
+fi
+
+# --- started and READY -------------------------------------------------------------------
+wait_for 60 is_active || true
+state="$(prop ActiveState)/$(prop SubState)"
+if [[ $state == active/running && $(prop Type) == $(cat "$ctl/expect-type") ]]; then
+    ok "pinhole.service is active/running (Type=$(prop Type)); status: $(prop StatusText)"
+else
+    bad "pinhole.service is $state (Type=$(prop Type)): $(journalctl -u pinhole -n 15 --no-pager)"
+fi
+runtime="$(stat -c '%a %U:%G' /run/pinhole 2>&1)"
+[[ $runtime == "2770 pinhole:pinhole" ]] && ok "/run/pinhole is $runtime" ||
+    bad "/run/pinhole is '$runtime', wanted 2770 pinhole:pinhole"
+
+# --- frames reach a user in group pinhole ------------------------------------------------
+id alice >/dev/null 2>&1 || useradd -G pinhole alice
+subscriber=$(cat "$ctl/subscriber" 2>/dev/null || echo alice)
+subscribe() { # subscribe LOG: 5 frames as $subscriber
+    runuser -u "$subscriber" -- pinhole subscribe "$camera" --count 5 --timeout 60 >"$1" 2>&1
+}
+t0=$(uptime_s)
+if subscribe "$ctl/subscribe-1.txt"; then
+    ok "$subscriber (groups $(id -nG "$subscriber")) read 5 frames of $camera: $(tail -n 1 "$ctl/subscribe-1.txt")"
+    info "time: first subscribe $(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { printf "%.1f", b - a }') s"
+else
+    bad "subscribe as $subscriber: $(tail -n 8 "$ctl/subscribe-1.txt")"
+fi
+
+# --- a lighter config: the rest runs at a frame rate TCG can keep ------------------------
+# The packaged 1280x720 recording develops at about 1 fps in this VM. The remaining checks
+# replay a 320x240 recording (made by vm-test.sh with `pinhole synth`) without undistortion,
+# so that 30 frames before the stall take seconds, not half a minute.
+config=$(cat "$ctl/config-path" 2>/dev/null || echo /etc/pinhole/pinhole.toml)
+mkdir -p /srv/pinhole-test
+cp -r "$ctl/small" /srv/pinhole-test/
+cp "$ctl/light.toml" "$config"
+systemctl restart pinhole.service
+wait_for 60 is_active || true
+if subscribe "$ctl/subscribe-light.txt"; then
+    ok "edited $config, restarted: $(tail -n 1 "$ctl/subscribe-light.txt")"
+else
+    bad "subscribe with the light config: $(tail -n 8 "$ctl/subscribe-light.txt")"
+fi
+
+# --- reload ------------------------------------------------------------------------------
+c=$(cursor)
+pid=$(prop MainPID)
+sed -i 's/^demosaic = "bilinear"/demosaic = "malvar"/' "$config"
+t0=$(uptime_s)
+if systemctl reload pinhole.service; then
+    took=$(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { printf "%.1f", b - a }')
+    sleep 1
+    # The daemon's own lines about the reload (systemd's "Reloading ..." lines do not count).
+    said=$(journal_since "$c" | grep -F "pinhole[$pid]:" | grep -i 'reload')
+    if [[ -n $said && $(prop MainPID) == "$pid" ]] && is_active; then
+        ok "systemctl reload ($took s) applied in the same process: $(tail -n 2 <<<"$said" | sed 's/^.*\]: //' | cut -c1-200 | tr '\n' ' ')"
+    else
+        bad "reload: the daemon logged no reload line, or its process changed ($pid -> $(prop MainPID)): $(journal_since "$c" | tail -n 8)"
+    fi
+else
+    bad "systemctl reload pinhole failed: $(journal_since "$c")"
+fi
+if subscribe "$ctl/subscribe-2.txt"; then
+    ok "frames continue after the reload: $(tail -n 1 "$ctl/subscribe-2.txt")"
+else
+    bad "subscribe after reload: $(tail -n 8 "$ctl/subscribe-2.txt")"
+fi
+
+# --- a stalled pipeline is killed by the watchdog and restarted -----------------------------
+restarts0=$(prop NRestarts)
+c=$(cursor)
+dropin stall <<'EOF'
+[Service]
+Environment=PINHOLE_TEST_STALL_AFTER_FRAMES=30
+WatchdogSec=3s
+EOF
+systemctl restart pinhole.service
+t_start=$(uptime_s)
+# Done when restarted and active again, or when it failed for good (start limit hit).
+restarted() { { (($(prop NRestarts) > restarts0)) && is_active; } || [[ $(prop ActiveState) == failed ]]; }
+if wait_for 180 restarted && is_active; then
+    log=$(journal_since "$c")
+    wd=$(grep -m 1 'Watchdog timeout' <<<"$log")
+    if [[ -n $wd ]]; then
+        t_wd=$(sed -n 's/^\[ *\([0-9.]*\)\].*/\1/p' <<<"$wd")
+        # ActiveEnterTimestampMonotonic: when the restarted service became active (READY).
+        t_up=$(awk -v us="$(prop ActiveEnterTimestampMonotonic)" 'BEGIN { printf "%.2f", us / 1e6 }')
+        ok "watchdog: ${wd#*\]: }; NRestarts $restarts0 -> $(prop NRestarts)"
+        info "time: restart with the stall hook to watchdog kill $(awk -v a="$t_start" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s (WatchdogSec=3s, after 30 frames), watchdog kill to active again $(awk -v a="$t_wd" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s (RestartSec=2s)"
+    else
+        bad "restarted, but no 'Watchdog timeout' in the journal: $log"
+    fi
+else
+    bad "no watchdog restart within 180 s: NRestarts $(prop NRestarts), $(prop ActiveState): $(journal_since "$c" | tail -n 15)"
+fi
+undrop stall
+systemctl restart pinhole.service
+wait_for 60 is_active && ok "active again without the stall hook" || bad "not active after removing the stall hook"
+
+# --- the sandbox kills nothing; a clean stop ---------------------------------------------
+if subscribe "$ctl/subscribe-3.txt"; then
+    ok "frames after the restarts: $(tail -n 1 "$ctl/subscribe-3.txt")"
+else
+    bad "subscribe after the restarts: $(tail -n 8 "$ctl/subscribe-3.txt")"
+fi
+systemctl stop pinhole.service
+result="Result=$(prop Result) ExecMainCode=$(prop ExecMainCode) ExecMainStatus=$(prop ExecMainStatus)"
+# ExecMainCode 1 is CLD_EXITED: the process exited by itself (SIGTERM handled), not killed.
+[[ $result == "Result=success ExecMainCode=1 ExecMainStatus=0" ]] && ok "clean stop: $result" ||
+    bad "stop: $result: $(journalctl -u pinhole -n 10 --no-pager)"
+sys=$(journalctl -b --no-pager | grep -E 'SIGSYS|status=31/SYS|signal=SYS|type=1326|seccomp' || true)
+[[ -z $sys ]] && ok "no seccomp kill (SIGSYS) in the journal" || bad "seccomp: $sys"
+
+echo "$passed passed, $failed failed"
+((failed == 0))
