@@ -34,8 +34,8 @@ need dpkg-shlibdeps dpkg-dev
 
 if [[ -z $deb ]]; then
     if ! cargo deb --version >/dev/null 2>&1; then
-        echo "== installing cargo-deb (cargo install cargo-deb --locked)"
-        cargo install cargo-deb --locked
+        echo "== installing cargo-deb (cargo install cargo-deb --version 3.8.0 --locked)"
+        cargo install cargo-deb --version 3.8.0 --locked
     fi
     echo "== cargo deb --strip (release, --features v4l2; the debug info stays out of the package)"
     out=$(cargo deb --strip 2>&1 | tee /dev/stderr | tail -n 1)

@@ -30,6 +30,17 @@ wait_for() {
     done
 }
 is_active() { [[ $(prop ActiveState) == active ]]; }
+expect_type=$(cat "$ctl/expect-type")
+# up [CAMERA]: the service is up. With Type=notify that is ActiveState=active, which systemd
+# only enters at READY=1 (every camera publishing or waiting for its device). A Type=simple
+# daemon (vm-test.sh --pre-notify) is active at once, so then the daemon's own "publishing
+# pinhole/CAMERA/frames" line in the journal has to say it.
+up() {
+    is_active || return 1
+    [[ $expect_type == notify ]] && return 0
+    journalctl -u pinhole.service --no-pager -o cat _PID="$(prop MainPID)" |
+        grep -qF "publishing pinhole/${1:-$camera}/frames"
+}
 journal_since() { journalctl -u pinhole.service --no-pager -o short-monotonic --after-cursor="$1"; }
 cursor() { journalctl --no-pager -n 0 --show-cursor | sed -n 's/^-- cursor: //p'; }
 # The unit's settings that this run changes, in one drop-in each, removed by undrop.
@@ -84,9 +95,9 @@ else
 fi
 
 # --- started and READY -------------------------------------------------------------------
-wait_for 60 is_active || true
+wait_for 60 up || true
 state="$(prop ActiveState)/$(prop SubState)"
-if [[ $state == active/running && $(prop Type) == $(cat "$ctl/expect-type") ]]; then
+if [[ $state == active/running && $(prop Type) == "$expect_type" ]]; then
     ok "pinhole.service is active/running (Type=$(prop Type)); status: $(prop StatusText)"
 else
     bad "pinhole.service is $state (Type=$(prop Type)): $(journalctl -u pinhole -n 15 --no-pager)"
@@ -118,7 +129,7 @@ mkdir -p /srv/pinhole-test
 cp -r "$ctl/small" /srv/pinhole-test/
 cp "$ctl/light.toml" "$config"
 systemctl restart pinhole.service
-wait_for 60 is_active || true
+wait_for 60 up || true
 if subscribe "$ctl/subscribe-light.txt"; then
     ok "edited $config, restarted: $(tail -n 1 "$ctl/subscribe-light.txt")"
 else
@@ -178,14 +189,33 @@ else
 fi
 undrop stall
 systemctl restart pinhole.service
-wait_for 60 is_active && ok "active again without the stall hook" || bad "not active after removing the stall hook"
+wait_for 60 up && ok "active again without the stall hook" || bad "not active after removing the stall hook"
 
-# --- the sandbox kills nothing; a clean stop ---------------------------------------------
 if subscribe "$ctl/subscribe-3.txt"; then
     ok "frames after the restarts: $(tail -n 1 "$ctl/subscribe-3.txt")"
 else
     bad "subscribe after the restarts: $(tail -n 8 "$ctl/subscribe-3.txt")"
 fi
+
+# --- a camera through the sandbox (DeviceAllow=char-video4linux, group video) -------------
+# vivid, the kernel's virtual camera, is /dev/video0 here (loaded by the initramfs).
+if [[ -c /dev/video0 ]]; then
+    # What udev's 50-udev-default.rules does on a real box (this VM runs no udev).
+    chgrp video /dev/video* /dev/media* 2>/dev/null
+    chmod 0660 /dev/video* /dev/media* 2>/dev/null
+    cp "$ctl/camera.toml" "$config"
+    systemctl restart pinhole.service
+    wait_for 60 up front || true
+    if camera=front subscribe "$ctl/subscribe-camera.txt"; then
+        ok "the V4L2 camera front ($(stat -c '%U:%G %a' /dev/video0) /dev/video0) publishes through the sandbox: $(tail -n 1 "$ctl/subscribe-camera.txt")"
+    else
+        bad "subscribe to the V4L2 camera: $(tail -n 8 "$ctl/subscribe-camera.txt"); $(journalctl -u pinhole -n 8 --no-pager)"
+    fi
+else
+    bad "no /dev/video0 in the VM (vivid not loaded)"
+fi
+
+# --- the sandbox kills nothing; a clean stop ---------------------------------------------
 systemctl stop pinhole.service
 result="Result=$(prop Result) ExecMainCode=$(prop ExecMainCode) ExecMainStatus=$(prop ExecMainStatus)"
 # ExecMainCode 1 is CLD_EXITED: the process exited by itself (SIGTERM handled), not killed.

@@ -83,6 +83,8 @@ cat >"$ctl/light.toml" <<'EOF'
 demosaic = "bilinear"
 [isp.undistort]
 enabled = false
+[publish]
+enabled = true
 [[camera]]
 name = "replay0"
 [camera.source]
@@ -90,6 +92,16 @@ path = "/srv/pinhole-test/small"
 loop = true
 pacing = "fixed"
 rate = 30.0
+EOF
+# Two cameras: the replay and vivid's capture node.
+cat "$ctl/light.toml" - >"$ctl/camera.toml" <<'EOF'
+[[camera]]
+name = "front"
+[camera.source.v4l2]
+device = "/dev/video0"
+format = "RG10"
+size = "320x180"
+fps = 15
 EOF
 install -m 0644 "$here/guest-test.sh" "$ctl/guest-test.sh"
 echo notify >"$ctl/expect-type"
@@ -111,6 +123,20 @@ enabled = false
 [publish]
 enabled = true
 camera = "replay0"
+EOF
+    cat >"$ctl/camera.toml" <<'EOF'
+[source.v4l2]
+device = "/dev/video0"
+format = "RG10"
+size = "320x180"
+fps = 15
+[isp]
+demosaic = "bilinear"
+[isp.undistort]
+enabled = false
+[publish]
+enabled = true
+camera = "front"
 EOF
     cat >"$ctl/pre-install.sh" <<'EOF'
 mkdir -p /etc/systemd/system/pinhole.service.d /etc/pinhole
@@ -142,7 +168,7 @@ args=(
     -accel tcg -M pc -cpu Nehalem -m "$mem" -smp "$smp"
     -nographic -nodefaults -no-reboot -monitor none
     -kernel "$SYSTEMD_VM_KERNEL" -initrd "$SYSTEMD_VM_INITRD"
-    -append "console=ttyS0 quiet loglevel=3 panic=-1 mitigations=off tsc=reliable no_timer_check cryptomgr.notests systemd.show_status=false fsck.mode=skip"
+    -append "console=ttyS0 quiet loglevel=3 panic=-1 mitigations=off tsc=reliable no_timer_check cryptomgr.notests systemd.show_status=false fsck.mode=skip pinhole.vivid=n_devs=1,node_types=0x1"
     -drive "file=$(q "$SYSTEMD_VM_IMAGE"),if=virtio,format=raw,snapshot=on"
     -serial "file:$(q "$run/console.log")"
     -virtfs "local,path=$(q "$ctl"),mount_tag=pinhole.ctl,security_model=none,id=ctl"
