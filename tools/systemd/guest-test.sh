@@ -137,17 +137,19 @@ else
 fi
 
 # --- reload ------------------------------------------------------------------------------
+# What a reload visibly does: a camera added to the config starts publishing, and the one
+# already running goes on in the same process.
 c=$(cursor)
 pid=$(prop MainPID)
-sed -i 's/^demosaic = "bilinear"/demosaic = "malvar"/' "$config"
+cat "$ctl/reload-add.toml" >>"$config"
 t0=$(uptime_s)
 if systemctl reload pinhole.service; then
     took=$(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { printf "%.1f", b - a }')
     sleep 1
     # The daemon's own lines about the reload (systemd's "Reloading ..." lines do not count).
-    said=$(journal_since "$c" | grep -F "pinhole[$pid]:" | grep -i 'reload')
+    said=$(journalctl -u pinhole.service --no-pager -o cat --after-cursor="$c" _PID="$pid" | grep -i 'reload')
     if [[ -n $said && $(prop MainPID) == "$pid" ]] && is_active; then
-        ok "systemctl reload ($took s) applied in the same process: $(tail -n 2 <<<"$said" | sed 's/^.*\]: //' | cut -c1-200 | tr '\n' ' ')"
+        ok "systemctl reload ($took s) applied in the same process: $(tail -n 2 <<<"$said" | cut -c1-200 | tr '\n' ' ')"
     else
         bad "reload: the daemon logged no reload line, or its process changed ($pid -> $(prop MainPID)): $(journal_since "$c" | tail -n 8)"
     fi
@@ -155,9 +157,14 @@ else
     bad "systemctl reload pinhole failed: $(journal_since "$c")"
 fi
 if subscribe "$ctl/subscribe-2.txt"; then
-    ok "frames continue after the reload: $(tail -n 1 "$ctl/subscribe-2.txt")"
+    ok "frames of $camera continue after the reload: $(tail -n 1 "$ctl/subscribe-2.txt")"
 else
     bad "subscribe after reload: $(tail -n 8 "$ctl/subscribe-2.txt")"
+fi
+if camera=replay1 subscribe "$ctl/subscribe-added.txt"; then
+    ok "the camera added by the reload publishes: $(tail -n 1 "$ctl/subscribe-added.txt")"
+else
+    bad "subscribe to the camera added by the reload: $(tail -n 8 "$ctl/subscribe-added.txt")"
 fi
 
 # --- a stalled pipeline is killed by the watchdog and restarted -----------------------------
@@ -179,8 +186,14 @@ if wait_for 180 restarted && is_active; then
         t_wd=$(sed -n 's/^\[ *\([0-9.]*\)\].*/\1/p' <<<"$wd")
         # ActiveEnterTimestampMonotonic: when the restarted service became active (READY).
         t_up=$(awk -v us="$(prop ActiveEnterTimestampMonotonic)" 'BEGIN { printf "%.2f", us / 1e6 }')
+        # The daemon's own "stalled: no frame published for ..." line, logged when it stops
+        # pinging (a stall window of at least 2 s after the last frame).
+        st=$(grep -m 1 'stalled:' <<<"$log")
+        t_st=$(sed -n 's/^\[ *\([0-9.]*\)\].*/\1/p' <<<"$st")
         ok "watchdog: ${wd#*\]: }; NRestarts $restarts0 -> $(prop NRestarts)"
-        info "time: restart with the stall hook to watchdog kill $(awk -v a="$t_start" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s (WatchdogSec=3s, after 30 frames), watchdog kill to active again $(awk -v a="$t_wd" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s (RestartSec=2s)"
+        [[ -n $st ]] && info "the daemon said: ${st#*\]: }"
+        info "time: restart with the stall hook to watchdog kill $(awk -v a="$t_start" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s (30 frames, then WatchdogSec=3s)"
+        info "time: stall reported -> watchdog kill $(awk -v a="${t_st:-nan}" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s, watchdog kill -> active again $(awk -v a="$t_wd" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s (RestartSec=2s + start to READY), stall reported -> active again $(awk -v a="${t_st:-nan}" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s"
     else
         bad "restarted, but no 'Watchdog timeout' in the journal: $log"
     fi

@@ -93,6 +93,16 @@ loop = true
 pacing = "fixed"
 rate = 30.0
 EOF
+# What the reload check adds to the config: a second camera.
+cat >"$ctl/reload-add.toml" <<'EOF'
+[[camera]]
+name = "replay1"
+[camera.source]
+path = "/srv/pinhole-test/small"
+loop = true
+pacing = "fixed"
+rate = 15.0
+EOF
 # Two cameras: the replay and vivid's capture node.
 cat "$ctl/light.toml" - >"$ctl/camera.toml" <<'EOF'
 [[camera]]
@@ -107,6 +117,8 @@ install -m 0644 "$here/guest-test.sh" "$ctl/guest-test.sh"
 echo notify >"$ctl/expect-type"
 if [[ $pre_notify == 1 ]]; then
     echo simple >"$ctl/expect-type"
+    # The single-camera shape has no second camera to add: the reload check fails here.
+    : >"$ctl/reload-add.toml"
     # Without the access work iceoryx2 lets only the daemon's own user in.
     echo pinhole >"$ctl/subscriber"
     echo /etc/pinhole/single.toml >"$ctl/config-path"
