@@ -102,9 +102,11 @@ if [[ $state == active/running && $(prop Type) == "$expect_type" ]]; then
 else
     bad "pinhole.service is $state (Type=$(prop Type)): $(journalctl -u pinhole -n 15 --no-pager)"
 fi
-runtime="$(stat -c '%a %U:%G' /run/pinhole 2>&1)"
-[[ $runtime == "2770 pinhole:pinhole" ]] && ok "/run/pinhole is $runtime" ||
-    bad "/run/pinhole is '$runtime', wanted 2770 pinhole:pinhole"
+for d in /run/pinhole /run/pinhole/iceoryx2; do
+    runtime="$(stat -c '%a %U:%G' "$d" 2>&1)"
+    [[ $runtime == "2770 pinhole:pinhole" ]] && ok "$d is $runtime" ||
+        bad "$d is '$runtime', wanted 2770 pinhole:pinhole"
+done
 
 # --- frames reach a user in group pinhole ------------------------------------------------
 id alice >/dev/null 2>&1 || useradd -G pinhole alice
@@ -147,7 +149,7 @@ if systemctl reload pinhole.service; then
     took=$(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { printf "%.1f", b - a }')
     sleep 1
     # The daemon's own lines about the reload (systemd's "Reloading ..." lines do not count).
-    said=$(journalctl -u pinhole.service --no-pager -o cat --after-cursor="$c" _PID="$pid" | grep -i 'reload')
+    said=$(journalctl --no-pager -o cat --after-cursor="$c" _PID="$pid" | grep -i 'reload')
     if [[ -n $said && $(prop MainPID) == "$pid" ]] && is_active; then
         ok "systemctl reload ($took s) applied in the same process: $(tail -n 2 <<<"$said" | cut -c1-200 | tr '\n' ' ')"
     else

@@ -63,7 +63,8 @@ trap 'exit 143' TERM
 
 ctl=$run/ctl
 mkdir -p "$ctl"
-cp "$deb" "$ctl/"
+[[ $(dpkg-deb -f "$deb" Package) == pinhole ]] || vm_die "$deb is not a pinhole package"
+cp "$deb" "$ctl/pinhole_$(dpkg-deb -f "$deb" Version)_$(dpkg-deb -f "$deb" Architecture).deb"
 # A small recording for the checks after the first (see guest-test.sh), made once with the
 # package's own binary and kept in target/.
 small=$repo/target/systemd-vm/small-320x240
