@@ -149,7 +149,7 @@ if systemctl reload pinhole.service; then
     took=$(awk -v a="$t0" -v b="$(uptime_s)" 'BEGIN { printf "%.1f", b - a }')
     sleep 1
     # The daemon's own lines about the reload (systemd's "Reloading ..." lines do not count).
-    said=$(journalctl --no-pager -o cat --after-cursor="$c" _PID="$pid" | grep -i 'reload')
+    said=$(journal_since "$c" | grep -F "pinhole[$pid]:" | grep -i 'reload' | sed 's/^[^]]*\] [^ ]* [^ ]*: //')
     if [[ -n $said && $(prop MainPID) == "$pid" ]] && is_active; then
         ok "systemctl reload ($took s) applied in the same process: $(tail -n 2 <<<"$said" | cut -c1-200 | tr '\n' ' ')"
     else
