@@ -12,7 +12,8 @@
 #   --console     stream the guest's console (kernel, systemd) to stderr
 #   --keep        keep the run's directory (journal, dpkg log, subscriber output)
 #   --pre-notify  for a daemon without sd_notify: a drop-in with Type=simple, a single-camera
-#                 config, PrivateTmp=no and root as the subscriber (the harness's own debugging)
+#                 config, PrivateTmp=no and user pinhole as the subscriber (the harness's own
+#                 debugging; iceoryx2 0.10 lets only the same user in without share::ipc)
 # Exit status: the guest's (0 when every check passed), 124 on timeout, 125 when the harness
 # itself failed.
 set -euo pipefail
