@@ -349,3 +349,148 @@ fn a_stalled_graph_withholds_the_watchdog_and_a_missing_source_does_not() {
         "a stalled daemon still stops cleanly: {status:?}"
     );
 }
+
+/// GET `path` from `addr` over real HTTP; the body.
+fn http_get(addr: &str, path: &str) -> String {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).unwrap();
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .unwrap();
+    let mut text = String::new();
+    s.read_to_string(&mut text).unwrap();
+    let (head, body) = text.split_once("\r\n\r\n").expect("an HTTP answer");
+    assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+    body.to_string()
+}
+
+/// The value of the sample line `name{labels}` (exact label text) in a scrape.
+fn sample(text: &str, series: &str) -> Option<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(series)?.trim().parse().ok())
+}
+
+#[test]
+fn metrics_and_cameras_show_both_cameras_while_frames_flow() {
+    let dir = tmpdir("metrics");
+    let rec = recording(&dir);
+    let (a, b) = (
+        format!("svcma{}", std::process::id()),
+        format!("svcmb{}", std::process::id()),
+    );
+    let cfg = dir.join("pinhole.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{DEFAULTS}[metrics]\nlisten = \"127.0.0.1:0\"\n{}{}",
+            camera_table(&a, &rec, ""),
+            camera_table(&b, &rec, "")
+        ),
+    )
+    .unwrap();
+    let mut svc = Service::start(&dir, &cfg, &[]);
+    let line = svc.line("metrics on http://");
+    let addr = line
+        .split("http://")
+        .nth(1)
+        .and_then(|r| r.strip_suffix("/metrics"))
+        .expect("the bound address")
+        .to_string();
+    svc.note("READY=1", |n| n.contains("READY=1"));
+    let mut sub = connect(&a);
+    let published = |text: &str, cam: &str| {
+        sample(
+            text,
+            &format!("pinhole_frames_published_total{{camera=\"{cam}\"}}"),
+        )
+    };
+    let first = http_get(&addr, "/metrics");
+    // Frames flow between two scrapes: the counters grow.
+    let t0 = Instant::now();
+    let second = loop {
+        assert!(sub.next_frame(Duration::from_secs(30)).unwrap().is_some());
+        let s = http_get(&addr, "/metrics");
+        let up = |cam: &str| sample(&s, &format!("pinhole_camera_up{{camera=\"{cam}\"}}"));
+        if published(&s, &a) > published(&first, &a)
+            && published(&s, &b) > published(&first, &b)
+            && up(&a) == Some(1.0)
+            && up(&b) == Some(1.0)
+        {
+            break s;
+        }
+        assert!(t0.elapsed() < WAIT, "counters never grew:\n{s}");
+    };
+    for cam in [&a, &b] {
+        assert_eq!(
+            sample(&second, &format!("pinhole_camera_up{{camera=\"{cam}\"}}")),
+            Some(1.0),
+            "{second}"
+        );
+        let n = sample(
+            &second,
+            &format!("pinhole_capture_to_publish_seconds_count{{camera=\"{cam}\"}}"),
+        )
+        .unwrap_or(0.0);
+        assert!(n >= 1.0, "{second}");
+    }
+    assert!(second.contains("pinhole_build_info{"), "{second}");
+    if std::env::var_os("PINHOLE_PRINT_SCRAPE").is_some() {
+        println!("{second}");
+    }
+    // Prometheus' own parser, when CI installed it.
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tools/metrics/check_exposition.py"
+    );
+    let require = std::env::var_os("PINHOLE_REQUIRE_PROMETHEUS_PARSER").is_some_and(|v| v == "1");
+    let mut cmd = Command::new("python3");
+    cmd.arg(script).arg("--cameras").arg(format!("{a},{b}"));
+    if require {
+        cmd.arg("--require");
+    }
+    if let Ok(mut child) = cmd.stdin(Stdio::piped()).stderr(Stdio::piped()).spawn() {
+        use std::io::Write;
+        child
+            .stdin
+            .take()
+            .unwrap()
+            .write_all(second.as_bytes())
+            .unwrap();
+        let out = child.wait_with_output().unwrap();
+        match out.status.code() {
+            Some(0) => {}
+            Some(77) if !require => eprintln!("skipped the Prometheus parser check"),
+            other => panic!(
+                "check_exposition.py: {other:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            ),
+        }
+    } else {
+        assert!(!require, "cannot run python3");
+    }
+
+    // `pinhole cameras` shows each camera's state, rate and subscribers from the daemon.
+    let t0 = Instant::now();
+    loop {
+        let out = Command::new(bin()).arg("cameras").output().unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        let row = |cam: &str| text.lines().find(|l| l.starts_with(cam)).map(str::to_owned);
+        if let (Some(ra), Some(rb)) = (row(&a), row(&b)) {
+            if ra.contains("streaming") && rb.contains("streaming") {
+                // a has our subscriber.
+                let subs: Vec<&str> = ra.split_whitespace().collect();
+                assert!(subs.len() >= 7, "{ra}");
+                break;
+            }
+        }
+        assert!(
+            t0.elapsed() < WAIT,
+            "pinhole cameras never showed both:\n{text}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (status, _) = svc.stop();
+    assert!(status.success());
+}

@@ -41,6 +41,8 @@ pub struct CameraContext {
     pub frames: Option<u64>,
     /// The watchdog test hook (`PINHOLE_TEST_STALL_AFTER_FRAMES`).
     pub stall_after_frames: Option<u64>,
+    /// The `[metrics]` the endpoint was started with (a reload cannot move it).
+    pub metrics_config: crate::metrics::MetricsConfig,
 }
 
 /// How to plan again for the same stream with other settings.
@@ -95,6 +97,8 @@ struct Running {
 /// A camera as the supervisor sees it.
 pub struct CameraShared {
     pub name: String,
+    /// What the Prometheus endpoint shows of this camera.
+    pub metrics: Arc<crate::metrics::CameraMetrics>,
     pub counters: Arc<GraphCounters>,
     /// The runner's own state; while a graph runs, the source's state refines it.
     state: AtomicU8,
@@ -117,9 +121,15 @@ pub struct Camera {
 }
 
 impl Camera {
-    pub fn start(name: &str, config: Config, ctx: CameraContext) -> std::io::Result<Self> {
+    pub fn start(
+        name: &str,
+        config: Config,
+        ctx: CameraContext,
+        metrics: Arc<crate::metrics::CameraMetrics>,
+    ) -> std::io::Result<Self> {
         let shared = Arc::new(CameraShared {
             name: name.to_string(),
+            metrics,
             counters: Arc::new(GraphCounters::default()),
             state: AtomicU8::new(SourceState::Starting as u8),
             reason: Mutex::new(String::new()),
@@ -731,6 +741,7 @@ fn run_graph(
             counters: Some(Arc::clone(&shared.counters)),
             band_pool: Some(Arc::clone(&ctx.band_pool)),
             stall_after_frames: ctx.stall_after_frames,
+            metrics: Some(Arc::clone(&shared.metrics)),
         },
         graph_stop,
     );

@@ -34,19 +34,6 @@ impl DaemonSettings {
     }
 }
 
-/// `[metrics]` (placeholder until the metrics module lands).
-#[derive(Clone, Debug, Default, Deserialize, PartialEq)]
-#[serde(deny_unknown_fields, default)]
-pub struct MetricsConfig {
-    pub listen: Option<String>,
-}
-
-impl MetricsConfig {
-    pub fn validate(&self) -> Result<()> {
-        Ok(())
-    }
-}
-
 /// One camera: its name (service names `pinhole/<name>/...`) and its full config.
 #[derive(Clone, Debug, PartialEq)]
 pub struct CameraConfig {
@@ -59,7 +46,7 @@ pub struct CameraConfig {
 pub struct DaemonConfig {
     pub cameras: Vec<CameraConfig>,
     pub daemon: DaemonSettings,
-    pub metrics: MetricsConfig,
+    pub metrics: crate::metrics::MetricsConfig,
 }
 
 /// Keys a camera table may have besides the sections of `Config`.
@@ -95,9 +82,9 @@ impl DaemonConfig {
             None => DaemonSettings::default(),
         };
         let metrics = match doc.remove("metrics") {
-            Some(v) => MetricsConfig::deserialize(v)
+            Some(v) => crate::metrics::MetricsConfig::deserialize(v)
                 .map_err(|e| Error::config(key_of(&e, "metrics"), clean(&e)))?,
-            None => MetricsConfig::default(),
+            None => crate::metrics::MetricsConfig::default(),
         };
         metrics.validate()?;
         if daemon.workers > crate::graph::bands::MAX_BANDS {

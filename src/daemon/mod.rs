@@ -121,6 +121,7 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         band_pool: Arc::new(BandPool::for_stages(workers)),
         frames: opts.frames,
         stall_after_frames,
+        metrics_config: cfg.metrics.clone(),
     };
     log.info(
         None,
@@ -138,10 +139,29 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
             }
         ),
     );
+    let metrics = Arc::new(crate::metrics::Metrics::new());
+    let metrics_stop = Arc::new(AtomicBool::new(false));
+    let server = match cfg.metrics.listen_addr()? {
+        Some(addr) => {
+            let (bound, handle) = crate::metrics::serve(
+                &addr.to_string(),
+                Arc::clone(&metrics),
+                Arc::clone(&metrics_stop),
+            )?;
+            log.info(None, &format!("metrics on http://{bound}/metrics"));
+            Some(handle)
+        }
+        None => None,
+    };
     let mut cameras: BTreeMap<String, Camera> = BTreeMap::new();
     for c in &cfg.cameras {
-        let cam = Camera::start(&c.name, c.config.clone(), ctx.clone())
-            .map_err(|e| Error::Invalid(format!("starting camera {}: {e}", c.name)))?;
+        let cam = Camera::start(
+            &c.name,
+            c.config.clone(),
+            ctx.clone(),
+            metrics.camera(&c.name),
+        )
+        .map_err(|e| Error::Invalid(format!("starting camera {}: {e}", c.name)))?;
         cameras.insert(c.name.clone(), cam);
     }
 
@@ -160,7 +180,7 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         }
         if hup.swap(false, Ordering::Relaxed) {
             outcome.reloads += 1;
-            reload(&opts, &notifier, &log, &ctx, &mut cameras);
+            reload(&opts, &notifier, &log, &ctx, &metrics, &mut cameras);
             // A reload may have been asked during `load` (systemctl reload twice): look again
             // at once, the flag is still set.
         }
@@ -182,6 +202,15 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
             }
             log_bad_frames(&log, &cameras, &mut bad_seen);
             publish_status(&log, &cameras, &mut published, dt);
+        }
+        for c in cameras.values() {
+            c.shared.metrics.set_state(match c.shared.state() {
+                SourceState::Starting => crate::metrics::CameraState::Starting,
+                SourceState::Streaming => crate::metrics::CameraState::Streaming,
+                SourceState::Waiting => crate::metrics::CameraState::Waiting,
+                SourceState::Failed => crate::metrics::CameraState::Failed,
+                SourceState::Stopped => crate::metrics::CameraState::Stopped,
+            });
         }
         // The watchdog: pinged at half its timeout while nothing has stalled.
         let now_ns = crate::clock::monotonic_ns();
@@ -248,6 +277,10 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
     for (_, c) in std::mem::take(&mut cameras) {
         c.join();
     }
+    metrics_stop.store(true, Ordering::Relaxed);
+    if let Some(h) = server {
+        let _ = h.join();
+    }
     Ok(outcome)
 }
 
@@ -258,6 +291,7 @@ fn reload(
     notifier: &Notifier,
     log: &Arc<Log>,
     ctx: &CameraContext,
+    metrics: &Arc<crate::metrics::Metrics>,
     cameras: &mut BTreeMap<String, Camera>,
 ) {
     let t0 = Instant::now();
@@ -277,6 +311,9 @@ fn reload(
         }
     };
     let mut said = Vec::new();
+    if cfg.metrics != ctx.metrics_config {
+        said.push("[metrics] changes take effect at the next start".to_string());
+    }
     // Removed cameras stop; their services go with their publishers.
     let gone: Vec<String> = cameras
         .keys()
@@ -286,6 +323,7 @@ fn reload(
     for name in gone {
         if let Some(c) = cameras.remove(&name) {
             c.join();
+            metrics.remove_camera(&name);
             said.push(format!("{name}: removed"));
         }
     }
@@ -304,7 +342,12 @@ fn reload(
                     );
                 }
             },
-            None => match Camera::start(&c.name, c.config.clone(), ctx.clone()) {
+            None => match Camera::start(
+                &c.name,
+                c.config.clone(),
+                ctx.clone(),
+                metrics.camera(&c.name),
+            ) {
                 Ok(cam) => {
                     cameras.insert(c.name.clone(), cam);
                     said.push(format!("{}: added", c.name));
@@ -363,6 +406,8 @@ fn status_line(cameras: &BTreeMap<String, Camera>) -> String {
 struct StatusOut {
     publisher: Option<crate::share::StatusPublisher>,
     frames: u64,
+    /// The source's reconnect count last seen (it restarts at 0 with a new source).
+    reconnects: u64,
 }
 
 /// Refreshes every camera's status service (`pinhole cameras` reads it).
@@ -385,6 +430,7 @@ fn publish_status(
                 }
             },
             frames,
+            reconnects: 0,
         });
         let fps = if dt > 0.0 {
             frames.saturating_sub(entry.frames) as f64 / dt
@@ -412,6 +458,13 @@ fn publish_status(
         if let Some(p) = &entry.publisher {
             let _ = p.publish(&status);
         }
+        let m = &s.metrics;
+        m.set_subscribers(status.subscribers as usize);
+        let reconnects = status.reconnects;
+        for _ in entry.reconnects.min(reconnects)..reconnects {
+            m.reconnect();
+        }
+        entry.reconnects = reconnects;
     }
 }
 

@@ -48,6 +48,8 @@ pub struct GraphOptions {
     /// Test hook for the service watchdog: after this many frames the develop stage stops
     /// making progress (it waits, still honouring `stop`), as a hung stage would.
     pub stall_after_frames: Option<u64>,
+    /// Where the daemon's Prometheus endpoint reads this camera's per-frame figures.
+    pub metrics: Option<Arc<crate::metrics::CameraMetrics>>,
 }
 
 impl Default for GraphOptions {
@@ -60,6 +62,7 @@ impl Default for GraphOptions {
             counters: None,
             band_pool: None,
             stall_after_frames: None,
+            metrics: None,
         }
     }
 }
@@ -272,6 +275,7 @@ pub fn run(
         let warnings = Arc::clone(&warnings);
         let on_bad = opts.on_bad_frame;
         let out = Arc::clone(&raw_link);
+        let metrics = opts.metrics.clone();
         handles.push(spawn("pinhole-source", move || {
             out.register_producer();
             let _close = CloseOnDrop(&*out);
@@ -289,6 +293,9 @@ pub fn run(
                         seq += 1;
                         let msg = e.to_string();
                         counters.note_bad(&msg);
+                        if let Some(m) = &metrics {
+                            m.dropped(crate::metrics::DropReason::Bad);
+                        }
                         if let Ok(mut w) = warnings.lock() {
                             if w.len() < 16 {
                                 w.push(msg.clone());
@@ -314,6 +321,12 @@ pub fn run(
                 counters
                     .driver_dropped
                     .fetch_add(driver_new, Ordering::Relaxed);
+                if let Some(m) = &metrics {
+                    m.frame_captured();
+                    if driver_new > 0 {
+                        m.driver_dropped(driver_new);
+                    }
+                }
                 let info = FrameInfo {
                     sequence: seq,
                     resumed: captured.resumed,
@@ -335,7 +348,11 @@ pub fn run(
                 };
                 seq += 1;
                 counters.frames_in.fetch_add(1, Ordering::Relaxed);
-                stats.record(t0.elapsed(), out.len());
+                let took = t0.elapsed();
+                stats.record(took, out.len());
+                if let Some(m) = &metrics {
+                    m.stage_time(crate::metrics::Stage::Source, took);
+                }
                 let msg = RawMsg {
                     pixels: captured.pixels,
                     info,
@@ -344,6 +361,9 @@ pub fn run(
                     // Never block a live camera: make room by dropping the oldest waiting frame.
                     if out.send_dropping_oldest(msg).is_some() {
                         counters.dropped.fetch_add(1, Ordering::Relaxed);
+                        if let Some(m) = &metrics {
+                            m.dropped(crate::metrics::DropReason::Pipeline);
+                        }
                     }
                 } else if !out.send(msg, &stop) {
                     break;
@@ -384,6 +404,7 @@ pub fn run(
             recalibration: opts.recalibration.clone(),
             replan: opts.replan.clone(),
             stall_after: opts.stall_after_frames,
+            metrics: opts.metrics.clone(),
             feedback: feedback.clone(),
             live,
         };
@@ -474,6 +495,7 @@ struct StageCtx {
     recalibration: Option<Arc<RectificationSlot>>,
     replan: Option<Arc<PlanSlot>>,
     stall_after: Option<u64>,
+    metrics: Option<Arc<crate::metrics::CameraMetrics>>,
     /// A live source that wants exposure statistics from the develop stage.
     feedback: Option<Arc<crate::sources::Feedback>>,
     /// Frames come from a camera: estimated white balance is smoothed over frames.
@@ -517,6 +539,9 @@ fn stage_loop(
     // the run ends when `on_bad_frame = "stop"` (returns true then).
     let bad_frame = |msg: String| {
         ctx.counters.note_bad(&msg);
+        if let Some(m) = &ctx.metrics {
+            m.dropped(crate::metrics::DropReason::Bad);
+        }
         if ctx.on_bad == OnBadFrame::Stop {
             fail(msg);
             return true;
@@ -752,15 +777,35 @@ fn stage_loop(
         // Input buffers go back to their pool before we wait on the next stage.
         drop(rgb);
         drop(raw);
-        stats.record(t0.elapsed(), queued);
+        let took = t0.elapsed();
+        stats.record(took, queued);
+        if let Some(m) = &ctx.metrics {
+            let stage = match step {
+                Step::Develop => crate::metrics::Stage::Develop,
+                Step::Denoise => crate::metrics::Stage::Denoise,
+                Step::Undistort => crate::metrics::Stage::Undistort,
+            };
+            m.stage_time(stage, took);
+        }
 
         if let Some(s) = sink.as_mut() {
+            let t_pub = Instant::now();
             match s.commit(&info) {
                 Ok(()) => {
                     ctx.counters.frames_out.fetch_add(1, Ordering::Relaxed);
+                    if let Some(m) = &ctx.metrics {
+                        m.stage_time(crate::metrics::Stage::Publish, t_pub.elapsed());
+                        let now = crate::clock::monotonic_ns();
+                        m.frame_published(Duration::from_nanos(
+                            now.saturating_sub(info.capture_monotonic_ns),
+                        ));
+                    }
                 }
                 Err(e) => {
                     ctx.counters.failed.fetch_add(1, Ordering::Relaxed);
+                    if let Some(m) = &ctx.metrics {
+                        m.dropped(crate::metrics::DropReason::Failed);
+                    }
                     fail(format!("sink: {e}"));
                     break;
                 }

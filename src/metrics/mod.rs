@@ -447,6 +447,12 @@ pub struct CameraMetrics {
     state: [Gauge; CameraState::ALL.len()],
 }
 
+impl std::fmt::Debug for CameraMetrics {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "CameraMetrics({})", self.name())
+    }
+}
+
 impl CameraMetrics {
     fn new(f: &Families, name: &Arc<str>) -> Self {
         let one = CameraLabel {
