@@ -24,6 +24,8 @@ pub mod graph;
 #[cfg(feature = "daemon")]
 pub mod isp;
 #[cfg(feature = "daemon")]
+pub mod panic_guard;
+#[cfg(feature = "daemon")]
 pub mod quality;
 #[cfg(feature = "daemon")]
 pub mod raw;

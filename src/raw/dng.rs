@@ -502,3 +502,149 @@ fn storage(c: &Ctx<'_, '_>, w: usize, h: usize) -> Result<Storage> {
         rows_per_strip,
     })
 }
+
+/// Most samples a decoder may be asked to allocate for one image (a 100 MP frame of three
+/// samples per pixel), counting the padding of partial edge tiles.
+pub const MAX_DECODE_SAMPLES: u64 = 3 * MAX_PIXELS;
+
+/// Compression codes rawler takes as the raw image's (its DNG decoder's choice of directory).
+const DECODER_COMPRESSIONS: [u64; 5] = [1, 7, 8, 0x884c, 52546];
+const COMPRESSION_JPEG: u64 = 7;
+
+/// Refuses, before rawler or rawloader sees the file, what would make either allocate more than
+/// the file can justify. They choose the raw directory by their own rules and size their buffers
+/// from its tags (edge tiles padded to whole tiles) and, for lossless JPEG, from the frame size
+/// in each tile's own SOF header, which a corrupt file can set to 65535x65535 with four
+/// components (a 34 GB buffer). So every directory either decoder might pick is checked: image
+/// and tile sizes within [`MAX_DECODE_SAMPLES`], every strip or tile inside the file, and each
+/// JPEG tile's SOF no larger than the tile it fills.
+pub fn check_for_decoders(tiff: &Tiff<'_>) -> Result<()> {
+    for ifd in &tiff.ifds {
+        let Some(compression) = ifd.get(COMPRESSION) else {
+            continue;
+        };
+        let first = |tag: u16| -> Result<Option<u64>> {
+            Ok(ifd
+                .get(tag)
+                .map(|e| tiff.uints(e))
+                .transpose()?
+                .and_then(|v| v.first().copied()))
+        };
+        let compression = tiff.uints(compression)?.first().copied().unwrap_or(1);
+        let subsampled = first(NEW_SUBFILE_TYPE)?.unwrap_or(0) & 1 != 0;
+        if subsampled || !DECODER_COMPRESSIONS.contains(&compression) {
+            continue;
+        }
+        check_directory(tiff, ifd, compression, &first)?;
+    }
+    Ok(())
+}
+
+fn check_directory(
+    tiff: &Tiff<'_>,
+    ifd: &Ifd,
+    compression: u64,
+    first: &dyn Fn(u16) -> Result<Option<u64>>,
+) -> Result<()> {
+    let fail = |m: String| Error::format(tiff.name, m);
+    let w = first(IMAGE_WIDTH)?.unwrap_or(0);
+    let h = first(IMAGE_LENGTH)?.unwrap_or(0);
+    let spp = first(SAMPLES_PER_PIXEL)?.unwrap_or(1);
+    if !(1..=4).contains(&spp) {
+        return Err(fail(format!(
+            "an image directory has {spp} samples per pixel (1 to 4 expected); the file is corrupt"
+        )));
+    }
+    let too_big = |what: &str, samples: u64| {
+        fail(format!(
+            "an image directory's {what} needs {samples} samples, above the limit of \
+             {MAX_DECODE_SAMPLES}; the header is corrupt or the file is not a camera frame"
+        ))
+    };
+    // Tiles (or strips: full-width tiles `rows_per_strip` high) as (width, height) in pixels.
+    let (chunk_w, chunk_h, offsets, counts) =
+        if let (Some(o), Some(c)) = (ifd.get(TILE_OFFSETS), ifd.get(TILE_BYTE_COUNTS)) {
+            let tw = first(TILE_WIDTH)?.unwrap_or(0);
+            let th = first(TILE_LENGTH)?.unwrap_or(0);
+            if tw == 0 || th == 0 {
+                return Err(fail(format!("DNG tile size {tw}x{th} is invalid")));
+            }
+            (tw, th, tiff.uints(o)?, tiff.uints(c)?)
+        } else if let (Some(o), Some(c)) = (ifd.get(STRIP_OFFSETS), ifd.get(STRIP_BYTE_COUNTS)) {
+            let rows = first(ROWS_PER_STRIP)?.unwrap_or(h).clamp(1, h.max(1));
+            (w, rows, tiff.uints(o)?, tiff.uints(c)?)
+        } else {
+            return Ok(());
+        };
+    let padded_w = w.div_ceil(chunk_w.max(1)).saturating_mul(chunk_w);
+    let padded_h = h.div_ceil(chunk_h.max(1)).saturating_mul(chunk_h);
+    let samples = padded_w.saturating_mul(padded_h).saturating_mul(spp);
+    if samples > MAX_DECODE_SAMPLES {
+        return Err(too_big(
+            &format!("{w}x{h} image in {chunk_w}x{chunk_h} tiles"),
+            samples,
+        ));
+    }
+    let chunk_samples = chunk_w.saturating_mul(chunk_h).saturating_mul(spp);
+    for (i, (&off, &len)) in offsets.iter().zip(&counts).enumerate() {
+        let end = off.saturating_add(len);
+        if end > tiff.bytes.len() as u64 {
+            return Err(fail(format!(
+                "file is truncated: strip or tile {i} needs bytes {off}..{end} but the file has {} \
+                 bytes",
+                tiff.bytes.len()
+            )));
+        }
+        if compression == COMPRESSION_JPEG {
+            let data = &tiff.bytes[off as usize..end as usize];
+            if let Some((sw, sh, comps)) = jpeg_frame_size(data) {
+                let sof = sw.saturating_mul(sh).saturating_mul(comps);
+                if sof > chunk_samples.saturating_mul(2) || sh == 0 {
+                    return Err(fail(format!(
+                        "JPEG data of strip or tile {i} claims a {sw}x{sh} frame of {comps} \
+                         components for a {chunk_w}x{chunk_h} tile of {spp} samples per pixel; \
+                         the file is corrupt"
+                    )));
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Width, height and component count from the first SOF segment of JPEG data (any SOFn), when
+/// there is one before the first scan.
+fn jpeg_frame_size(d: &[u8]) -> Option<(u64, u64, u64)> {
+    if d.get(0..2)? != [0xFF, 0xD8] {
+        return None;
+    }
+    let mut at = 2;
+    loop {
+        while d.get(at) == Some(&0xFF) && d.get(at + 1) == Some(&0xFF) {
+            at += 1;
+        }
+        if *d.get(at)? != 0xFF {
+            return None;
+        }
+        let m = *d.get(at + 1)?;
+        match m {
+            0x01 | 0xD0..=0xD7 => {
+                at += 2;
+                continue;
+            }
+            0xDA | 0xD9 => return None,
+            _ => {}
+        }
+        let len = usize::from(u16::from_be_bytes([*d.get(at + 2)?, *d.get(at + 3)?]));
+        if matches!(m, 0xC0..=0xCF) && !matches!(m, 0xC4 | 0xC8 | 0xCC) {
+            let f = d.get(at + 4..at + 10)?;
+            let height = u64::from(u16::from_be_bytes([f[1], f[2]]));
+            let width = u64::from(u16::from_be_bytes([f[3], f[4]]));
+            return Some((width, height, u64::from(f[5])));
+        }
+        if len < 2 {
+            return None;
+        }
+        at += 2 + len;
+    }
+}

@@ -7,8 +7,9 @@
 //!   rpicam-still's 16-bit) are unpacked by our own reader (`unpack`), because rawloader
 //!   silently mis-decodes packed PiDNG strips and rawler refuses rpicam-still's files;
 //! - compressed data (lossless JPEG, lossy LinearRaw, ...) goes to rawler, then rawloader
-//!   where rawler refuses; both run under `catch_unwind` since a corrupt bitstream can make a
-//!   decoder panic, and their output size is checked against the header we validated.
+//!   where rawler refuses; both run under `panic_guard::catch_quiet` since a corrupt bitstream
+//!   can make a decoder panic (the panic's message goes into our one-line error, not to
+//!   stderr), and their output size is checked against the header we validated.
 
 pub mod dng;
 pub mod tiff;
@@ -18,8 +19,8 @@ pub mod writer;
 pub use writer::{encode_dng, encode_dng_into, write_dng, DngWriteOptions, Margins};
 
 use crate::frame::RawFrame;
+use crate::panic_guard::catch_quiet;
 use crate::{Error, Result};
-use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::Path;
 
 /// Decodes a DNG file into a frame cropped to its ActiveArea.
@@ -35,7 +36,7 @@ pub fn decode_bytes(bytes: &[u8], name: &Path) -> Result<RawFrame> {
     let mut data = if info.compression == 1 {
         unpack::read(&tiff, &info)?
     } else {
-        decode_compressed(bytes, name, &info)?
+        decode_compressed(&tiff, &info)?
     };
     if info.compression == 1 {
         if let Some(table) = &info.linearization {
@@ -58,11 +59,13 @@ pub fn decode_bytes(bytes: &[u8], name: &Path) -> Result<RawFrame> {
 }
 
 /// Samples of a compressed raw image via rawler, then rawloader, cropped to the active area.
-fn decode_compressed(bytes: &[u8], name: &Path, info: &dng::DngInfo) -> Result<Vec<u16>> {
-    let rawler_result = catch_unwind(AssertUnwindSafe(|| {
+fn decode_compressed(tiff: &tiff::Tiff<'_>, info: &dng::DngInfo) -> Result<Vec<u16>> {
+    let (bytes, name) = (tiff.bytes, tiff.name);
+    dng::check_for_decoders(tiff)?;
+    let rawler_result = catch_quiet(|| {
         let src = rawler::rawsource::RawSource::new_from_slice(bytes);
         rawler::decode(&src, &rawler::decoders::RawDecodeParams::default())
-    }));
+    });
     let rawler_err = match rawler_result {
         Ok(Ok(img)) => match img.data {
             rawler::RawImageData::Integer(v) => {
@@ -73,11 +76,9 @@ fn decode_compressed(bytes: &[u8], name: &Path, info: &dng::DngInfo) -> Result<V
             }
         },
         Ok(Err(e)) => e.to_string(),
-        Err(_) => "rawler panicked on this file".to_string(),
+        Err(panic) => format!("rawler failed on this file ({panic})"),
     };
-    let loader_result = catch_unwind(AssertUnwindSafe(|| {
-        rawloader::decode(&mut std::io::Cursor::new(bytes))
-    }));
+    let loader_result = catch_quiet(|| rawloader::decode(&mut std::io::Cursor::new(bytes)));
     let loader_err = match loader_result {
         Ok(Ok(img)) => match img.data {
             rawloader::RawImageData::Integer(v) => {
@@ -88,16 +89,28 @@ fn decode_compressed(bytes: &[u8], name: &Path, info: &dng::DngInfo) -> Result<V
             }
         },
         Ok(Err(e)) => e.to_string(),
-        Err(_) => "rawloader panicked on this file".to_string(),
+        Err(panic) => format!("rawloader failed on this file ({panic})"),
     };
     Err(Error::format(
         name,
         format!(
-            "cannot decode the compressed raw image (DNG compression {}): rawler: {rawler_err}; \
-             rawloader: {loader_err}",
-            info.compression
+            "cannot decode the compressed raw image (DNG compression {}): rawler: {}; \
+             rawloader: {}",
+            info.compression,
+            one_line(&rawler_err),
+            one_line(&loader_err)
         ),
     ))
+}
+
+/// A decoder's message on one line (rawler's can span several), so that the error stays one.
+fn one_line(message: &str) -> String {
+    message
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect::<Vec<_>>()
+        .join(" ")
 }
 
 /// Checks a decoder's output against the validated header and crops it to the active area.

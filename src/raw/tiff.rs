@@ -62,6 +62,7 @@ fn type_size(typ: u16) -> Option<usize> {
 }
 
 pub const TAG_SUB_IFDS: u16 = 330;
+pub const TAG_EXIF_IFD: u16 = 34665;
 
 impl<'a> Tiff<'a> {
     pub fn parse(bytes: &'a [u8], name: &'a Path) -> Result<Self> {
@@ -87,10 +88,19 @@ impl<'a> Tiff<'a> {
             name,
         };
         let first = tiff.u32_at(4)? as usize;
-        let mut queue: Vec<usize> = vec![first];
+        // (offset, reached through a next-directory pointer)
+        let mut queue: Vec<(usize, bool)> = vec![(first, true)];
         let mut seen: Vec<usize> = Vec::new();
-        while let Some(off) = queue.pop() {
-            if off == 0 || seen.contains(&off) {
+        while let Some((off, chained)) = queue.pop() {
+            if off == 0 {
+                continue;
+            }
+            if seen.contains(&off) {
+                // rawler follows next-directory pointers without a limit, so a chain that
+                // loops would make it read the same directory until memory runs out.
+                if chained {
+                    return Err(fail("corrupt TIFF: the chain of image directories loops"));
+                }
                 continue;
             }
             if seen.len() >= MAX_IFDS {
@@ -102,16 +112,28 @@ impl<'a> Tiff<'a> {
             let (ifd, next) = tiff.read_ifd(off)?;
             // SubIFDs are visited before the next IFD0-chain entry so the raw image of a
             // preview-first DNG is found in discovery order.
-            let subs: Vec<usize> = match ifd.get(TAG_SUB_IFDS) {
-                Some(e) => tiff.uints(e)?.into_iter().map(|v| v as usize).collect(),
-                None => Vec::new(),
-            };
+            // The EXIF directory too: we read nothing from it, but the decoders do, so its
+            // entries are bounds-checked like the others.
+            let mut subs: Vec<usize> = Vec::new();
+            for tag in [TAG_SUB_IFDS, TAG_EXIF_IFD] {
+                if let Some(e) = ifd.get(tag) {
+                    // rawler parses every listed offset, repeats included: a list of
+                    // thousands of copies of one directory would make it hold that many.
+                    if e.count > MAX_IFDS {
+                        return Err(fail(&format!(
+                            "corrupt TIFF: a directory lists {} sub-directories",
+                            e.count
+                        )));
+                    }
+                    subs.extend(tiff.uints(e)?.into_iter().map(|v| v as usize));
+                }
+            }
             tiff.ifds.push(ifd);
             if next != 0 {
-                queue.push(next);
+                queue.push((next, true));
             }
             for s in subs.into_iter().rev() {
-                queue.push(s);
+                queue.push((s, false));
             }
         }
         Ok(tiff)
@@ -165,7 +187,15 @@ impl<'a> Tiff<'a> {
             let typ = self.u16_at(at + 2)?;
             let count = self.u32_at(at + 4)? as usize;
             let Some(size) = type_size(typ) else {
-                // Unknown types are legal TIFF (readers must skip them).
+                // Unknown types are legal TIFF (readers must skip them), but rawler reads
+                // their `count` bytes into a buffer it allocates first: refuse a count that
+                // no file this size can hold.
+                if count > self.bytes.len() {
+                    return Err(self.fail(format!(
+                        "corrupt TIFF: tag {tag} of unknown type {typ} claims {count} bytes in a                          file of {}",
+                        self.bytes.len()
+                    )));
+                }
                 continue;
             };
             let len = count.checked_mul(size).ok_or_else(|| {
