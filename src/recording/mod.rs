@@ -163,7 +163,34 @@ impl Recording {
 
     fn read_index(index: &Path) -> Result<Recording> {
         let text = std::fs::read_to_string(index).map_err(|e| Error::io(index, e))?;
-        let parsed: IndexFile = toml::from_str(&text)
+        let rec = Self::parse_index(&text, index)?;
+        for (i, f) in rec.frames.iter().enumerate() {
+            if !f.path.is_file() {
+                return Err(Error::format(
+                    index,
+                    format!(
+                        "frames[{i}].file names {}, which does not exist",
+                        f.path.display()
+                    ),
+                ));
+            }
+        }
+        if let Some(p) = &rec.calibration {
+            if !p.is_file() {
+                return Err(Error::format(
+                    index,
+                    format!("calibration names {}, which does not exist", p.display()),
+                ));
+            }
+        }
+        Ok(rec)
+    }
+
+    /// Parses and checks the text of the index at `index` (used in messages, and its
+    /// directory to resolve file names) without looking at the files it names: whether they
+    /// exist is `open`'s check. Separate so that the parser can be fuzzed without a disk.
+    pub fn parse_index(text: &str, index: &Path) -> Result<Recording> {
+        let parsed: IndexFile = toml::from_str(text)
             .map_err(|e| Error::format(index, format!("invalid recording index: {e}")))?;
         let dir = index.parent().unwrap_or(Path::new(".")).to_path_buf();
         if parsed.frames.is_empty() {
@@ -179,15 +206,6 @@ impl Recording {
                 return Err(Error::format(index, format!("frames[{i}].file is empty")));
             }
             let p = dir.join(&f.file);
-            if !p.is_file() {
-                return Err(Error::format(
-                    index,
-                    format!(
-                        "frames[{i}].file names {}, which does not exist",
-                        p.display()
-                    ),
-                ));
-            }
             if let Some(prev) = last {
                 if f.timestamp_ns <= prev {
                     return Err(Error::format(
@@ -222,16 +240,7 @@ impl Recording {
             });
         }
         let calibration = match parsed.calibration {
-            Some(c) => {
-                let p = dir.join(&c);
-                if !p.is_file() {
-                    return Err(Error::format(
-                        index,
-                        format!("calibration names {}, which does not exist", p.display()),
-                    ));
-                }
-                Some(p)
-            }
+            Some(c) => Some(dir.join(&c)),
             None => None,
         };
         if let Some(fps) = parsed.fps.filter(|f| !(f.is_finite() && *f > 0.0)) {
