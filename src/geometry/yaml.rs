@@ -49,6 +49,10 @@ struct Line {
     text: String,
 }
 
+/// Deepest nesting of collections accepted (calibration files nest three levels): the parser
+/// recurses per level, so a hostile file of a few megabytes of `[` must not exhaust the stack.
+const MAX_DEPTH: usize = 64;
+
 /// A parse error: line (1-based) and message.
 pub(crate) type ParseError = (usize, String);
 
@@ -82,7 +86,7 @@ pub(crate) fn parse(text: &str) -> Result<Node, ParseError> {
     }
     let mut i = 0;
     let indent = lines[0].indent;
-    let node = parse_block(&mut lines, &mut i, indent)?;
+    let node = parse_block(&mut lines, &mut i, indent, 0)?;
     if i < lines.len() {
         return Err((
             lines[i].no,
@@ -112,8 +116,16 @@ fn is_seq_item(text: &str) -> bool {
     text == "-" || text.starts_with("- ")
 }
 
-fn parse_block(lines: &mut [Line], i: &mut usize, indent: usize) -> Result<Node, ParseError> {
+fn parse_block(
+    lines: &mut [Line],
+    i: &mut usize,
+    indent: usize,
+    depth: usize,
+) -> Result<Node, ParseError> {
     let start = lines[*i].no;
+    if depth > MAX_DEPTH {
+        return Err((start, format!("nested deeper than {MAX_DEPTH} levels")));
+    }
     if is_seq_item(&lines[*i].text) {
         let mut items = Vec::new();
         while *i < lines.len() && lines[*i].indent == indent && is_seq_item(&lines[*i].text) {
@@ -121,16 +133,16 @@ fn parse_block(lines: &mut [Line], i: &mut usize, indent: usize) -> Result<Node,
             let rest = lines[*i].text[1..].trim_start().to_string();
             if rest.is_empty() {
                 *i += 1;
-                items.push(nested_or_null(lines, i, indent, no)?);
+                items.push(nested_or_null(lines, i, indent, no, depth)?);
             } else if split_key(&rest).is_some() && !rest.starts_with(['[', '{', '"', '\'']) {
                 // "- key: value": a mapping whose keys line up with the text after "- ".
                 let offset = lines[*i].text.len() - rest.len();
                 lines[*i].indent = indent + offset;
                 lines[*i].text = rest;
                 let inner = lines[*i].indent;
-                items.push(parse_block(lines, i, inner)?);
+                items.push(parse_block(lines, i, inner, depth + 1)?);
             } else {
-                items.push(parse_inline(&rest, lines, i, no)?);
+                items.push(parse_inline(&rest, lines, i, no, depth)?);
             }
         }
         return Ok(Node::new(Value::Seq(items), start));
@@ -155,12 +167,12 @@ fn parse_block(lines: &mut [Line], i: &mut usize, indent: usize) -> Result<Node,
         let mut node = if rest.is_empty() {
             *i += 1;
             if *i < lines.len() && lines[*i].indent == indent && is_seq_item(&lines[*i].text) {
-                parse_block(lines, i, indent)?
+                parse_block(lines, i, indent, depth + 1)?
             } else {
-                nested_or_null(lines, i, indent, no)?
+                nested_or_null(lines, i, indent, no, depth)?
             }
         } else {
-            parse_inline(rest, lines, i, no)?
+            parse_inline(rest, lines, i, no, depth)?
         };
         if tag.is_some() {
             node.tag = tag;
@@ -181,10 +193,11 @@ fn nested_or_null(
     i: &mut usize,
     indent: usize,
     no: usize,
+    depth: usize,
 ) -> Result<Node, ParseError> {
     if *i < lines.len() && lines[*i].indent > indent {
         let inner = lines[*i].indent;
-        parse_block(lines, i, inner)
+        parse_block(lines, i, inner, depth + 1)
     } else {
         Ok(Node::new(Value::Null, no))
     }
@@ -225,17 +238,28 @@ fn take_tag(rest: &str) -> (Option<String>, &str) {
 }
 
 /// A value on the rest of a line; flow collections may continue on the following lines.
-fn parse_inline(rest: &str, lines: &[Line], i: &mut usize, no: usize) -> Result<Node, ParseError> {
+fn parse_inline(
+    rest: &str,
+    lines: &[Line],
+    i: &mut usize,
+    no: usize,
+    depth: usize,
+) -> Result<Node, ParseError> {
     let (tag, rest) = take_tag(rest);
     let mut text = rest.to_string();
     *i += 1;
     if text.starts_with(['[', '{']) {
-        while !flow_closed(&text) {
+        // Each continuation line is scanned once (not the whole text again per line, which
+        // is quadratic in a file of many short lines).
+        let mut flow = FlowDepth::default();
+        flow.scan(&text);
+        while !flow.closed() {
             let Some(next) = lines.get(*i) else {
                 return Err((no, "unterminated `[` or `{`".into()));
             };
             text.push(' ');
             text.push_str(&next.text);
+            flow.scan(&next.text);
             *i += 1;
         }
     } else if text.starts_with(['|', '>']) {
@@ -247,6 +271,7 @@ fn parse_inline(rest: &str, lines: &[Line], i: &mut usize, no: usize) -> Result<
         s: text.as_bytes(),
         pos: 0,
         line: no,
+        depth,
     };
     let mut node = p.value(false)?;
     p.ws();
@@ -260,28 +285,41 @@ fn parse_inline(rest: &str, lines: &[Line], i: &mut usize, no: usize) -> Result<
     Ok(node)
 }
 
-fn flow_closed(text: &str) -> bool {
-    let mut depth = 0i32;
-    let mut quote: Option<char> = None;
-    for c in text.chars() {
-        match quote {
-            Some(q) if c == q => quote = None,
-            Some(_) => {}
-            None => match c {
-                '"' | '\'' => quote = Some(c),
-                '[' | '{' => depth += 1,
-                ']' | '}' => depth -= 1,
-                _ => {}
-            },
+/// Bracket depth of flow text read so far, outside quotes.
+#[derive(Default)]
+struct FlowDepth {
+    depth: i64,
+    quote: Option<char>,
+}
+
+impl FlowDepth {
+    fn scan(&mut self, text: &str) {
+        // Lines are joined with a space, which closes no quote.
+        for c in text.chars() {
+            match self.quote {
+                Some(q) if c == q => self.quote = None,
+                Some(_) => {}
+                None => match c {
+                    '"' | '\'' => self.quote = Some(c),
+                    '[' | '{' => self.depth += 1,
+                    ']' | '}' => self.depth -= 1,
+                    _ => {}
+                },
+            }
         }
     }
-    depth <= 0
+
+    fn closed(&self) -> bool {
+        self.depth <= 0
+    }
 }
 
 struct Flow<'a> {
     s: &'a [u8],
     pos: usize,
     line: usize,
+    /// Collections open around the current value (block levels included).
+    depth: usize,
 }
 
 impl Flow<'_> {
@@ -298,6 +336,20 @@ impl Flow<'_> {
     fn value(&mut self, in_flow: bool) -> Result<Node, ParseError> {
         self.ws();
         let line = self.line;
+        if matches!(self.s.get(self.pos), Some(b'[' | b'{')) {
+            if self.depth >= MAX_DEPTH {
+                return Err(self.err(&format!("nested deeper than {MAX_DEPTH} levels")));
+            }
+            self.depth += 1;
+            let node = self.collection(line);
+            self.depth -= 1;
+            return node;
+        }
+        self.scalar(in_flow, line)
+    }
+
+    /// A `[...]` or `{...}` at the current position.
+    fn collection(&mut self, line: usize) -> Result<Node, ParseError> {
         match self.s.get(self.pos) {
             Some(b'[') => {
                 self.pos += 1;
@@ -355,6 +407,13 @@ impl Flow<'_> {
                 }
                 Ok(Node::new(Value::Map(entries), line))
             }
+            _ => Err(self.err("expected `[` or `{`")),
+        }
+    }
+
+    /// A quoted or plain scalar at the current position.
+    fn scalar(&mut self, in_flow: bool, line: usize) -> Result<Node, ParseError> {
+        match self.s.get(self.pos) {
             Some(&q @ (b'"' | b'\'')) => {
                 self.pos += 1;
                 let mut out = Vec::new();
@@ -473,6 +532,29 @@ mod tests {
                 assert_eq!(scalar(v[0].get("x").unwrap()), "1");
                 assert_eq!(scalar(v[1].get("j").unwrap()), "w");
             }
+            other => panic!("{other:?}"),
+        }
+    }
+
+    #[test]
+    fn deep_nesting_is_refused_not_recursed() {
+        // Far deeper than any stack would take if each level recursed.
+        let flow = format!("a: {}\n", "[".repeat(1 << 20));
+        assert!(parse(&flow).unwrap_err().1.contains("nested deeper"));
+        let block: String = (0..200)
+            .map(|i| format!("{}k{i}:\n", " ".repeat(i)))
+            .collect();
+        assert!(parse(&block).unwrap_err().1.contains("nested deeper"));
+        // Sixty levels are fine.
+        let ok = format!("a: {}{}\n", "[".repeat(60), "]".repeat(60));
+        assert!(parse(&ok).is_ok());
+    }
+
+    #[test]
+    fn a_flow_list_over_many_lines() {
+        let doc = format!("a: [\n{}]\n", "  1,\n".repeat(1000));
+        match &parse(&doc).unwrap().get("a").unwrap().value {
+            Value::Seq(v) => assert_eq!(v.len(), 1000),
             other => panic!("{other:?}"),
         }
     }
