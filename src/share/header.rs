@@ -161,6 +161,12 @@ impl FrameHeader {
                 self.sequence, self.format
             ))
         })?;
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::Share(format!(
+                "frame {}: empty {}x{} frame",
+                self.sequence, self.width, self.height
+            )));
+        }
         let packed = self.width as usize * bpp;
         if self.stride as usize != packed {
             return Err(Error::Share(format!(
@@ -322,6 +328,27 @@ mod tests {
         assert_eq!(std::mem::align_of::<FrameHeader>(), 8);
         let wire = 4 * 4 + MAX_MODEL_NAME + 2 * 4 + 8 + (MAX_DISTORTION_COEFFS + 9 + 9 + 12) * 8;
         assert_eq!(std::mem::size_of::<CameraInfoWire>(), wire);
+    }
+
+    #[test]
+    fn empty_frames_are_refused() {
+        // A hostile publisher's 0-wide frame with any height: 0 bytes match 0 x height.
+        for (width, height) in [(0, 1 << 30), (4, 0), (0, 0)] {
+            let h = FrameHeader {
+                width,
+                height,
+                stride: width * 3,
+                ..FrameHeader::default()
+            };
+            assert!(h.validate(0).is_err(), "{width}x{height}");
+        }
+        let ok = FrameHeader {
+            width: 4,
+            height: 2,
+            stride: 12,
+            ..FrameHeader::default()
+        };
+        assert!(ok.validate(24).is_ok());
     }
 
     #[test]
