@@ -239,10 +239,7 @@ impl Recording {
                 gain: f.gain,
             });
         }
-        let calibration = match parsed.calibration {
-            Some(c) => Some(dir.join(&c)),
-            None => None,
-        };
+        let calibration = parsed.calibration.map(|c| dir.join(c));
         if let Some(fps) = parsed.fps.filter(|f| !(f.is_finite() && *f > 0.0)) {
             return Err(Error::format(
                 index,
