@@ -539,7 +539,7 @@ mod tests {
     #[test]
     fn deep_nesting_is_refused_not_recursed() {
         // Far deeper than any stack would take if each level recursed.
-        let flow = format!("a: {}\n", "[".repeat(1 << 20));
+        let flow = format!("a: {}{}\n", "[".repeat(1 << 20), "]".repeat(1 << 20));
         assert!(parse(&flow).unwrap_err().1.contains("nested deeper"));
         let block: String = (0..200)
             .map(|i| format!("{}k{i}:\n", " ".repeat(i)))
