@@ -30,6 +30,8 @@ pub mod isp;
 #[cfg(feature = "daemon")]
 pub mod metrics;
 #[cfg(feature = "daemon")]
+pub mod panic_guard;
+#[cfg(feature = "daemon")]
 pub mod quality;
 #[cfg(feature = "daemon")]
 pub mod raw;
