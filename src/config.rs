@@ -18,16 +18,32 @@ pub struct Config {
     pub publish: PublishConfig,
 }
 
+/// Reads the config file at `path` and parses it with `parse`; a config error names the file.
+pub fn parse_file<T>(path: &Path, parse: impl FnOnce(&str) -> Result<T>) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    parse(&text).map_err(|e| match e {
+        Error::Config { key, message } => Error::Config {
+            key,
+            message: format!("{message} (in {})", path.display()),
+        },
+        other => other,
+    })
+}
+
+/// A TOML or schema error as a config error naming the key serde quotes.
+fn toml_error(e: &toml::de::Error) -> Error {
+    let key = e
+        .message()
+        .split('`')
+        .nth(1)
+        .unwrap_or("(document)")
+        .to_string();
+    Error::config(key, e.to_string().trim_end().to_string())
+}
+
 impl Config {
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut cfg = Self::parse(&text).map_err(|e| match e {
-            Error::Config { key, message } => Error::Config {
-                key,
-                message: format!("{message} (in {})", path.display()),
-            },
-            other => other,
-        })?;
+        let mut cfg = parse_file(path, Self::parse)?;
         // Relative paths in a config file are relative to the file, not to the working directory.
         if let Some(dir) = path.parent() {
             cfg.resolve_paths(dir);
@@ -39,29 +55,13 @@ impl Config {
     /// `parse` checks text.
     pub fn from_table(table: toml::Table) -> Result<Self> {
         use serde::Deserialize as _;
-        let cfg = Config::deserialize(toml::Value::Table(table)).map_err(|e| {
-            let key = e
-                .message()
-                .split('`')
-                .nth(1)
-                .unwrap_or("(document)")
-                .to_string();
-            Error::config(key, e.message().trim_end().to_string())
-        })?;
+        let cfg = Config::deserialize(toml::Value::Table(table)).map_err(|e| toml_error(&e))?;
         cfg.validate()?;
         Ok(cfg)
     }
 
     pub fn parse(text: &str) -> Result<Self> {
-        let cfg: Config = toml::from_str(text).map_err(|e| {
-            let key = e
-                .message()
-                .split('`')
-                .nth(1)
-                .unwrap_or("(document)")
-                .to_string();
-            Error::config(key, e.to_string().trim_end().to_string())
-        })?;
+        let cfg: Config = toml::from_str(text).map_err(|e| toml_error(&e))?;
         cfg.validate()?;
         Ok(cfg)
     }

@@ -57,14 +57,7 @@ const SECTIONS: &[&str] = &["source", "isp", "graph", "output", "publish"];
 impl DaemonConfig {
     /// Reads and checks the file; relative paths are relative to it.
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let mut cfg = Self::parse(&text).map_err(|e| match e {
-            Error::Config { key, message } => Error::Config {
-                key,
-                message: format!("{message} (in {})", path.display()),
-            },
-            other => other,
-        })?;
+        let mut cfg = crate::config::parse_file(path, Self::parse)?;
         if let Some(dir) = path.parent() {
             for c in &mut cfg.cameras {
                 c.config.resolve_paths(dir);

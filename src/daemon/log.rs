@@ -298,37 +298,19 @@ mod tests {
         }
         assert_eq!(log.lines().len(), 1);
         let later = t0 + REPEAT_WINDOW + Duration::from_secs(1);
-        log.repeating_at(
-            Level::Warning,
-            Some("cam0"),
-            None,
-            "bad",
-            "bad frame",
-            later,
-        );
+        let bad = |cam: &str| {
+            log.repeating_at(Level::Warning, Some(cam), None, "bad", "bad frame", later)
+        };
+        bad("cam0");
         let lines = log.lines();
         assert_eq!(lines.len(), 2);
         assert!(lines[1].contains("and 89 more"), "{lines:?}");
         // Another camera's repeats are its own.
-        log.repeating_at(
-            Level::Warning,
-            Some("cam1"),
-            None,
-            "bad",
-            "bad frame",
-            later,
-        );
+        bad("cam1");
         assert_eq!(log.lines().len(), 3);
         // Cleared: the next one is written at once.
         log.clear_repeat(Some("cam0"), "bad");
-        log.repeating_at(
-            Level::Warning,
-            Some("cam0"),
-            None,
-            "bad",
-            "bad frame",
-            later,
-        );
+        bad("cam0");
         assert_eq!(log.lines().len(), 4);
     }
 

@@ -67,14 +67,21 @@ impl Default for GraphOptions {
     }
 }
 
-/// A mailbox for a new rectification: whoever notices a calibration change `offer`s one, and
-/// the undistort stage takes it between two frames, so no frame mixes two calibrations. A
-/// one-slot lock-free queue: the frame loop's look is one atomic pop, never a lock.
-pub struct RectificationSlot {
-    next: crossbeam::queue::ArrayQueue<Arc<Rectification>>,
+/// A one-slot mailbox between whoever notices a change and the stage that applies it between
+/// two frames, so no frame mixes two settings. Lock-free: the frame loop's look is one atomic
+/// pop, never a lock; a second offer replaces one not yet taken.
+pub struct Slot<T> {
+    next: crossbeam::queue::ArrayQueue<T>,
 }
 
-impl Default for RectificationSlot {
+/// A new rectification (the daemon's calibration watcher, a reload), taken by the undistort
+/// stage.
+pub type RectificationSlot = Slot<Arc<Rectification>>;
+/// New ISP settings (a reload), taken by the develop stage. The offerer has checked
+/// `IspPlan::same_stages`.
+pub type PlanSlot = Slot<Arc<IspPlan>>;
+
+impl<T> Default for Slot<T> {
     fn default() -> Self {
         Self {
             next: crossbeam::queue::ArrayQueue::new(1),
@@ -82,50 +89,19 @@ impl Default for RectificationSlot {
     }
 }
 
-impl std::fmt::Debug for RectificationSlot {
+impl<T> std::fmt::Debug for Slot<T> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("RectificationSlot")
+        f.write_str("Slot")
     }
 }
 
-impl RectificationSlot {
+impl<T> Slot<T> {
     /// Replaces any offer not yet taken.
-    pub fn offer(&self, rect: Arc<Rectification>) {
-        self.next.force_push(rect);
+    pub fn offer(&self, value: T) {
+        self.next.force_push(value);
     }
 
-    fn take(&self) -> Option<Arc<Rectification>> {
-        self.next.pop()
-    }
-}
-
-/// A mailbox for a new ISP plan, like `RectificationSlot`: the develop stage looks between two
-/// frames (one atomic pop) and develops from the next frame on with what it finds.
-pub struct PlanSlot {
-    next: crossbeam::queue::ArrayQueue<Arc<IspPlan>>,
-}
-
-impl Default for PlanSlot {
-    fn default() -> Self {
-        Self {
-            next: crossbeam::queue::ArrayQueue::new(1),
-        }
-    }
-}
-
-impl std::fmt::Debug for PlanSlot {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("PlanSlot")
-    }
-}
-
-impl PlanSlot {
-    /// Replaces any offer not yet taken. The caller has checked `IspPlan::same_stages`.
-    pub fn offer(&self, plan: Arc<IspPlan>) {
-        self.next.force_push(plan);
-    }
-
-    fn take(&self) -> Option<Arc<IspPlan>> {
+    fn take(&self) -> Option<T> {
         self.next.pop()
     }
 }
