@@ -277,6 +277,51 @@ fn two_cameras_notify_reload_and_stop() {
     let refused = svc.line("reload refused");
     assert!(refused.contains("demosaic"), "{refused}");
     assert!(sub_a.next_frame(Duration::from_secs(30)).unwrap().is_some());
+    drop(sub_a);
+
+    // A change that needs a new stream (here the source's rate) restarts that camera only:
+    // c's stream goes on without a gap in its sequence.
+    let before_c = sub_c
+        .next_frame(Duration::from_secs(30))
+        .unwrap()
+        .expect("c publishes")
+        .header()
+        .sequence;
+    std::fs::write(
+        &cfg,
+        format!(
+            "{DEFAULTS}{}{}",
+            camera_table(
+                &a,
+                &rec,
+                &format!(
+                    "rate = 20.0
+{}",
+                    wb("[2.0, 1.0, 1.5]")
+                )
+            ),
+            camera_table(&c, &rec, "")
+        ),
+    )
+    .unwrap();
+    svc.signal(libc::SIGHUP);
+    let restarted = svc.line("restarted ([source] changed)");
+    assert!(
+        restarted.contains(&a) && !restarted.contains(&c),
+        "{restarted}"
+    );
+    let mut sub_a = connect(&a);
+    assert!(sub_a.next_frame(Duration::from_secs(30)).unwrap().is_some());
+    let mut last_c = before_c;
+    for _ in 0..5 {
+        let h = *sub_c
+            .next_frame(Duration::from_secs(30))
+            .unwrap()
+            .expect("c keeps publishing")
+            .header();
+        assert!(h.sequence > last_c, "c's stream was restarted");
+        last_c = h.sequence;
+    }
 
     let (status, notes) = svc.stop();
     assert!(status.success(), "exit {status:?}");
