@@ -462,6 +462,7 @@ fn metrics_and_cameras_show_both_cameras_while_frames_flow() {
             && published(&s, &b) > published(&first, &b)
             && up(&a) == Some(1.0)
             && up(&b) == Some(1.0)
+            && sample(&s, &format!("pinhole_subscribers{{camera=\"{a}\"}}")) >= Some(1.0)
         {
             break s;
         }

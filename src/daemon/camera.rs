@@ -524,11 +524,10 @@ fn start_watch(
     Some((file.to_owned(), stop, hup))
 }
 
-/// The publisher, counting subscribers for the status line and metrics now and then.
+/// The publisher, counting subscribers for the status line and metrics.
 struct CountingSink {
     inner: Publisher,
     shared: Arc<CameraShared>,
-    commits: u32,
 }
 
 impl FrameSink for CountingSink {
@@ -537,12 +536,10 @@ impl FrameSink for CountingSink {
     }
 
     fn commit(&mut self, info: &FrameInfo) -> Result<()> {
-        self.commits = self.commits.wrapping_add(1);
-        if self.commits % 16 == 1 {
-            self.shared
-                .subscribers
-                .store(self.inner.subscriber_count(), Ordering::Relaxed);
-        }
+        // One read of the service's shared counter: cheap enough for every frame.
+        self.shared
+            .subscribers
+            .store(self.inner.subscriber_count(), Ordering::Relaxed);
         self.inner.commit(info)
     }
 
@@ -726,7 +723,6 @@ fn run_graph(
         Ok(Box::new(CountingSink {
             inner: p,
             shared: sink_shared,
-            commits: 0,
         }))
     });
     let report = pipeline::run(
