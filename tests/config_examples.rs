@@ -42,3 +42,23 @@ fn a_camera_config_with_mistakes_is_refused_by_key() {
         assert!(e.contains(key), "{text}: {e}");
     }
 }
+
+#[test]
+fn the_packaged_config_is_a_valid_daemon_config() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/packaging/pinhole.toml");
+    let cfg = pinhole::daemon::config::DaemonConfig::load(std::path::Path::new(path)).unwrap();
+    assert_eq!(cfg.cameras.len(), 1);
+    let cam = &cfg.cameras[0];
+    assert_eq!(cam.name, "replay0");
+    assert!(cam.config.publish.enabled);
+    assert_eq!(
+        cam.config.source.path.as_deref(),
+        Some(std::path::Path::new(
+            "/usr/share/pinhole/recordings/synth-720p-rggb12"
+        ))
+    );
+    // The config of the repository's quick start is a one-camera daemon config too.
+    let quick = concat!(env!("CARGO_MANIFEST_DIR"), "/config/pinhole.toml");
+    let cfg = pinhole::daemon::config::DaemonConfig::load(std::path::Path::new(quick)).unwrap();
+    assert_eq!(cfg.cameras[0].name, "cam0");
+}
