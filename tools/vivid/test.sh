@@ -117,14 +117,15 @@ for cam in raw yuyv nv12; do
     fi
 done
 if [[ $(rc reload) == 0 ]] && grep -q 'brightness: 50' "$work/reload-brightness.txt" &&
-    grep -q 'reload: 2 camera control' "$work/run-reload.txt" &&
-    grep -q 'reload refused' "$work/run-reload.txt" && grep -q 'frames out of 120' "$work/run-reload.txt"; then
+    grep -q 'reload: camera controls from the next frame' "$work/run-reload.txt" &&
+    grep -q 'reload refused' "$work/run-reload.txt" &&
+    grep -q 'graph ended: 120 frames in' "$work/run-reload.txt"; then
     ok "SIGHUP applied a changed control while streaming and refused a broken config, the run went on"
 else
     bad "reload: rc $(rc reload): $(cat "$work/reload-brightness.txt" "$work/run-reload.txt" 2>/dev/null | head -c 800)"
 fi
 echo "---- run reports"
-cat "$work"/run-*.txt 2>/dev/null | grep -E 'frames out of|camera ' || true
+cat "$work"/run-*.txt 2>/dev/null | grep -E 'graph ended|camera ' || true
 
 if [[ $failures == 0 ]]; then
     echo "vivid: all checks passed"
