@@ -20,11 +20,13 @@
 //! The frames and camera_info services carry the attribute `pinhole.layout_version`; a subscriber
 //! refuses a service with another version before it maps anything.
 
+mod budget;
 pub mod encoded;
 mod header;
 mod publisher;
 mod subscriber;
 
+pub use budget::{check_shm, check_shm_budget, shm_budget, shm_free, SHM_DIR};
 pub use encoded::{Codec, EncodedFrame, EncodedSubscriber};
 pub use header::{
     bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FLAG_RESUMED, FORMAT_JPEG,

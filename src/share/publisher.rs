@@ -37,7 +37,7 @@ use crate::error::{Error, Result};
 /// mutably for the frame's lifetime, so one is all a subscriber can ever hold.
 pub const MAX_BORROWED_PER_SUBSCRIBER: usize = 1;
 /// Loans the publisher has in flight: the graph loans, writes, commits, one frame at a time.
-const MAX_LOANS: usize = 1;
+pub(super) const MAX_LOANS: usize = 1;
 /// Largest frame accepted (a 12 MP RGB8 frame is 36 MB; this leaves room for 8K x 8K / 4).
 pub const MAX_FRAME_BYTES: usize = 256 << 20;
 /// Bound on history, buffers and subscribers: keeps a typo in a config from reserving tens of
@@ -48,7 +48,7 @@ const MAX_SUBSCRIBERS: usize = 32;
 const CLEANUP_INTERVAL_NS: u64 = 1_000_000_000;
 /// Management segments (service configs, connection queues, event) per camera; measured at a
 /// few tens of KiB, bounded generously.
-const SHM_OVERHEAD_BYTES: usize = 1 << 20;
+pub(super) const SHM_OVERHEAD_BYTES: usize = 1 << 20;
 
 /// How a camera is published.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -154,6 +154,9 @@ impl Publisher {
     pub fn new(camera: &str, opts: &PublishOptions) -> Result<Self> {
         validate_camera_name(camera)?;
         opts.validate()?;
+        // Before anything is reserved: a segment larger than /dev/shm's free space would be
+        // created and then fault (SIGBUS) when a frame first touches the missing pages.
+        super::budget::check_shm(camera, opts)?;
         let node = create_node()?;
         let version = LAYOUT_VERSION.to_string();
         let (version_key, version_value) = (attr_key(VERSION_ATTRIBUTE)?, attr_value(&version)?);
@@ -263,19 +266,17 @@ impl Publisher {
     /// (a service kept alive by subscribers keeps the limits it was created with). Every chunk
     /// is reserved up front, so this does not grow at run time.
     pub fn shm_budget_bytes(&self) -> usize {
+        use super::budget::{frame_chunk, frame_samples, info_bytes};
         let cfg = self.frames_service.static_config();
-        let samples = cfg.max_subscribers()
-            * (cfg.subscriber_max_buffer_size() + cfg.subscriber_max_borrowed_samples())
-            + cfg.history_size()
-            + MAX_LOANS;
-        let chunk = (self.max_frame_bytes
-            + std::mem::size_of::<FrameHeader>()
-            + std::mem::size_of::<iceoryx2::service::header::publish_subscribe::Header>())
-        .next_multiple_of(8);
-        let info_chunk = std::mem::size_of::<CameraInfoWire>()
-            + std::mem::size_of::<iceoryx2::service::header::publish_subscribe::Header>();
-        let info_samples = cfg.max_subscribers() * 2 + 2;
-        samples * chunk + info_samples * info_chunk + SHM_OVERHEAD_BYTES
+        let samples = frame_samples(
+            cfg.max_subscribers(),
+            cfg.subscriber_max_buffer_size(),
+            cfg.subscriber_max_borrowed_samples(),
+            cfg.history_size(),
+        );
+        samples * frame_chunk(self.max_frame_bytes)
+            + info_bytes(cfg.max_subscribers())
+            + SHM_OVERHEAD_BYTES
     }
 
     /// Lends `len` bytes of shared memory for the next frame. A loan that was neither committed
