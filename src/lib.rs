@@ -30,6 +30,8 @@ pub mod raw;
 #[cfg(feature = "daemon")]
 pub mod recording;
 #[cfg(feature = "daemon")]
+pub mod soak;
+#[cfg(feature = "daemon")]
 pub mod sources;
 #[cfg(feature = "daemon")]
 pub mod synth;

@@ -38,6 +38,9 @@ enum Command {
     Subscribe(cli::subscribe::Args),
     /// List the cameras being published on this machine.
     Cameras(cli::cameras::Args),
+    /// Replay at full speed into the publisher and a subscriber process for a long time;
+    /// fail if a frame is lost or RSS, descriptors or shared memory grow.
+    Soak(cli::soak::Args),
 }
 
 fn main() -> std::process::ExitCode {
@@ -56,6 +59,7 @@ fn main() -> std::process::ExitCode {
         Command::Run(a) => cli::run::run(a),
         Command::Subscribe(a) => cli::subscribe::run(a),
         Command::Cameras(a) => cli::cameras::run(a),
+        Command::Soak(a) => cli::soak::run(a),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

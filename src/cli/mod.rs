@@ -9,5 +9,6 @@ pub mod quality;
 pub mod record;
 pub mod replay;
 pub mod run;
+pub mod soak;
 pub mod subscribe;
 pub mod synth;
