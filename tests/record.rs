@@ -1,7 +1,8 @@
 //! The recorder as the `record` command uses it: DNG metadata that survives the round trip,
 //! frames from `Vec<u16>` and driver-like packed buffers recorded and replayed, drops counted
-//! when the queue is full, a full disk (a 2 MB tmpfs) ending the recording with every listed
-//! frame readable, and the index replaced atomically even when the writer is killed midway.
+//! when the queue is full, a full disk (a 2 MB tmpfs, five times, filling at different points)
+//! ending the recording with every listed frame readable, and the index replaced atomically
+//! even when the writer is killed midway.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -536,7 +537,28 @@ fn is_root() -> bool {
 
 #[test]
 fn a_full_disk_stops_the_recording_and_keeps_every_finished_frame() {
-    let mnt = scratch("tmpfs");
+    // Five fresh 2 MB disks, each filled by frames of another size with the index rewritten at
+    // another interval, so the disk runs out at different points (inside a frame, inside an
+    // index rewrite, with more or fewer frames listed): every time a clean stop, and every
+    // listed frame reads back.
+    let runs = [
+        (256, 192, 4),
+        (200, 150, 1),
+        (320, 240, 7),
+        (128, 96, 16),
+        (240, 176, 3),
+    ];
+    for (run, &(w, h, index_every)) in runs.iter().enumerate() {
+        if !fill_a_tmpfs(run, w, h, index_every) {
+            return;
+        }
+    }
+}
+
+/// Records into a fresh 2 MB tmpfs until the disk is full and checks what is left; false when
+/// skipped (not root).
+fn fill_a_tmpfs(run: usize, w: usize, h: usize, index_every: u64) -> bool {
+    let mnt = scratch(&format!("tmpfs{run}"));
     std::fs::create_dir_all(&mnt).unwrap();
     let out = Command::new("mount")
         .args(["-t", "tmpfs", "-o", "size=2m", "tmpfs"])
@@ -556,13 +578,13 @@ fn a_full_disk_stops_the_recording_and_keeps_every_finished_frame() {
                 "SKIPPED a_full_disk_stops_the_recording...: mounting a tmpfs needs root ({why}); \
                  CI runs this test as root"
             );
-            return;
+            return false;
         }
     };
     let dir = mounted.0.join("rec");
-    let (w, h) = (256, 192); // 12-bit: 73.7 kB a frame, about 27 fit
+    // 12-bit at 256x192: 73.7 kB a frame, about 27 fit.
     let opts = RecorderOptions {
-        index_every: 4,
+        index_every,
         ..options("full disk cam")
     };
     let mut rec = Recorder::create(&dir, opts).unwrap();
@@ -654,7 +676,13 @@ fn a_full_disk_stops_the_recording_and_keeps_every_finished_frame() {
     cfg.source.pacing = Pacing::Fast;
     let out = pinhole::app::replay(&cfg, &dir, None).unwrap();
     assert_eq!(out.report.frames_out, r.frames.len() as u64);
+    eprintln!(
+        "full disk run {run} ({w}x{h}, index every {index_every}): {} frames written, {} listed",
+        report.frames_written,
+        r.frames.len()
+    );
     drop(mounted);
+    true
 }
 
 #[test]
