@@ -3,6 +3,8 @@
 //! Start at `ARCHITECTURE.md` for the map. With `default-features = false, features =
 //! ["subscriber"]` only the subscriber library (`share::subscriber`) is built.
 
+#[cfg(feature = "subscriber")]
+pub mod clock;
 pub mod error;
 #[cfg(feature = "subscriber")]
 pub mod share;
@@ -16,6 +18,8 @@ pub mod calib;
 #[cfg(feature = "daemon")]
 pub mod config;
 #[cfg(feature = "daemon")]
+pub mod daemon;
+#[cfg(feature = "daemon")]
 pub mod frame;
 #[cfg(feature = "daemon")]
 pub mod geometry;
@@ -23,6 +27,8 @@ pub mod geometry;
 pub mod graph;
 #[cfg(feature = "daemon")]
 pub mod isp;
+#[cfg(feature = "daemon")]
+pub mod metrics;
 #[cfg(feature = "daemon")]
 pub mod quality;
 #[cfg(feature = "daemon")]

@@ -154,10 +154,11 @@ impl Publisher {
     pub fn new(camera: &str, opts: &PublishOptions) -> Result<Self> {
         validate_camera_name(camera)?;
         opts.validate()?;
-        // Before anything is reserved: a segment larger than /dev/shm's free space would be
-        // created and then fault (SIGBUS) when a frame first touches the missing pages.
+        // Before anything is reserved: a segment larger than the free space of the filesystem
+        // holding the ipc root would be created and then fault (SIGBUS) when a frame first
+        // touches the missing pages.
         super::budget::check_shm(camera, opts)?;
-        let node = create_node()?;
+        let node = create_node(&frames_service_name(camera))?;
         let version = LAYOUT_VERSION.to_string();
         let (version_key, version_value) = (attr_key(VERSION_ATTRIBUTE)?, attr_value(&version)?);
         let (camera_key, camera_value) = (attr_key(CAMERA_ATTRIBUTE)?, attr_value(camera)?);
