@@ -636,6 +636,34 @@ fn wait(shared: &CameraShared, d: Duration) {
 }
 
 /// Runs one graph for the camera until it ends; an error says why it ended early.
+/// The frames service's options for a camera configured as `cfg` whose frames are
+/// `max_frame_bytes` long (the encoder, when on, is one more subscriber).
+fn publish_options(cfg: &Config, max_frame_bytes: usize) -> PublishOptions {
+    let mut opts = PublishOptions {
+        max_frame_bytes,
+        history: cfg.publish.history,
+        ..PublishOptions::default()
+    };
+    if cfg.output.encode != Encoding::None {
+        opts.max_subscribers += 1;
+    }
+    opts
+}
+
+/// The frames service's options as far as the config alone tells them, for the daemon's
+/// shared-memory check over all cameras before any is opened: only a V4L2 camera with a fixed
+/// `size` and no undistortion to a calibration's size has a frame size known from the config.
+/// Recordings (size in the recording) and cameras at the node's current size give None; their
+/// publishers are still checked one by one in `Publisher::new`. The encoder's own service
+/// (compressed frames, far smaller) is not counted.
+pub fn publish_options_from_config(cfg: &Config) -> Option<PublishOptions> {
+    let (w, h) = cfg.source.v4l2.as_ref()?.size().ok()??;
+    if cfg.isp.undistort.enabled && cfg.isp.undistort.calibration.is_some() {
+        return None;
+    }
+    Some(publish_options(cfg, w as usize * h as usize * 3))
+}
+
 fn run_graph(
     shared: &Arc<CameraShared>,
     ctx: &CameraContext,
@@ -678,15 +706,10 @@ fn run_graph(
         Encoding::Jpeg => Some(Codec::Jpeg),
         Encoding::Png => Some(Codec::Png),
     };
-    let mut opts = PublishOptions {
-        max_frame_bytes: plan.output_len(),
-        history: cfg.publish.history,
-        ..PublishOptions::default()
-    };
+    let opts = publish_options(cfg, plan.output_len());
     let encoder_stop = Arc::new(AtomicBool::new(false));
     let encoder = match codec {
         Some(codec) => {
-            opts.max_subscribers += 1;
             let log = Arc::clone(&log);
             let cam = name.clone();
             Some(

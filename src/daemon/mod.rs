@@ -153,6 +153,7 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         }
         None => None,
     };
+    check_shm_for_all(&cfg)?;
     let mut cameras: BTreeMap<String, Camera> = BTreeMap::new();
     for c in &cfg.cameras {
         let cam = Camera::start(
@@ -286,6 +287,35 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
 
 /// Re-reads the config and applies it camera by camera; a config that does not load is
 /// refused whole, and the running one kept.
+/// One error at start, naming the total, when the ipc root's filesystem cannot hold the
+/// shared memory of every camera whose frame size the config tells (see
+/// `camera::publish_options_from_config`; the others are checked by their publishers alone).
+fn check_shm_for_all(cfg: &DaemonConfig) -> Result<()> {
+    let known: Vec<(&str, usize)> = cfg
+        .cameras
+        .iter()
+        .filter_map(|c| {
+            camera::publish_options_from_config(&c.config)
+                .map(|o| (c.name.as_str(), crate::share::shm_budget(&o)))
+        })
+        .collect();
+    if known.len() < 2 {
+        // Zero or one camera: its own check in `Publisher::new` says the same.
+        return Ok(());
+    }
+    let total = known.iter().fold(0usize, |a, (_, b)| a.saturating_add(*b));
+    let detail = known
+        .iter()
+        .map(|(n, b)| format!("{n} {:.1} MiB", *b as f64 / (1u64 << 20) as f64))
+        .collect::<Vec<_>>()
+        .join(", ");
+    crate::share::check_shm_budget(
+        &format!("the {} cameras together", known.len()),
+        total,
+        &detail,
+    )
+}
+
 fn reload(
     opts: &RunOptions,
     notifier: &Notifier,

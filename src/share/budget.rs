@@ -1,24 +1,32 @@
-//! The shared memory a camera's services need, and whether `/dev/shm` has that much free.
+//! The shared memory a camera's services need, and whether the filesystem holding the ipc root
+//! (`share::ipc::root`, where `FileService` keeps every segment as a file) has that much free.
 //!
 //! Why check before creating anything: iceoryx2 reserves a publisher's data segment once, at
-//! its full size, with `ftruncate` on a file in `/dev/shm`, and a tmpfs accepts a file larger
-//! than its free space (pages are allocated only when first written). A daemon on a small
-//! `/dev/shm` (containers default to 64 MiB) would start and then die of SIGBUS on the first
-//! frame that touches a page the tmpfs cannot give. Comparing the budget with the free space
-//! first turns that into an error at start that names the numbers and what to change.
+//! its full size, with `ftruncate` on a file under the ipc root, and a tmpfs accepts a file
+//! larger than its free space (pages are allocated only when first written). A daemon on a
+//! small tmpfs (containers default to a 64 MiB `/dev/shm`, the per-user fallback root lives
+//! there) would start and then die of SIGBUS on the first frame that touches a page the tmpfs
+//! cannot give. Comparing the budget with the free space first turns that into an error at
+//! start that names the numbers, the directory and what to change.
 //!
 //! The budget is an upper bound (see `Publisher::shm_budget_bytes`), so the check errs on the
 //! safe side. A daemon with several cameras sums `shm_budget` over them and calls
 //! `check_shm_budget` once with the sum; `Publisher::new` checks each camera on its own too.
 
+use std::path::{Path, PathBuf};
+
 use super::header::{CameraInfoWire, FrameHeader};
+use super::ipc::ROOT_ENV;
 use super::publisher::{
     PublishOptions, MAX_BORROWED_PER_SUBSCRIBER, MAX_LOANS, SHM_OVERHEAD_BYTES,
 };
 use crate::error::{Error, Result};
 
-/// Where iceoryx2 keeps its shared-memory files on Linux.
-pub const SHM_DIR: &str = "/dev/shm";
+/// The directory the segments live in: the ipc root every participant uses (created by the
+/// rule of `share::ipc::root` if missing, so its filesystem can be measured before any node).
+pub fn shm_dir() -> Result<PathBuf> {
+    Ok(super::ipc::root("the shared-memory budget")?.path)
+}
 
 /// The iceoryx2 sample header each chunk carries in front of the user header.
 const SAMPLE_HEADER: usize =
@@ -60,20 +68,22 @@ pub fn shm_budget(opts: &PublishOptions) -> usize {
     .saturating_add(SHM_OVERHEAD_BYTES)
 }
 
-/// Free space of the filesystem holding `/dev/shm`, in bytes (what an unprivileged process may
-/// still allocate there).
+/// Free space of the filesystem holding the ipc root, in bytes (what an unprivileged process
+/// may still allocate there).
 pub fn shm_free() -> Result<u64> {
-    Ok(shm_space()?.0)
+    Ok(space(&shm_dir()?)?.0)
 }
 
-/// (free, total) bytes of the filesystem holding `/dev/shm`.
-fn shm_space() -> Result<(u64, u64)> {
-    let path = std::ffi::CString::new(SHM_DIR).map_err(|e| Error::Invalid(e.to_string()))?;
+/// (free, total) bytes of the filesystem holding `dir`.
+fn space(dir: &Path) -> Result<(u64, u64)> {
+    use std::os::unix::ffi::OsStrExt;
+    let path = std::ffi::CString::new(dir.as_os_str().as_bytes())
+        .map_err(|e| Error::Invalid(e.to_string()))?;
     // SAFETY: `statvfs` is plain data, so all-zero is a valid value for it.
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
     // SAFETY: `path` is NUL-terminated and `st` is a valid, writable statvfs.
     if unsafe { libc::statvfs(path.as_ptr(), &mut st) } != 0 {
-        return Err(Error::io(SHM_DIR, std::io::Error::last_os_error()));
+        return Err(Error::io(dir, std::io::Error::last_os_error()));
     }
     let unit = st.f_frsize as u64;
     Ok((
@@ -87,20 +97,23 @@ fn mib(bytes: u64) -> f64 {
 }
 
 /// Fails with a message that names `what` (e.g. "camera `cam0`"), the budget and its parts
-/// (`detail`), the free space and what to change, when `/dev/shm` has less than `needed`
-/// bytes free.
+/// (`detail`), the directory, its free space and what to change, when the filesystem holding
+/// the ipc root has less than `needed` bytes free.
 pub fn check_shm_budget(what: &str, needed: usize, detail: &str) -> Result<()> {
-    let (free, total) = shm_space()?;
+    let dir = shm_dir()?;
+    let (free, total) = space(&dir)?;
     let needed = needed as u64;
     if needed <= free {
         return Ok(());
     }
     // What the tmpfs would have to be for this to fit next to what it already holds.
     let size_mib = (total - free + needed).div_ceil(1 << 20);
+    let dir = dir.display();
     Err(Error::Share(format!(
-        "{what} needs {:.1} MiB of shared memory ({detail}); {SHM_DIR} has {:.1} MiB free of \
-         {:.1} MiB: enlarge {SHM_DIR} (mount -o remount,size={size_mib}M {SHM_DIR}, or \
-         --shm-size for a container), or lower publish.history or the frame size",
+        "{what} needs {:.1} MiB of shared memory ({detail}); the iceoryx2 directory {dir} is on \
+         a filesystem with {:.1} MiB free of {:.1} MiB: enlarge it (mount -o remount,size=\
+         {size_mib}M on the tmpfs holding {dir}, or --shm-size for a container's /dev/shm), \
+         move it with {ROOT_ENV} to a larger tmpfs, or lower publish.history or the frame size",
         mib(needed),
         mib(free),
         mib(total)
@@ -159,7 +172,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("camera `x` needs"), "{err}");
-        assert!(err.contains("/dev/shm has"), "{err}");
+        let dir = shm_dir().unwrap();
+        assert!(
+            err.contains(&format!("directory {}", dir.display())),
+            "{err}"
+        );
+        assert!(err.contains("PINHOLE_IPC_ROOT"), "{err}");
         assert!(err.contains("remount,size="), "{err}");
         assert!(err.contains("publish.history"), "{err}");
     }
@@ -172,7 +190,7 @@ mod tests {
             subscriber_buffer: 16,
             history: 16,
         };
-        // 32 x 17 + 17 samples of 256 MiB: beyond any /dev/shm this test runs on.
+        // 32 x 17 + 17 samples of 256 MiB: beyond any tmpfs this test runs on.
         let err = check_shm("cam0", &o).unwrap_err().to_string();
         assert!(err.contains("camera `cam0` needs"), "{err}");
         assert!(

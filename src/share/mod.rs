@@ -31,7 +31,7 @@ mod publisher;
 pub mod status;
 mod subscriber;
 
-pub use budget::{check_shm, check_shm_budget, shm_budget, shm_free, SHM_DIR};
+pub use budget::{check_shm, check_shm_budget, shm_budget, shm_dir, shm_free};
 pub use encoded::{Codec, EncodedFrame, EncodedSubscriber};
 pub use header::{
     bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FLAG_RESUMED, FORMAT_JPEG,
