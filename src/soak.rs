@@ -12,25 +12,26 @@
 //! count is compared with the publisher's sent count, and every frame's bytes are compared
 //! with the same recording frame's bytes in the first loop (replay is deterministic).
 //!
-//! Why a private iceoryx2 prefix: `/dev/shm` is shared by every process on the machine (other
-//! daemons, tests). The soak and its subscriber use their own file prefix and root directory
-//! (`use_private_iceoryx2`), so the shared-memory files counted are exactly the soak's.
+//! Why a private ipc root: every pinhole participant keeps all its iceoryx2 state, shared
+//! memory included, as files under one directory (`share::ipc::root`), shared by every daemon
+//! and test of this user. The soak and its subscriber use a scratch directory of their own
+//! (`use_private_ipc_root`: `$PINHOLE_IPC_ROOT`, which the subscriber process inherits), so the
+//! files counted are exactly the soak's.
 //!
 //! What is sampled (every `every` frames): the soak process's RSS (`VmRSS`) and open file
 //! descriptors, the subscriber process's, and the files and bytes (allocated blocks and
-//! apparent size) under the private prefix in `/dev/shm`. After warm-up every one of them must
+//! apparent size) under the private ipc root. After warm-up every one of them must
 //! stay where it was: descriptors and shared memory exactly, RSS within a small slack (the
 //! allocator may keep a page or two more at times).
 
 use std::io::{BufRead, Read, Write};
-use std::os::unix::fs::MetadataExt;
+use std::os::unix::fs::{DirBuilderExt, MetadataExt};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::AtomicBool;
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::{Duration, Instant};
 
-use iceoryx2::prelude::SemanticString;
 use serde::Serialize;
 
 use crate::config::{Config, Pacing};
@@ -39,9 +40,10 @@ use crate::graph::pipeline::{self, GraphOptions, RunReport};
 use crate::graph::sink::{FrameInfo, FrameSink};
 use crate::graph::sinks::fnv1a64;
 use crate::isp::plan::Rectification;
-use crate::share::{CameraInfoMsg, PublishOptions, Publisher, PublisherStats, Subscriber, SHM_DIR};
+use crate::share::ipc::ROOT_ENV;
+use crate::share::{CameraInfoMsg, PublishOptions, Publisher, PublisherStats, Subscriber};
 
-/// The camera name the soak publishes under (in its private iceoryx2 namespace).
+/// The camera name the soak publishes under (in its private ipc root).
 pub const SOAK_CAMERA: &str = "soak";
 /// Frames a soak subscriber may have queued; the soak's publisher never gets further ahead.
 const SUBSCRIBER_BUFFER: usize = 4;
@@ -70,8 +72,11 @@ pub struct SoakOptions {
     pub rss_slack_bytes: u64,
     /// The `pinhole` executable to run as the subscriber process.
     pub program: PathBuf,
-    /// Scratch directory (recording, iceoryx2 config); removed afterwards.
+    /// Scratch directory (the recording); removed afterwards.
     pub work_dir: PathBuf,
+    /// The private ipc root (`$PINHOLE_IPC_ROOT` of the soak and its subscriber), on a tmpfs
+    /// like every ipc root; removed afterwards.
+    pub ipc_root: PathBuf,
 }
 
 impl SoakOptions {
@@ -90,6 +95,7 @@ impl SoakOptions {
             rss_slack_bytes: 1 << 20,
             program,
             work_dir: std::env::temp_dir().join(format!("pinhole-soak-{}", std::process::id())),
+            ipc_root: PathBuf::from(format!("/dev/shm/pinhole-soak-{}", std::process::id())),
         })
     }
 
@@ -129,7 +135,7 @@ pub struct Usage {
     pub elapsed_s: f64,
     pub rss_bytes: u64,
     pub fds: u64,
-    /// Files under the soak's iceoryx2 prefix in `/dev/shm`.
+    /// Files under the soak's private ipc root (shared memory and every other iceoryx2 file).
     pub shm_files: u64,
     /// Their allocated size (blocks in use).
     pub shm_bytes: u64,
@@ -156,8 +162,8 @@ pub struct SoakReport {
     pub warmup_frames: u64,
     pub rss_slack_bytes: u64,
     pub samples: Vec<Usage>,
-    /// `/dev/shm` files under the soak's prefix once the publisher and subscriber are gone
-    /// (iceoryx2's 16-byte global management segment, which outlives nodes, not counted).
+    /// Files under the soak's ipc root once the publisher and subscriber are gone (iceoryx2's
+    /// global management segment, which outlives nodes, not counted).
     pub shm_files_after: u64,
     /// Every check that failed, as a sentence; empty when the soak passed.
     pub failures: Vec<String>,
@@ -195,14 +201,14 @@ pub fn check_flat(samples: &[Usage], warmup_frames: u64, rss_slack_bytes: u64) -
     };
     exact("open file descriptors", |s| s.fds);
     exact("subscriber's open file descriptors", |s| s.subscriber_fds);
-    exact("/dev/shm files", |s| s.shm_files);
-    exact("/dev/shm bytes reserved", |s| s.shm_size_bytes);
+    exact("ipc root files", |s| s.shm_files);
+    exact("ipc root bytes reserved", |s| s.shm_size_bytes);
     // Pages of a segment are allocated when first written, so the bytes in use may still
     // creep up to what was reserved as chunks deep in the pool are first used; beyond it would
     // mean memory outside the reserved segments.
     if let Some(s) = later.iter().find(|s| s.shm_bytes > base.shm_size_bytes) {
         failures.push(format!(
-            "/dev/shm bytes in use ({}) exceed the {} bytes reserved at frame {}",
+            "ipc root bytes in use ({}) exceed the {} bytes reserved at frame {}",
             s.shm_bytes, base.shm_size_bytes, s.frames
         ));
     }
@@ -230,38 +236,26 @@ fn mib(bytes: u64) -> f64 {
     bytes as f64 / (1 << 20) as f64
 }
 
-/// Writes `dir/config/iceoryx2.toml` with its own file prefix (`iox2_<tag>_`) and root
-/// directory (`dir/iceoryx2/`). A process started with `dir` as its working directory uses it
-/// (iceoryx2 reads `config/iceoryx2.toml` relative to the working directory first), so
-/// processes started there share a namespace of their own. Returns (file, prefix).
-pub fn write_iceoryx2_config(dir: &Path, tag: &str) -> Result<(PathBuf, String)> {
-    let prefix = format!("iox2_{tag}_");
-    let root = dir.join("iceoryx2");
-    std::fs::create_dir_all(dir.join("config")).map_err(|e| Error::io(dir, e))?;
-    std::fs::create_dir_all(&root).map_err(|e| Error::io(&root, e))?;
-    let file = dir.join("config/iceoryx2.toml");
-    let text = format!(
-        "[global]\nroot-path = \"{}/\"\nprefix = \"{prefix}\"\n",
-        root.display()
-    );
-    std::fs::write(&file, text).map_err(|e| Error::io(&file, e))?;
-    Ok((file, prefix))
-}
-
-/// Makes this process use the namespace of `write_iceoryx2_config(dir, tag)`. Must run before
-/// this process makes any iceoryx2 node. Returns the prefix.
-pub fn use_private_iceoryx2(dir: &Path, tag: &str) -> Result<String> {
-    let (file, prefix) = write_iceoryx2_config(dir, tag)?;
-    let path = iceoryx2::prelude::FilePath::new(file.as_os_str().as_encoded_bytes())
-        .map_err(|e| Error::Invalid(format!("{}: not an iceoryx2 path: {e:?}", file.display())))?;
-    let cfg = iceoryx2::prelude::Config::setup_global_config_from_file(&path)
-        .map_err(|e| Error::Invalid(format!("{}: iceoryx2 refused it: {e:?}", file.display())))?;
-    if cfg.global.prefix.as_bytes() != prefix.as_bytes() {
-        return Err(Error::Invalid(
-            "this process already uses iceoryx2 with another config; start the soak in a fresh process".into(),
-        ));
+/// Makes this process, and every child it starts from now on, use `root` as the ipc root
+/// (`$PINHOLE_IPC_ROOT`, created 0700). Must run before this process makes any iceoryx2 node
+/// and while it has no other threads reading the environment.
+pub fn use_private_ipc_root(root: &Path) -> Result<PathBuf> {
+    let root = root.to_path_buf();
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(&root)
+        .map_err(|e| Error::io(&root, e))?;
+    std::env::set_var(ROOT_ENV, &root);
+    let got = crate::share::ipc::root("the soak")?;
+    if got.path != root {
+        return Err(Error::Invalid(format!(
+            "{ROOT_ENV} did not move the ipc root to {} (got {})",
+            root.display(),
+            got.path.display()
+        )));
     }
-    Ok(prefix)
+    Ok(root)
 }
 
 /// Resident set size of this process (`pid` None) or another, in bytes (0 if unreadable).
@@ -295,21 +289,11 @@ pub fn fd_count(pid: Option<u32>) -> u64 {
     }
 }
 
-/// Files in `/dev/shm` whose names start with `prefix`: (count, allocated bytes, apparent bytes).
-pub fn shm_use(prefix: &str) -> (u64, u64, u64) {
+/// Regular files under `root`, recursively: (count, allocated bytes, apparent bytes).
+pub fn shm_use(root: &Path) -> (u64, u64, u64) {
     let mut out = (0, 0, 0);
-    let Ok(dir) = std::fs::read_dir(SHM_DIR) else {
-        return out;
-    };
-    for entry in dir.flatten() {
-        if !entry
-            .file_name()
-            .as_encoded_bytes()
-            .starts_with(prefix.as_bytes())
-        {
-            continue;
-        }
-        if let Ok(m) = entry.metadata() {
+    for f in files_under(root) {
+        if let Ok(m) = std::fs::symlink_metadata(&f) {
             out.0 += 1;
             out.1 += m.blocks() * 512;
             out.2 += m.len();
@@ -318,37 +302,39 @@ pub fn shm_use(prefix: &str) -> (u64, u64, u64) {
     out
 }
 
-/// iceoryx2's global management segment (16 bytes per prefix) outlives every node by design.
-const GLOBAL_MGMT_SUFFIX: &str = ".global_mgmt";
-
-/// Files under `prefix` in `/dev/shm` other than iceoryx2's global management segment: what
-/// is left once every node of that prefix is gone should be nothing else.
-pub fn leftover_shm_files(prefix: &str) -> Vec<String> {
-    let Ok(dir) = std::fs::read_dir(SHM_DIR) else {
-        return Vec::new();
-    };
-    let mut names: Vec<String> = dir
-        .flatten()
-        .map(|e| e.file_name().to_string_lossy().into_owned())
-        .filter(|n| n.starts_with(prefix) && !n.ends_with(GLOBAL_MGMT_SUFFIX))
-        .collect();
-    names.sort();
-    names
-}
-
-/// Removes every file under `prefix` from `/dev/shm` (a private namespace, once its processes
-/// are gone).
-pub fn remove_shm_files(prefix: &str) {
-    if let Ok(dir) = std::fs::read_dir(SHM_DIR) {
-        for e in dir.flatten() {
-            if e.file_name()
-                .as_encoded_bytes()
-                .starts_with(prefix.as_bytes())
-            {
-                let _ = std::fs::remove_file(e.path());
+/// Regular files (and anything else that is not a directory) under `root`, recursively.
+fn files_under(root: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let mut todo = vec![root.to_path_buf()];
+    while let Some(dir) = todo.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                todo.push(e.path());
+            } else {
+                out.push(e.path());
             }
         }
     }
+    out
+}
+
+/// iceoryx2's global management segment outlives every node by design.
+const GLOBAL_MGMT_SUFFIX: &str = ".global_mgmt";
+
+/// Files under `root` other than iceoryx2's global management segment (relative paths): what
+/// is left once every node using that root is gone should be nothing else. Empty directories
+/// are not counted.
+pub fn leftover_shm_files(root: &Path) -> Vec<String> {
+    let mut names: Vec<String> = files_under(root)
+        .iter()
+        .map(|p| p.strip_prefix(root).unwrap_or(p).display().to_string())
+        .filter(|n| !n.ends_with(GLOBAL_MGMT_SUFFIX))
+        .collect();
+    names.sort();
+    names
 }
 
 /// Acknowledgements read from the subscriber process.
@@ -401,7 +387,7 @@ struct Monitor {
     every: u64,
     last: u64,
     started: Instant,
-    prefix: String,
+    ipc_root: PathBuf,
     subscriber: u32,
     samples: Arc<Mutex<Vec<Usage>>>,
     on_sample: Box<dyn FnMut(&Usage) + Send>,
@@ -409,7 +395,7 @@ struct Monitor {
 
 impl Monitor {
     fn sample(&mut self, frames: u64) {
-        let (shm_files, shm_bytes, shm_size_bytes) = shm_use(&self.prefix);
+        let (shm_files, shm_bytes, shm_size_bytes) = shm_use(&self.ipc_root);
         let u = Usage {
             frames,
             elapsed_s: self.started.elapsed().as_secs_f64(),
@@ -527,14 +513,16 @@ impl Drop for ChildGuard {
 pub fn run(opts: &SoakOptions, on_sample: Box<dyn FnMut(&Usage) + Send>) -> Result<SoakReport> {
     opts.validate()?;
     let _ = std::fs::remove_dir_all(&opts.work_dir);
+    let _ = std::fs::remove_dir_all(&opts.ipc_root);
     std::fs::create_dir_all(&opts.work_dir).map_err(|e| Error::io(&opts.work_dir, e))?;
     let result = run_in(opts, on_sample);
     let _ = std::fs::remove_dir_all(&opts.work_dir);
+    let _ = std::fs::remove_dir_all(&opts.ipc_root);
     result
 }
 
 fn run_in(opts: &SoakOptions, on_sample: Box<dyn FnMut(&Usage) + Send>) -> Result<SoakReport> {
-    let prefix = use_private_iceoryx2(&opts.work_dir, &format!("soak{}", std::process::id()))?;
+    let ipc_root = use_private_ipc_root(&opts.ipc_root)?;
     let rec = opts.work_dir.join("recording");
     let mut params = crate::synth::SynthParams::new(opts.width, opts.height);
     params.frames = opts.recording_frames;
@@ -559,6 +547,7 @@ fn run_in(opts: &SoakOptions, on_sample: Box<dyn FnMut(&Usage) + Send>) -> Resul
         .arg("--cycle")
         .arg(opts.recording_frames.to_string())
         .current_dir(&opts.work_dir)
+        .env(ROOT_ENV, &ipc_root)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())
@@ -591,7 +580,7 @@ fn run_in(opts: &SoakOptions, on_sample: Box<dyn FnMut(&Usage) + Send>) -> Resul
         every: opts.every,
         last: opts.frames,
         started: Instant::now(),
-        prefix: prefix.clone(),
+        ipc_root: ipc_root.clone(),
         subscriber: subscriber_pid,
         samples: Arc::clone(&samples),
         on_sample,
@@ -668,15 +657,15 @@ fn run_in(opts: &SoakOptions, on_sample: Box<dyn FnMut(&Usage) + Send>) -> Resul
         opts.warmup_frames,
         opts.rss_slack_bytes,
     ));
-    let left = leftover_shm_files(&prefix);
+    let left = leftover_shm_files(&ipc_root);
     let shm_files_after = left.len() as u64;
     if !left.is_empty() {
         failures.push(format!(
-            "shared-memory files of the soak were left in /dev/shm after it ended: {}",
+            "iceoryx2 files of the soak were left in {} after it ended: {}",
+            ipc_root.display(),
             left.join(", ")
         ));
     }
-    remove_shm_files(&prefix);
     Ok(SoakReport {
         frames: opts.frames,
         width: opts.width,

@@ -2,9 +2,10 @@
 //! they hold samples (100 times), a subscriber that stops reading, `/dev/shm` too small for a
 //! camera, and a short soak.
 //!
-//! Every test runs its processes in a private iceoryx2 namespace (their working directory holds
-//! a `config/iceoryx2.toml` with a file prefix of its own), so the `/dev/shm` files and nodes
-//! counted are exactly this test's, whatever else runs on the machine. The subscribers are
+//! Every test runs its processes with an ipc root of its own (`PINHOLE_IPC_ROOT`, a scratch
+//! directory on the /dev/shm tmpfs, where every iceoryx2 file of pinhole lives, shared memory
+//! included), so the files and nodes counted are exactly this test's, whatever else runs on
+//! the machine. The subscribers are
 //! `pinhole soak --subscriber` processes: they acknowledge every frame on stdout with the
 //! counts received, missed (sequence gaps) and corrupt (bytes unlike the same recording frame's
 //! in the first loop); with `--hold` one takes a frame, keeps it, and sleeps.
@@ -17,7 +18,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use pinhole::soak::{fd_count, leftover_shm_files, remove_shm_files, shm_use};
+use pinhole::share::ipc::ROOT_ENV;
+use pinhole::soak::{fd_count, leftover_shm_files, shm_use};
 
 /// Turns a hang into a failure; never reached when things work.
 const HANG: Duration = Duration::from_secs(120);
@@ -26,10 +28,10 @@ fn pinhole() -> Command {
     Command::new(env!("CARGO_BIN_EXE_pinhole"))
 }
 
-/// A test's private namespace: a scratch directory with the iceoryx2 config and a recording.
+/// A test's private namespace: a scratch directory (configs, a recording) and an ipc root.
 struct Space {
     dir: PathBuf,
-    prefix: String,
+    root: PathBuf,
 }
 
 impl Space {
@@ -38,9 +40,13 @@ impl Space {
             std::env::temp_dir().join(format!("pinhole-faults-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
-        let tag = format!("f{name}{}", std::process::id());
-        let (_, prefix) = pinhole::soak::write_iceoryx2_config(&dir, &tag).unwrap();
-        Space { dir, prefix }
+        // Not created here: every pinhole process makes it (0700) on first use.
+        let root = PathBuf::from(format!(
+            "/dev/shm/pinhole-faults-{name}-{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&root);
+        Space { dir, root }
     }
 
     /// A small looped recording with a calibration (develop and undistort both run).
@@ -55,21 +61,35 @@ impl Space {
 
     fn command(&self) -> Command {
         let mut c = pinhole();
-        c.current_dir(&self.dir);
+        c.current_dir(&self.dir).env(ROOT_ENV, &self.root);
         c
     }
 
     /// Nodes registered in the namespace (a directory each, next to its monitor files; all
     /// removed when the node is dropped or, for a dead process, cleaned up).
     fn nodes(&self) -> usize {
-        std::fs::read_dir(self.dir.join("iceoryx2/nodes")).map_or(0, |d| {
+        std::fs::read_dir(self.root.join("nodes")).map_or(0, |d| {
             d.flatten()
                 .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
                 .count()
         })
     }
 
-    /// Every file and directory under the namespace's root (nodes, their ports, services).
+    /// Nodes that are not process `pid`'s (the daemon has more than one: frames, status).
+    fn nodes_not_of(&self, pid: u32) -> usize {
+        let mine = format!("process = {pid}\n");
+        std::fs::read_dir(self.root.join("nodes")).map_or(0, |d| {
+            d.flatten()
+                .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
+                .filter(|e| {
+                    std::fs::read_to_string(e.path().join("iox2_node.details"))
+                        .map_or(true, |t| !t.contains(&mine))
+                })
+                .count()
+        })
+    }
+
+    /// Every file and directory under the ipc root (nodes, their ports, services, segments).
     fn node_entries(&self) -> usize {
         fn walk(p: &Path) -> usize {
             std::fs::read_dir(p).map_or(0, |d| {
@@ -84,17 +104,17 @@ impl Space {
                     .sum()
             })
         }
-        walk(&self.dir.join("iceoryx2"))
+        walk(&self.root)
     }
 
     fn shm_files(&self) -> u64 {
-        shm_use(&self.prefix).0
+        shm_use(&self.root).0
     }
 }
 
 impl Drop for Space {
     fn drop(&mut self) {
-        remove_shm_files(&self.prefix);
+        let _ = std::fs::remove_dir_all(&self.root);
         let _ = std::fs::remove_dir_all(&self.dir);
     }
 }
@@ -290,7 +310,7 @@ fn subscribers_killed_while_holding_samples_leak_nothing_and_stall_no_one() {
             // second, every new subscriber when it starts).
             eventually("dead nodes never cleaned up after warm-up", || {
                 reader.next();
-                space.nodes() == 2
+                space.nodes_not_of(pid) == 1
             });
             // The daemon drops its connection to a removed subscriber on its next send. The
             // reader's queue holds 2 frames, so the third it takes from now was sent after.
@@ -301,17 +321,17 @@ fn subscribers_killed_while_holding_samples_leak_nothing_and_stall_no_one() {
         }
     }
     let (fds, shm, entries) = baseline.unwrap();
-    // Both processes alive: the daemon's node and the reader's.
+    // Both processes alive: the daemon's nodes and the reader's.
     eventually("dead holders' nodes were never cleaned up", || {
         reader.next();
-        space.nodes() == 2
+        space.nodes_not_of(pid) == 1
     });
     let now = || (fd_count(Some(pid)), space.shm_files(), space.node_entries());
     let t0 = Instant::now();
     while now() != (fds, shm, entries) {
         assert!(
             t0.elapsed() < HANG,
-            "daemon fds, /dev/shm files, node files: {:?} now, {:?} after warm-up",
+            "daemon fds, ipc root files, node files: {:?} now, {:?} after warm-up",
             now(),
             (fds, shm, entries)
         );
@@ -320,7 +340,7 @@ fn subscribers_killed_while_holding_samples_leak_nothing_and_stall_no_one() {
     // The reader never lost a frame for good: it still gets long runs with no gap.
     reader.gapless_run(30);
     eprintln!(
-        "{rounds} holders killed: daemon {fds} fds, {shm} /dev/shm files, {entries} node \
+        "{rounds} holders killed: daemon {fds} fds, {shm} ipc root files, {entries} node \
          files before and after; \
          the reader received {} frames, missed {}",
         reader.last[0], reader.last[1]
@@ -328,12 +348,17 @@ fn subscribers_killed_while_holding_samples_leak_nothing_and_stall_no_one() {
     // The reader dies too; the daemon removes its node like the holders'.
     drop(reader);
     eventually("the daemon never removed the dead reader's node", || {
-        space.nodes() == 1
+        space.nodes_not_of(pid) == 0
     });
-    // A daemon stopped by SIGTERM leaves nothing in /dev/shm but iceoryx2's global segment.
+    // A daemon stopped by SIGTERM leaves no file in the ipc root but iceoryx2's global
+    // segment.
     d.terminate();
-    let left = leftover_shm_files(&space.prefix);
-    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    let left = leftover_shm_files(&space.root);
+    assert!(
+        left.is_empty(),
+        "left in {}: {left:?}",
+        space.root.display()
+    );
     assert_eq!(space.nodes(), 0);
 }
 
@@ -394,31 +419,71 @@ fn a_dev_shm_too_small_for_the_camera_is_a_clear_error_at_start() {
         ),
     )
     .unwrap();
+    // The ipc root is under /dev/shm, so a 1 MiB tmpfs on /dev/shm is where the segments
+    // would go; the daemon creates the root in it.
     let script = format!(
         "mount -t tmpfs -o size=1m tmpfs /dev/shm && exec {} run --config {} --frames 50",
         env!("CARGO_BIN_EXE_pinhole"),
         cfg.display()
     );
-    let out = Command::new("unshare")
+    // The daemon keeps a failed camera and starts it again every second (multi-camera
+    // supervisor), so read its log until the refusal, then stop it.
+    let mut child = Command::new("unshare")
         .args(["-m", "sh", "-c", &script])
         .current_dir(&space.dir)
-        .output()
+        .env(ROOT_ENV, &space.root)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
         .unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        use std::io::BufRead;
+        for l in std::io::BufReader::new(stderr)
+            .lines()
+            .map_while(|l| l.ok())
+        {
+            if tx.send(l).is_err() {
+                break;
+            }
+        }
+    });
+    let mut err = String::new();
+    let t0 = Instant::now();
+    let mut found = None;
+    while found.is_none() && t0.elapsed() < HANG {
+        match rx.recv_timeout(Duration::from_millis(200)) {
+            Ok(l) => {
+                err.push_str(&l);
+                err.push('\n');
+                if l.contains("of shared memory") {
+                    found = Some(l);
+                }
+            }
+            Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+                if child.try_wait().unwrap().is_some() {
+                    break;
+                }
+            }
+            Err(_) => break,
+        }
+    }
+    let _ = child.kill();
+    let _ = child.wait();
     eprintln!("{err}");
     assert!(
         !err.contains("mount:") && !err.contains("unshare:"),
         "cannot make a private /dev/shm as root: {err}"
     );
-    assert_eq!(out.status.code(), Some(1), "{err}");
-    let line = err
-        .lines()
-        .find(|l| l.contains("of shared memory"))
-        .unwrap_or_else(|| panic!("no budget message: {err}"));
-    assert!(line.starts_with("pinhole: error:"), "{line}");
+    let line = found.unwrap_or_else(|| panic!("no budget message: {err}"));
+    assert!(line.starts_with("pinhole: small: error:"), "{line}");
     assert!(line.contains("camera `small` needs"), "{line}");
     assert!(
-        line.contains("/dev/shm has 1.0 MiB free of 1.0 MiB"),
+        line.contains(&format!(
+            "the iceoryx2 directory {} is on a filesystem with 1.0 MiB free of 1.0 MiB",
+            space.root.display()
+        )),
         "{line}"
     );
     assert!(line.contains("history 2"), "{line}");
@@ -431,7 +496,8 @@ fn a_dev_shm_too_small_for_the_camera_is_a_clear_error_at_start() {
 
 #[test]
 fn a_short_soak_loses_nothing_and_grows_nothing() {
-    // The soak makes its own namespace; it runs in its own process.
+    // The soak makes its own ipc root (and passes it to its subscriber); it runs in its own
+    // process.
     let out = pinhole()
         .args(["soak", "--frames", "3000", "--every", "100", "--json"])
         .output()

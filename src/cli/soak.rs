@@ -148,7 +148,7 @@ fn print_summary(r: &SoakReport) {
     }
     if r.passed() {
         println!(
-            "soak: passed: nothing lost; after warm-up fds and /dev/shm unchanged, RSS within {} KiB",
+            "soak: passed: nothing lost; after warm-up fds and the ipc root unchanged, RSS within {} KiB",
             r.rss_slack_bytes / 1024
         );
     }
