@@ -23,6 +23,7 @@
 //! The frames and camera_info services carry the attribute `pinhole.layout_version`; a subscriber
 //! refuses a service with another version before it maps anything.
 
+mod budget;
 pub mod encoded;
 mod header;
 pub mod ipc;
@@ -30,6 +31,7 @@ mod publisher;
 pub mod status;
 mod subscriber;
 
+pub use budget::{check_shm, check_shm_budget, shm_budget, shm_dir, shm_free};
 pub use encoded::{Codec, EncodedFrame, EncodedSubscriber};
 pub use header::{
     bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FLAG_RESUMED, FORMAT_JPEG,
