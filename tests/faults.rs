@@ -327,8 +327,11 @@ fn subscribers_killed_while_holding_samples_leak_nothing_and_stall_no_one() {
         space.nodes_not_of(pid) == 1
     });
     let now = || (fd_count(Some(pid)), space.shm_files(), space.node_entries());
+    // A leak is growth: the baseline may still have held a connection to a holder that died
+    // just before it was taken, so fewer now is fine, more is not.
+    let grown = |n: (u64, u64, usize)| n.0 > fds || n.1 > shm || n.2 > entries;
     let t0 = Instant::now();
-    while now() != (fds, shm, entries) {
+    while grown(now()) {
         assert!(
             t0.elapsed() < HANG,
             "daemon fds, ipc root files, node files: {:?} now, {:?} after warm-up",
