@@ -153,6 +153,10 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         }
         None => None,
     };
+    // Where every camera's services will live: a directory this user may not use (another
+    // user made it first, wrong modes) ends the daemon here with the reason, rather than
+    // every camera failing over and over.
+    crate::share::ipc::root("the daemon's services")?;
     check_shm_for_all(&cfg)?;
     let mut cameras: BTreeMap<String, Camera> = BTreeMap::new();
     for c in &cfg.cameras {

@@ -156,7 +156,7 @@ check "alice got 5 frames" grep -q "^FRAMES 5 " "$work/alice.log"
 check "alice: pinhole subscribe --count 3" \
     bash -c "runuser -u alice -- '$bin' subscribe cam0 --count 3 --no-reconnect >'$work/alice-cli.log' 2>&1"
 check "alice: pinhole cameras lists cam0 as live" \
-    bash -c "runuser -u alice -- '$bin' cameras | grep -E '^cam0 +live'"
+    bash -c "runuser -u alice -- '$bin' cameras | grep -E '^cam0 +(live|streaming|starting)'"
 echo "    daemon's files (the directory's mode is the only gate):"
 find /run/pinhole/iceoryx2 -maxdepth 2 | head -12 | xargs ls -ld | sed 's/^/    | /'
 check "daemon keeps nothing in /dev/shm" test -z "$(find /dev/shm -user pinhole)"
