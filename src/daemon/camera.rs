@@ -186,7 +186,7 @@ pub enum Applied {
 
 impl CameraShared {
     pub fn state(&self) -> SourceState {
-        let own = state_from(self.state.load(Ordering::Relaxed));
+        let own = SourceState::from_u8(self.state.load(Ordering::Relaxed));
         if own != SourceState::Streaming {
             return own;
         }
@@ -418,16 +418,6 @@ fn needs_new_stream(old: &Config, new: &Config) -> Option<String> {
     .collect::<Vec<_>>()
     .join(", ");
     Some(format!("[{what}] changed"))
-}
-
-fn state_from(v: u8) -> SourceState {
-    match v {
-        1 => SourceState::Streaming,
-        2 => SourceState::Waiting,
-        3 => SourceState::Failed,
-        4 => SourceState::Stopped,
-        _ => SourceState::Starting,
-    }
 }
 
 /// A source opened for a camera, with what a reload needs.

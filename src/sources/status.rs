@@ -31,7 +31,8 @@ impl SourceState {
         }
     }
 
-    fn from_u8(v: u8) -> Self {
+    /// The state stored as `state as u8` (the atomics that share it).
+    pub fn from_u8(v: u8) -> Self {
         match v {
             1 => Self::Streaming,
             2 => Self::Waiting,
