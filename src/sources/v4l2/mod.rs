@@ -11,6 +11,7 @@
 
 pub mod device;
 pub mod ioctl;
+mod sequence;
 pub mod stream;
 
 use std::collections::VecDeque;
@@ -31,6 +32,7 @@ use crate::sources::{
 
 use device::Node;
 use ioctl::{ControlDesc, ControlKind};
+use sequence::{Quirk, SequenceCounter};
 use stream::MmapRing;
 
 /// How often a vanished camera is looked for.
@@ -71,8 +73,8 @@ struct Connection {
     ring: Arc<MmapRing>,
     controls: Vec<ControlDesc>,
     expo: ExposureControls,
-    /// Driver sequence of the previous frame of this stream.
-    last_sequence: Option<u32>,
+    /// The driver's numbering has misbehaved on this stream (said once per stream).
+    quirk_said: bool,
 }
 
 /// A V4L2 camera as a frame source.
@@ -89,9 +91,8 @@ pub struct V4l2Source {
     fourcc: u32,
     interval_s: f64,
     driver_dropped: u64,
-    /// Sequence numbering continues across reconnects: driver sequences are offset by this.
-    sequence_base: u64,
-    last_global: Option<u64>,
+    /// Sequence numbering that continues across reconnects and driver quirks.
+    sequence: SequenceCounter,
     /// When the camera was lost, for the gap and the "back after" line.
     lost_at: Option<Instant>,
     last_try: Option<Instant>,
@@ -178,8 +179,7 @@ impl V4l2Source {
             fourcc,
             interval_s: 0.0,
             driver_dropped: 0,
-            sequence_base: 0,
-            last_global: None,
+            sequence: SequenceCounter::default(),
             lost_at: None,
             last_try: None,
             in_force: VecDeque::with_capacity(32),
@@ -317,8 +317,9 @@ impl V4l2Source {
             ring,
             controls,
             expo,
-            last_sequence: None,
+            quirk_said: false,
         };
+        self.sequence.new_stream();
         self.current = read_exposure(&conn);
         self.in_force.clear();
         Ok(conn)
@@ -431,7 +432,7 @@ impl V4l2Source {
 
     /// Exposure/gain just written apply from `control_delay` frames on.
     fn schedule(&mut self, now: (Option<f32>, Option<f32>)) {
-        let from = self.last_global.map_or(0, |s| s + 1) + u64::from(self.cfg.control_delay);
+        let from = self.sequence.last().map_or(0, |s| s + 1) + u64::from(self.cfg.control_delay);
         if self.in_force.len() == self.in_force.capacity() {
             self.in_force.pop_front();
         }
@@ -720,31 +721,30 @@ impl FrameSource for V4l2Source {
             };
             let resumed = self.lost_at.is_some();
             let conn = self.conn.as_mut().expect("connected");
-            // Sequence: the driver's, continued across reconnects.
-            let mut missed = match conn.last_sequence {
-                Some(prev) => u64::from(d.sequence.wrapping_sub(prev).saturating_sub(1)),
-                None => 0,
-            };
-            if conn.last_sequence.is_none() {
-                self.sequence_base = self.last_global.map_or(0, |g| g + 1);
-                if let Some(t) = self.lost_at.take() {
-                    // Frames the camera would have sent while it was away.
-                    let away = if self.interval_s > 0.0 {
-                        (t.elapsed().as_secs_f64() / self.interval_s) as u64
-                    } else {
-                        0
-                    };
-                    self.sequence_base += away;
-                    missed += away;
+            let away = match self.lost_at.take() {
+                // Frames the camera would have sent while it was away.
+                Some(t) if self.interval_s > 0.0 => {
+                    (t.elapsed().as_secs_f64() / self.interval_s) as u64
                 }
-                self.sequence_base = self.sequence_base.saturating_sub(u64::from(d.sequence));
-            } else {
-                self.driver_dropped += missed;
-                self.status.add_driver_dropped(missed);
+                _ => 0,
+            };
+            let step = self.sequence.next(d.sequence, away);
+            self.driver_dropped += step.driver_dropped;
+            self.status.add_driver_dropped(step.driver_dropped);
+            if let Some(q) = step.quirk.filter(|_| !conn.quirk_said) {
+                conn.quirk_said = true;
+                (self.say)(&match q {
+                    Quirk::Repeated { driver } => format!(
+                        "note: the driver numbered two frames {driver}; pinhole numbers them \
+                         on by one (said once per stream)"
+                    ),
+                    Quirk::Backwards { from, to } => format!(
+                        "note: the driver's frame numbers went back from {from} to {to}; pinhole \
+                         numbers frames on by one (said once per stream)"
+                    ),
+                });
             }
-            conn.last_sequence = Some(d.sequence);
-            let global = self.sequence_base + u64::from(d.sequence);
-            self.last_global = Some(global);
+            let (global, missed) = (step.global, step.missed);
             self.status.frames.fetch_add(1, Ordering::Relaxed);
             if d.error() {
                 conn.ring.requeue(d.index);
