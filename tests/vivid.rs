@@ -373,69 +373,105 @@ fn recover(src: &mut V4l2Source, fault: impl FnOnce() + Send + 'static) -> (Dura
     }
 }
 
-#[test]
-fn disconnect_fatal_error_and_unbind_are_each_recovered() {
-    if !in_vm() {
-        return;
-    }
-    let mut src =
-        V4l2Source::open(&config(SINGLE, "RG10", "320x180", 30.0), "vivid", quiet()).unwrap();
-    let seq_before = {
-        let c = next(&mut src);
-        c.driver_sequence.unwrap()
-    };
-    let (t, c) = recover(&mut src, || press(SINGLE, "disconnect"));
-    eprintln!("disconnect: first frame after {:.3} s", t.as_secs_f64());
-    assert!(
-        c.driver_sequence.unwrap() > seq_before,
-        "sequence goes on across the gap"
-    );
-    check_bars(&develop(&src, &c), "after disconnect");
-    assert!(
-        t < Duration::from_millis(1500),
-        "disconnect recovered in {t:?}"
-    );
-    // A buffer kept would keep the old stream's queue busy (as a graph never does).
-    drop(c);
-
-    let (t, _) = recover(&mut src, || press(SINGLE, "inject_fatal_streaming_error"));
-    eprintln!(
-        "fatal streaming error: first frame after {:.3} s",
-        t.as_secs_f64()
-    );
-    assert!(
-        t < Duration::from_millis(1500),
-        "fatal error recovered in {t:?}"
-    );
-
-    // A real unplug: the driver unbound for half a second, then bound again (new nodes).
+/// A real unplug: the driver unbound for half a second, then bound again (new nodes).
+/// Returns the time from the unbind to the first frame, from the bind to it, and that frame.
+fn unplug(src: &mut V4l2Source) -> (Duration, Duration, Captured) {
     let bound_at = Arc::new(std::sync::Mutex::new(None));
     let bound = Arc::clone(&bound_at);
-    let (t, c) = recover(&mut src, move || {
+    let (t, c) = recover(src, move || {
         std::fs::write("/sys/bus/platform/drivers/vivid/unbind", "vivid.0").unwrap();
         std::thread::sleep(Duration::from_millis(500));
         std::fs::write("/sys/bus/platform/drivers/vivid/bind", "vivid.0").unwrap();
         *bound.lock().unwrap() = Some(Instant::now());
     });
     let since_bind = bound_at.lock().unwrap().expect("bound").elapsed();
-    eprintln!(
-        "unbind/bind: first frame {:.3} s after the unbind, {:.3} s after the bind, on {:?}",
-        t.as_secs_f64(),
-        since_bind.as_secs_f64(),
-        src.node().map(|n| n.0.to_owned())
-    );
-    assert!(
-        since_bind < Duration::from_secs(1),
-        "resumed {since_bind:?} after the camera came back"
-    );
-    assert!(c.missed > 0, "the time away shows as a gap in the sequence");
-    drop(c);
+    (t, since_bind, c)
+}
+
+fn open_fds() -> usize {
+    std::fs::read_dir("/proc/self/fd").unwrap().count()
+}
+
+/// Each of vivid's faults, and an unplug, in a loop: every one recovered, the sequence going on
+/// across every gap, the frames still the bars, and no file descriptor left behind. Recovery
+/// times are printed, not asserted (the VM's speed is the host's).
+#[test]
+fn disconnect_fatal_error_and_unbind_are_each_recovered() {
+    if !in_vm() {
+        return;
+    }
+    const ROUNDS: u64 = 10;
+    let mut src =
+        V4l2Source::open(&config(SINGLE, "RG10", "320x180", 30.0), "vivid", quiet()).unwrap();
+    let mut seq = next(&mut src).driver_sequence.unwrap();
+    let fds_before = open_fds();
+    let mut times: [Vec<f64>; 3] = Default::default();
+    for round in 0..ROUNDS {
+        let (t, c) = recover(&mut src, || press(SINGLE, "disconnect"));
+        times[0].push(t.as_secs_f64());
+        let s = c.driver_sequence.unwrap();
+        assert!(
+            s > seq,
+            "round {round}: sequence goes on across the disconnect"
+        );
+        seq = s;
+        if round == 0 {
+            check_bars(&develop(&src, &c), "after disconnect");
+        }
+        // A buffer kept would keep the old stream's queue busy (as a graph never does).
+        drop(c);
+
+        let (t, c) = recover(&mut src, || press(SINGLE, "inject_fatal_streaming_error"));
+        times[1].push(t.as_secs_f64());
+        let s = c.driver_sequence.unwrap();
+        assert!(
+            s > seq,
+            "round {round}: sequence goes on across the streaming error"
+        );
+        seq = s;
+        drop(c);
+
+        let (t, since_bind, c) = unplug(&mut src);
+        times[2].push(t.as_secs_f64());
+        if round == 0 {
+            eprintln!(
+                "unbind/bind: first frame {:.3} s after the unbind, {:.3} s after the bind, on {:?}",
+                t.as_secs_f64(),
+                since_bind.as_secs_f64(),
+                src.node().map(|n| n.0.to_owned())
+            );
+            check_bars(&develop(&src, &c), "after unbind/bind");
+        }
+        assert!(
+            c.missed > 0,
+            "round {round}: the time away shows as a gap in the sequence"
+        );
+        let s = c.driver_sequence.unwrap();
+        assert!(s > seq, "round {round}: sequence goes on across the unplug");
+        seq = s;
+        drop(c);
+    }
+    for (what, t) in ["disconnect", "fatal streaming error", "unbind/bind"]
+        .iter()
+        .zip(&times)
+    {
+        let max = t.iter().copied().fold(0.0, f64::max);
+        let mean = t.iter().sum::<f64>() / t.len() as f64;
+        eprintln!("{what}: {ROUNDS} recovered, first frame after {mean:.3} s mean, {max:.3} s max");
+    }
     assert_eq!(
         src.status()
             .unwrap()
             .reconnects
             .load(std::sync::atomic::Ordering::Relaxed),
-        3
+        3 * ROUNDS
+    );
+    // Still streaming, and every descriptor of the lost streams closed.
+    drop(next(&mut src));
+    assert_eq!(
+        open_fds(),
+        fds_before,
+        "file descriptors after {ROUNDS} rounds"
     );
 }
 
