@@ -181,9 +181,11 @@ pub fn run(a: Args) -> Result<()> {
         report.frames_dropped,
     );
     if let Some(e) = report.error.or(failure) {
+        // The writer's error already says how many frames are complete.
         anyhow::bail!(
-            "recording stopped: {e} (the {} finished frames are intact)",
-            report.frames_written
+            "{e}; `pinhole replay {}` reads every one of them (free space or record elsewhere \
+             to go on)",
+            report.dir.display()
         );
     }
     Ok(())

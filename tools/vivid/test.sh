@@ -64,6 +64,11 @@ cd \$w
 pinhole cameras --devices >devices.txt 2>&1; echo \$? >devices.rc
 pinhole record --device /dev/video0 --format RG12 --size 320x180 --fps 15 --frames 20 -o rec >record.txt 2>&1; echo \$? >record.rc
 pinhole replay rec --json >replay.json 2>replay.err; echo \$? >replay.rc
+# A disk that fills mid-recording: a 600 KiB tmpfs holds a handful of frames.
+mkdir -p /tmp/small && mount -t tmpfs -o size=600k tmpfs /tmp/small
+pinhole record --device /dev/video0 --format RG12 --size 320x180 --fps 15 --frames 100 -o /tmp/small/rec >full-record.txt 2>&1; echo \$? >full-record.rc
+pinhole replay /tmp/small/rec --json >full-replay.json 2>full-replay.err; echo \$? >full-replay.rc
+ls -a /tmp/small/rec >full-ls.txt 2>&1
 # Reload: controls changed in the config and SIGHUP apply without restarting the stream; a
 # config that does not parse is refused and the running one kept.
 cp raw.toml reload.toml
@@ -107,6 +112,17 @@ if [[ $(rc replay) == 0 ]] && grep -q '"frames_out": *20' "$work/replay.json"; t
     ok "replay of the recording developed all 20 frames"
 else
     bad "replay: rc $(rc replay): $(cat "$work/replay.json" "$work/replay.err" 2>/dev/null | head -c 600)"
+fi
+# The full disk: a clean stop with the reason, exit status 1, every finished frame replayed.
+written=$(sed -n 's/.*: \([0-9]*\) frames written.*/\1/p' "$work/full-record.txt" | tail -n 1)
+if [[ $(rc full-record) == 1 && ${written:-0} -ge 1 && ${written:-0} -lt 100 ]] &&
+    grep -q 'No space left on device.*the recording stopped after [0-9]* complete frames; `pinhole replay' "$work/full-record.txt" &&
+    ! grep -q 'panicked' "$work/full-record.txt" &&
+    ! grep -q '\.tmp$' "$work/full-ls.txt" &&
+    [[ $(rc full-replay) == 0 ]] && grep -q "\"frames_out\": *$written\b" "$work/full-replay.json"; then
+    ok "a disk full mid-record: $written frames written, a clean stop, all $written replayed: $(grep 'No space' "$work/full-record.txt")"
+else
+    bad "disk full: record rc $(rc full-record), replay rc $(rc full-replay): $(cat "$work/full-record.txt" "$work/full-ls.txt" "$work/full-replay.json" "$work/full-replay.err" 2>/dev/null | head -c 1200)"
 fi
 for cam in raw yuyv nv12; do
     saved=$(ls "$work/sub-$cam"/*.png 2>/dev/null | wc -l)
