@@ -8,6 +8,9 @@
 #   --print-path   print only the .deb's path on stdout (the build's and the checks' output go
 #                  to stderr); vm-test.sh uses it
 #   --no-build DEB check DEB instead of building one
+# Environment: PINHOLE_DEB_PROFILE (default release), the cargo profile the binary comes from.
+# CI packages the dev build the vivid step made (`dev`: the same code with debug assertions on,
+# so no second, optimised build of everything; cargo-deb warns that it is meant for releases).
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
@@ -37,8 +40,9 @@ if [[ -z $deb ]]; then
         echo "== installing cargo-deb (cargo install cargo-deb --version 3.8.0 --locked)"
         cargo install cargo-deb --version 3.8.0 --locked
     fi
-    echo "== cargo deb --strip (release, --features v4l2; the debug info stays out of the package)"
-    out=$(cargo deb --strip 2>&1 | tee /dev/stderr | tail -n 1)
+    profile=${PINHOLE_DEB_PROFILE:-release}
+    echo "== cargo deb --strip --profile $profile (--features v4l2; the debug info stays out of the package)"
+    out=$(cargo deb --strip --profile "$profile" 2>&1 | tee /dev/stderr | tail -n 1)
     deb=$(printf '%s\n' "$out" | grep -E '\.deb$' | tail -n 1)
     [[ -s $deb ]] || { echo "build-deb: cargo deb made no .deb (last line: $out)" >&2 && exit 1; }
 fi
