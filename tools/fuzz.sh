@@ -87,6 +87,8 @@ run)
     ensure_cargo_fuzz
     t=$1
     shift
+    # libFuzzer refuses a corpus directory that does not exist.
+    mkdir -p "fuzz/work/$t" "fuzz/corpus/$t"
     nice -n 15 cargo +nightly fuzz run "$t" "$@"
     ;;
 *)
