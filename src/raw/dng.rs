@@ -597,7 +597,7 @@ fn check_directory(
         }
         if compression == COMPRESSION_JPEG {
             let data = &tiff.bytes[off as usize..end as usize];
-            if let Some((sw, sh, comps)) = jpeg_frame_size(data) {
+            for (sw, sh, comps) in jpeg_frame_sizes(data) {
                 let sof = sw.saturating_mul(sh).saturating_mul(comps);
                 if sof > chunk_samples.saturating_mul(2) || sh == 0 {
                     return Err(fail(format!(
@@ -612,39 +612,59 @@ fn check_directory(
     Ok(())
 }
 
-/// Width, height and component count from the first SOF segment of JPEG data (any SOFn), when
-/// there is one before the first scan.
-fn jpeg_frame_size(d: &[u8]) -> Option<(u64, u64, u64)> {
-    if d.get(0..2)? != [0xFF, 0xD8] {
-        return None;
+/// Width, height and component count of every SOF segment (any SOFn) in JPEG data that starts
+/// with SOI. The decoders do not walk segment by segment: rawler and rawloader skip any bytes
+/// to the next marker and take the last SOF before the scan, so a second SOF hidden after a
+/// valid one (a 437-byte fuzz input claims 65284x249x2 after a 4x6x2 frame, and the decoders
+/// spent 15 s on it) is found only by looking at every `FF Cn` in the data. Entropy-coded data
+/// cannot hold one (an `FF` there is followed by `00` or a restart marker), so a real file's
+/// only hit is its frame header.
+fn jpeg_frame_sizes(d: &[u8]) -> impl Iterator<Item = (u64, u64, u64)> + '_ {
+    let soi = d.starts_with(&[0xFF, 0xD8]);
+    let body = if soi { &d[2..] } else { &[][..] };
+    body.windows(10).filter_map(|w| {
+        let sof =
+            w[0] == 0xFF && matches!(w[1], 0xC0..=0xCF) && !matches!(w[1], 0xC4 | 0xC8 | 0xCC);
+        sof.then(|| {
+            let height = u64::from(u16::from_be_bytes([w[5], w[6]]));
+            let width = u64::from(u16::from_be_bytes([w[7], w[8]]));
+            (width, height, u64::from(w[9]))
+        })
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::jpeg_frame_sizes;
+
+    fn sof3(height: u16, width: u16, comps: u8) -> Vec<u8> {
+        let mut v = vec![0xFF, 0xC3, 0x00, 0x0E, 12];
+        v.extend_from_slice(&height.to_be_bytes());
+        v.extend_from_slice(&width.to_be_bytes());
+        v.push(comps);
+        v.extend_from_slice(&[1, 0x11, 0, 2, 0x11, 0]);
+        v
     }
-    let mut at = 2;
-    loop {
-        while d.get(at) == Some(&0xFF) && d.get(at + 1) == Some(&0xFF) {
-            at += 1;
-        }
-        if *d.get(at)? != 0xFF {
-            return None;
-        }
-        let m = *d.get(at + 1)?;
-        match m {
-            0x01 | 0xD0..=0xD7 => {
-                at += 2;
-                continue;
-            }
-            0xDA | 0xD9 => return None,
-            _ => {}
-        }
-        let len = usize::from(u16::from_be_bytes([*d.get(at + 2)?, *d.get(at + 3)?]));
-        if matches!(m, 0xC0..=0xCF) && !matches!(m, 0xC4 | 0xC8 | 0xCC) {
-            let f = d.get(at + 4..at + 10)?;
-            let height = u64::from(u16::from_be_bytes([f[1], f[2]]));
-            let width = u64::from(u16::from_be_bytes([f[3], f[4]]));
-            return Some((width, height, u64::from(f[5])));
-        }
-        if len < 2 {
-            return None;
-        }
-        at += 2 + len;
+
+    #[test]
+    fn every_frame_header_is_found_even_one_behind_garbage() {
+        let mut d = vec![0xFF, 0xD8];
+        d.extend(sof3(6, 4, 2));
+        // Bytes that are no segment: a decoder that skips to the next marker reads on.
+        d.extend_from_slice(&[0x0C, 0x0D, 0x0F]);
+        d.extend(sof3(249, 65284, 2));
+        d.extend_from_slice(&[0xFF, 0xDA, 0x00, 0x08, 1, 1, 0, 1, 0, 0]);
+        let found: Vec<_> = jpeg_frame_sizes(&d).collect();
+        assert_eq!(found, [(4, 6, 2), (65284, 249, 2)]);
+    }
+
+    #[test]
+    fn data_without_soi_or_a_frame_header_has_none() {
+        assert_eq!(jpeg_frame_sizes(&sof3(6, 4, 2)).count(), 0, "no SOI");
+        // Entropy-coded data: FF is stuffed as FF 00, restarts are FF D0..D7.
+        let d = [
+            0xFF, 0xD8, 0x12, 0xFF, 0x00, 0x34, 0xFF, 0xD0, 0x56, 0x78, 0x9A, 0xFF, 0xD9,
+        ];
+        assert_eq!(jpeg_frame_sizes(&d).count(), 0);
     }
 }
