@@ -388,6 +388,16 @@ fn unplug(src: &mut V4l2Source) -> (Duration, Duration, Captured) {
     (t, since_bind, c)
 }
 
+/// The frame after a fault has a higher sequence number than the last one before it.
+fn goes_on(seq: &mut u64, c: &Captured, round: u64, fault: &str) {
+    let s = c.driver_sequence.unwrap();
+    assert!(
+        s > *seq,
+        "round {round}: sequence goes on across the {fault}"
+    );
+    *seq = s;
+}
+
 fn open_fds() -> usize {
     std::fs::read_dir("/proc/self/fd").unwrap().count()
 }
@@ -409,12 +419,7 @@ fn disconnect_fatal_error_and_unbind_are_each_recovered() {
     for round in 0..ROUNDS {
         let (t, c) = recover(&mut src, || press(SINGLE, "disconnect"));
         times[0].push(t.as_secs_f64());
-        let s = c.driver_sequence.unwrap();
-        assert!(
-            s > seq,
-            "round {round}: sequence goes on across the disconnect"
-        );
-        seq = s;
+        goes_on(&mut seq, &c, round, "disconnect");
         if round == 0 {
             check_bars(&develop(&src, &c), "after disconnect");
         }
@@ -423,12 +428,7 @@ fn disconnect_fatal_error_and_unbind_are_each_recovered() {
 
         let (t, c) = recover(&mut src, || press(SINGLE, "inject_fatal_streaming_error"));
         times[1].push(t.as_secs_f64());
-        let s = c.driver_sequence.unwrap();
-        assert!(
-            s > seq,
-            "round {round}: sequence goes on across the streaming error"
-        );
-        seq = s;
+        goes_on(&mut seq, &c, round, "streaming error");
         drop(c);
 
         let (t, since_bind, c) = unplug(&mut src);
@@ -446,9 +446,7 @@ fn disconnect_fatal_error_and_unbind_are_each_recovered() {
             c.missed > 0,
             "round {round}: the time away shows as a gap in the sequence"
         );
-        let s = c.driver_sequence.unwrap();
-        assert!(s > seq, "round {round}: sequence goes on across the unplug");
-        seq = s;
+        goes_on(&mut seq, &c, round, "unplug");
         drop(c);
     }
     for (what, t) in ["disconnect", "fatal streaming error", "unbind/bind"]
