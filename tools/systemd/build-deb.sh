@@ -42,7 +42,12 @@ if [[ -z $deb ]]; then
     fi
     profile=${PINHOLE_DEB_PROFILE:-release}
     echo "== cargo deb --strip --profile $profile (--features v4l2; the debug info stays out of the package)"
-    out=$(cargo deb --strip --profile "$profile" 2>&1 | tee /dev/stderr | tail -n 1)
+    # Through a file, not `tee /dev/stderr`: opening /dev/stderr anew truncates a log file that
+    # stderr is redirected to (CI's own log lost everything before this step that way).
+    log=$(mktemp)
+    cargo deb --strip --profile "$profile" 2>&1 | tee "$log" >&2
+    out=$(tail -n 1 "$log")
+    rm -f "$log"
     deb=$(printf '%s\n' "$out" | grep -E '\.deb$' | tail -n 1)
     [[ -s $deb ]] || { echo "build-deb: cargo deb made no .deb (last line: $out)" >&2 && exit 1; }
 fi
