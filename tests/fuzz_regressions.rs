@@ -157,3 +157,18 @@ fn a_decoder_panic_is_one_error_line() {
     }
     let _ = std::fs::remove_dir_all(&out_dir);
 }
+
+/// rawloader re-reads a directory once per pointer to it, to depth 10, so a 1 KB file whose
+/// KdcIFD entry points 245 times back into its own directories kept it busy for 11 s. Such a
+/// file is refused with rawler's reason and rawloader is not run on it.
+#[test]
+fn a_directory_walk_that_fans_out_is_not_handed_to_rawloader() {
+    let path = data().join("dng-rawloader-kdc-ifd-fanout-slow.dng");
+    let bytes = std::fs::read(&path).unwrap();
+    let e = pinhole::raw::decode_bytes(&bytes, &path)
+        .unwrap_err()
+        .to_string();
+    check_message(&path, &e);
+    assert!(e.contains("rawler: "), "{e}");
+    assert!(e.contains("rawloader: not tried"), "{e}");
+}

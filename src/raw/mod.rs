@@ -14,6 +14,7 @@
 pub mod dng;
 pub mod tiff;
 pub mod unpack;
+mod walk;
 pub mod writer;
 
 pub use writer::{encode_dng, encode_dng_into, write_dng, DngWriteOptions, Margins};
@@ -78,6 +79,18 @@ fn decode_compressed(tiff: &tiff::Tiff<'_>, info: &dng::DngInfo) -> Result<Vec<u
         Ok(Err(e)) => e.to_string(),
         Err(panic) => format!("rawler failed on this file ({panic})"),
     };
+    if !walk::rawloader_walk_is_small(bytes) {
+        return Err(Error::format(
+            name,
+            format!(
+                "cannot decode the compressed raw image (DNG compression {}): rawler: {}; \
+                 rawloader: not tried, its reading of this file's directories would not end \
+                 in reasonable time (pointers that repeat, or makernote/Kodak/Fuji directories)",
+                info.compression,
+                one_line(&rawler_err)
+            ),
+        ));
+    }
     let loader_result = catch_quiet(|| rawloader::decode(&mut std::io::Cursor::new(bytes)));
     let loader_err = match loader_result {
         Ok(Ok(img)) => match img.data {
