@@ -547,6 +547,17 @@ fn check_directory(
     first: &dyn Fn(u16) -> Result<Option<u64>>,
 ) -> Result<()> {
     let fail = |m: String| Error::format(tiff.name, m);
+    // TIFF wants each tag once per directory. We read the first of a repeated tag and the
+    // decoders the last (rawler keeps a map), so a second SamplesPerPixel would pass our size
+    // checks and make rawler allocate for the other value (a fuzz input asked 772 GB).
+    let mut tags: Vec<u16> = ifd.entries.iter().map(|e| e.tag).collect();
+    tags.sort_unstable();
+    if let Some(t) = tags.windows(2).find(|w| w[0] == w[1]) {
+        return Err(fail(format!(
+            "tag {:#06x} appears twice in the raw image's directory; the file is corrupt",
+            t[0]
+        )));
+    }
     let w = first(IMAGE_WIDTH)?.unwrap_or(0);
     let h = first(IMAGE_LENGTH)?.unwrap_or(0);
     let spp = first(SAMPLES_PER_PIXEL)?.unwrap_or(1);
