@@ -520,9 +520,21 @@ const COMPRESSION_JPEG: u64 = 7;
 /// JPEG tile's SOF no larger than the tile it fills.
 pub fn check_for_decoders(tiff: &Tiff<'_>) -> Result<()> {
     for ifd in &tiff.ifds {
-        let Some(compression) = ifd.get(COMPRESSION) else {
-            continue;
-        };
+        // TIFF wants each tag once per directory. We read the first of a repeated tag and the
+        // decoders the last (rawler keeps a map), so a second SamplesPerPixel passed our size
+        // checks and made rawler allocate for the other value (a fuzz input asked 772 GB), and
+        // a second Compression sent rawler to a directory we had not checked at all.
+        let mut tags: Vec<u16> = ifd.entries.iter().map(|e| e.tag).collect();
+        tags.sort_unstable();
+        if let Some(t) = tags.windows(2).find(|w| w[0] == w[1]) {
+            return Err(Error::format(
+                tiff.name,
+                format!(
+                    "tag {:#06x} appears twice in one image directory; the file is corrupt",
+                    t[0]
+                ),
+            ));
+        }
         let first = |tag: u16| -> Result<Option<u64>> {
             Ok(ifd
                 .get(tag)
@@ -530,7 +542,9 @@ pub fn check_for_decoders(tiff: &Tiff<'_>) -> Result<()> {
                 .transpose()?
                 .and_then(|v| v.first().copied()))
         };
-        let compression = tiff.uints(compression)?.first().copied().unwrap_or(1);
+        // No Compression tag means uncompressed (TIFF's default, and rawler's), which the
+        // decoders would read with this directory's sizes too.
+        let compression = first(COMPRESSION)?.unwrap_or(1);
         let subsampled = first(NEW_SUBFILE_TYPE)?.unwrap_or(0) & 1 != 0;
         if subsampled || !DECODER_COMPRESSIONS.contains(&compression) {
             continue;
@@ -547,17 +561,6 @@ fn check_directory(
     first: &dyn Fn(u16) -> Result<Option<u64>>,
 ) -> Result<()> {
     let fail = |m: String| Error::format(tiff.name, m);
-    // TIFF wants each tag once per directory. We read the first of a repeated tag and the
-    // decoders the last (rawler keeps a map), so a second SamplesPerPixel would pass our size
-    // checks and make rawler allocate for the other value (a fuzz input asked 772 GB).
-    let mut tags: Vec<u16> = ifd.entries.iter().map(|e| e.tag).collect();
-    tags.sort_unstable();
-    if let Some(t) = tags.windows(2).find(|w| w[0] == w[1]) {
-        return Err(fail(format!(
-            "tag {:#06x} appears twice in the raw image's directory; the file is corrupt",
-            t[0]
-        )));
-    }
     let w = first(IMAGE_WIDTH)?.unwrap_or(0);
     let h = first(IMAGE_LENGTH)?.unwrap_or(0);
     let spp = first(SAMPLES_PER_PIXEL)?.unwrap_or(1);
