@@ -28,6 +28,16 @@ fn inputs(prefix: &str) -> Vec<PathBuf> {
     v
 }
 
+/// The error decoding one of the kept DNG inputs gives.
+fn refusal(name: &str) -> (PathBuf, String) {
+    let path = data().join(name);
+    let bytes = std::fs::read(&path).unwrap();
+    let e = pinhole::raw::decode_bytes(&bytes, &path)
+        .unwrap_err()
+        .to_string();
+    (path, e)
+}
+
 /// A one-line message that names the file.
 fn check_message(path: &Path, message: &str) {
     assert!(
@@ -100,11 +110,7 @@ fn yaml_inputs_are_refused_cleanly() {
 /// message, no backtrace, a failing exit status.
 #[test]
 fn a_decoder_panic_is_one_error_line() {
-    let dng = data().join("dng-rawler-panic.dng");
-    let bytes = std::fs::read(&dng).unwrap();
-    let e = pinhole::raw::decode_bytes(&bytes, &dng)
-        .unwrap_err()
-        .to_string();
+    let (dng, e) = refusal("dng-rawler-panic.dng");
     // rawler catches its own panic and says so; without a panic this test tests nothing.
     assert!(
         e.contains("Caught a panic"),
@@ -163,11 +169,7 @@ fn a_decoder_panic_is_one_error_line() {
 /// file is refused with rawler's reason and rawloader is not run on it.
 #[test]
 fn a_directory_walk_that_fans_out_is_not_handed_to_rawloader() {
-    let path = data().join("dng-rawloader-kdc-ifd-fanout-slow.dng");
-    let bytes = std::fs::read(&path).unwrap();
-    let e = pinhole::raw::decode_bytes(&bytes, &path)
-        .unwrap_err()
-        .to_string();
+    let (path, e) = refusal("dng-rawloader-kdc-ifd-fanout-slow.dng");
     check_message(&path, &e);
     assert!(e.contains("rawler: "), "{e}");
     assert!(e.contains("rawloader: not tried"), "{e}");
