@@ -51,7 +51,8 @@ pub struct Tiff<'a> {
     pub name: &'a Path,
 }
 
-fn type_size(typ: u16) -> Option<usize> {
+/// Bytes per value of a TIFF field type; `None` for a type TIFF does not define.
+pub(crate) fn type_size(typ: u16) -> Option<usize> {
     Some(match typ {
         1 | 2 | 6 | 7 => 1,
         3 | 8 => 2,

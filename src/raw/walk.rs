@@ -4,8 +4,9 @@
 //! Kodak and makernote pointers recursively to depth 10, once per pointer and without
 //! remembering what it has read: a 1 KB fuzz input whose KdcIFD entry lists 245 offsets back
 //! into the same directory made it parse directories for 11 s (and would for far longer with
-//! other counts). Our own reader refuses loops and repeats, but rawler does not recurse, so
-//! rawler's result stands for such files and only rawloader needs a guard.
+//! other counts). Our own reader reads each directory once and refuses a looping chain, and
+//! rawler does not recurse, so rawler's result stands for such files and only rawloader needs a
+//! guard.
 //!
 //! [`rawloader_walk_is_small`] repeats rawloader's walk (0.37: `TiffIFD::new_root` and
 //! `TiffIFD::new`) counting directories, up to a budget a real DNG never comes near (IFD0, a
@@ -20,20 +21,10 @@ const MAX_CHAIN: usize = 100;
 const MAX_DEPTH: u32 = 10;
 const MAX_ENTRIES: usize = 4000;
 
-const SUB_IFDS: u16 = 0x014A;
-const EXIF_IFD: u16 = 0x8769;
+use super::tiff::{type_size, TAG_EXIF_IFD as EXIF_IFD, TAG_SUB_IFDS as SUB_IFDS};
+
 /// Pointers rawloader follows that no DNG raw image needs.
 const OTHER_POINTERS: [u16; 4] = [0x927C, 0x8290, 0xFE00, 0xF000];
-
-/// Bytes per value of a TIFF type, as rawloader counts them (an unknown type is bytes).
-fn type_size(typ: u16) -> usize {
-    match typ {
-        3 | 8 => 2,
-        4 | 9 | 11 | 13 => 4,
-        5 | 10 | 12 => 8,
-        _ => 1,
-    }
-}
 
 struct Walk<'a> {
     buf: &'a [u8],
@@ -88,12 +79,13 @@ impl Walk<'_> {
             if !(tag == SUB_IFDS || tag == EXIF_IFD) || depth >= MAX_DEPTH {
                 continue;
             }
+            // rawloader takes a type it does not know for bytes.
             let typ = match self.u16_at(entry + 2).ok_or(Stop::Ends)? {
                 0 | 14.. => 1,
                 t => t,
             };
             let values = self.u32_at(entry + 4).ok_or(Stop::Ends)? as usize;
-            let size = type_size(typ);
+            let size = type_size(typ).unwrap_or(1);
             let bytes = values.checked_mul(size).ok_or(Stop::Ends)?;
             let data = if bytes <= 4 {
                 entry + 8
