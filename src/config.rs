@@ -226,6 +226,10 @@ pub struct V4l2Config {
     /// RAW sensors: run auto exposure through the exposure and gain controls (those whose
     /// units are known). Setting either control in `controls` fixes that one.
     pub auto_exposure: bool,
+    /// Media-controller pipelines: the sensor entity to stream from when links could lead to
+    /// several (`"Sensor B"`, `"imx219 10-0010"`; a prefix of the name is enough). Default: the
+    /// one the enabled links lead to, else the first found.
+    pub sensor: Option<String>,
 }
 
 impl Default for V4l2Config {
@@ -243,6 +247,7 @@ impl Default for V4l2Config {
             exposure_unit_s: None,
             gain_unity: None,
             auto_exposure: true,
+            sensor: None,
         }
     }
 }

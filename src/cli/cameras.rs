@@ -158,31 +158,112 @@ fn devices() -> anyhow::Result<()> {
             }
         }
         println!("  controls:");
+        if offer.controls.is_empty() {
+            println!("    (none on the node itself)");
+        }
         for (c, v) in &offer.controls {
-            let mut line = format!(
-                "    {:<36} {:<8} {}..={} step {} default {}",
-                device::control_key(&c.name),
-                c.kind.name(),
-                c.minimum,
-                c.maximum,
-                c.step,
-                c.default
-            );
-            if let Some(v) = v {
-                line += &format!(" value {v}");
-            }
-            if c.read_only() {
-                line += " (read-only)";
-            }
-            if c.inactive() {
-                line += " (inactive)";
-            }
-            println!("{line}");
-            if !c.menu.is_empty() {
-                let items: Vec<String> = c.menu.iter().map(|(i, l)| format!("{i}: {l}")).collect();
-                println!("      {}", items.join(", "));
-            }
+            print_control(c, *v, None);
+        }
+        match &offer.media {
+            None => {}
+            Some(Err(e)) => println!("  media pipeline: cannot be read: {e}"),
+            Some(Ok(m)) => print_media(m),
         }
     }
     Ok(())
+}
+
+#[cfg(feature = "v4l2")]
+fn print_control(
+    c: &pinhole::sources::v4l2::ioctl::ControlDesc,
+    v: Option<i64>,
+    on: Option<&std::path::Path>,
+) {
+    use pinhole::sources::v4l2::device;
+    let mut line = format!(
+        "    {:<36} {:<8} {}..={} step {} default {}",
+        device::control_key(&c.name),
+        c.kind.name(),
+        c.minimum,
+        c.maximum,
+        c.step,
+        c.default
+    );
+    if let Some(v) = v {
+        line += &format!(" value {v}");
+    }
+    if c.read_only() {
+        line += " (read-only)";
+    }
+    if c.inactive() {
+        line += " (inactive)";
+    }
+    if pinhole::sources::v4l2::modifies_layout(c) {
+        line += " (changes the Bayer order)";
+    }
+    if let Some(p) = on {
+        line += &format!(" [{}]", p.display());
+    }
+    println!("{line}");
+    if !c.menu.is_empty() {
+        let items: Vec<String> = c.menu.iter().map(|(i, l)| format!("{i}: {l}")).collect();
+        println!("      {}", items.join(", "));
+    }
+}
+
+#[cfg(feature = "v4l2")]
+fn print_media(m: &pinhole::sources::v4l2::pipeline::MediaReport) {
+    use pinhole::sources::mc;
+    use pinhole::sources::v4l2::pipeline::describe_sizes;
+    println!(
+        "  media pipeline: {} ({}, {}, {})",
+        m.media_path.display(),
+        m.info.driver,
+        m.info.model,
+        m.info.bus_info
+    );
+    println!("    chain:   {}", m.chain.join(" -> "));
+    println!("    sensor:  {}", m.sensor);
+    println!("    sensor formats:");
+    for o in &m.sensor_offer {
+        println!("      {:<18} {}", mc::bus_name(o.code), describe_sizes(&o.sizes));
+    }
+    println!("    entities:");
+    for e in &m.entities {
+        println!(
+            "      {:<24} {}{}",
+            e.entity.name,
+            mc::function_name(e.entity.function),
+            e.node
+                .as_ref()
+                .map_or(String::new(), |p| format!(", {}", p.display()))
+        );
+        for (index, flags, fmt) in &e.pads {
+            let dir = if flags & mc::PAD_SINK != 0 {
+                "sink"
+            } else {
+                "source"
+            };
+            let f = fmt.map_or(String::new(), |f| {
+                format!(" {} {}x{}", mc::bus_name(f.code), f.width, f.height)
+            });
+            println!("        pad {index} ({dir}){f}");
+        }
+    }
+    println!("    links:");
+    for (s, sp, k, kp, flags) in &m.links {
+        let mut state = vec![if flags & mc::LINK_ENABLED != 0 {
+            "enabled"
+        } else {
+            "disabled"
+        }];
+        if flags & mc::LINK_IMMUTABLE != 0 {
+            state.push("immutable");
+        }
+        println!("      \"{s}\":{sp} -> \"{k}\":{kp} [{}]", state.join(", "));
+    }
+    println!("    sensor controls:");
+    for (path, c, v) in &m.controls {
+        print_control(c, *v, Some(path));
+    }
 }

@@ -117,6 +117,12 @@ pub fn classify(fourcc: u32) -> Option<PixelKind> {
         .map(|&(_, f)| PixelKind::Video(f))
 }
 
+/// Every RAW fourcc with its layout, packing and bits (the media controller maps bus codes
+/// through it).
+pub fn raw_formats() -> &'static [(u32, SampleLayout, Packing, u8)] {
+    RAW
+}
+
 /// Whether a fourcc's second plane is in a buffer of its own (multi-planar `NV12M`).
 pub fn separate_chroma_plane(fourcc: u32) -> bool {
     fourcc == code(b"NM12")

@@ -11,6 +11,7 @@
 pub mod auto_exposure;
 pub mod buffer;
 pub mod fourcc;
+pub mod mc;
 pub mod replay;
 pub mod status;
 #[cfg(feature = "v4l2")]

@@ -101,6 +101,9 @@ pub struct NodeOffer {
     pub controls: Vec<(ControlDesc, Option<i64>)>,
     pub current: Option<PixFormat>,
     pub interval: Option<(u32, u32)>,
+    /// The media-controller pipeline behind the node (sensor, links, pad formats), or why it
+    /// could not be read.
+    pub media: Option<std::result::Result<super::pipeline::MediaReport, String>>,
 }
 
 /// Formats (with sizes, and rates for up to 8 sizes of each), controls with their values.
@@ -124,7 +127,17 @@ pub fn offer(node: &Node) -> io::Result<NodeOffer> {
             .collect();
         formats.push((f, sizes, rates));
     }
-    let controls = ioctl::query_controls(fd)?
+    let media = super::pipeline::MediaPipeline::discover(fd, node.info.caps.caps, None)
+        .map(|p| p.map(|p| p.report()))
+        .map_err(|e| e.to_string())
+        .transpose();
+    let own = match ioctl::query_controls(fd) {
+        Ok(c) => c,
+        // Media-controller nodes have no controls of their own: the sensor has them.
+        Err(e) if e.raw_os_error() == Some(libc::ENOTTY) => Vec::new(),
+        Err(e) => return Err(e),
+    };
+    let controls = own
         .into_iter()
         .map(|c| {
             let v = (c.kind.settable() && !c.disabled())
@@ -139,6 +152,7 @@ pub fn offer(node: &Node) -> io::Result<NodeOffer> {
         info: node.info.clone(),
         formats,
         controls,
+        media,
     })
 }
 

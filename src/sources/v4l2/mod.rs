@@ -11,6 +11,8 @@
 
 pub mod device;
 pub mod ioctl;
+pub mod media;
+pub mod pipeline;
 mod sequence;
 pub mod stream;
 
@@ -32,6 +34,7 @@ use crate::sources::{
 
 use device::Node;
 use ioctl::{ControlDesc, ControlKind};
+use pipeline::MediaPipeline;
 use sequence::{Quirk, SequenceCounter};
 use stream::MmapRing;
 
@@ -64,14 +67,18 @@ impl ControlMailbox {
 /// Where exposure and gain are read and written, and in what units.
 #[derive(Clone, Debug, Default)]
 struct ExposureControls {
-    exposure: Option<(ControlDesc, f64)>,
-    gain: Option<(ControlDesc, f64)>,
+    exposure: Option<(i32, ControlDesc, f64)>,
+    gain: Option<(i32, ControlDesc, f64)>,
 }
 
 struct Connection {
     node: Node,
     ring: Arc<MmapRing>,
-    controls: Vec<ControlDesc>,
+    /// Every control by the descriptor it is set through: the video node's, then (on a
+    /// media-controller pipeline) the sensor's and the other sub-devices' on the chain.
+    controls: Vec<(i32, ControlDesc)>,
+    /// The media-controller pipeline behind the node (kept open: the sub-devices' fds).
+    pipeline: Option<MediaPipeline>,
     expo: ExposureControls,
     /// The driver's numbering has misbehaved on this stream (said once per stream).
     quirk_said: bool,
@@ -158,9 +165,15 @@ impl V4l2Source {
             })?),
             None => None,
         };
-        let offered = ioctl::enum_formats(node.handle.fd(), node.info.caps.buf_type())
-            .map_err(|e| io_err("listing formats", &node.info.path, e))?;
-        let fourcc = device::choose_format(&offered, wanted)?;
+        // A media-controller node lists every format it could write; which one streams
+        // depends on the sensor, so `start` chooses it there.
+        let fourcc = if node.info.caps.caps & pipeline::CAP_IO_MC != 0 {
+            wanted.unwrap_or(0)
+        } else {
+            let offered = ioctl::enum_formats(node.handle.fd(), node.info.caps.buf_type())
+                .map_err(|e| io_err("listing formats", &node.info.path, e))?;
+            device::choose_format(&offered, wanted)?
+        };
         let mut src = Self {
             cfg: cfg.clone(),
             camera: camera.to_string(),
@@ -240,23 +253,96 @@ impl V4l2Source {
         Arc::clone(&self.mailbox)
     }
 
-    /// Negotiates and starts a stream on `node`; `first` fixes the stream's shape.
+    /// Negotiates and starts a stream on `node`; `first` fixes the stream's shape. On a
+    /// media-controller node the sensor's pad formats and links are set first.
     fn start(&mut self, node: Node, first: bool) -> Result<Connection> {
         let fd = node.handle.fd();
         let path = node.info.path.clone();
         let t = node.info.caps.buf_type();
-        let (w, h) = match self.cfg.size()? {
-            Some(s) => s,
-            None if first => {
-                let cur =
-                    ioctl::get_format(fd, t).map_err(|e| io_err("reading the format", &path, e))?;
-                (cur.width, cur.height)
+        let pipeline = MediaPipeline::open(fd, node.info.caps.caps, self.cfg.sensor.as_deref())
+            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        let mut controls: Vec<(i32, ControlDesc)> = match ioctl::query_controls(fd) {
+            Ok(list) => list.into_iter().map(|c| (fd, c)).collect(),
+            // A media-controller node has no controls of its own: they are the sensor's.
+            Err(e) if e.raw_os_error() == Some(libc::ENOTTY) && pipeline.is_some() => Vec::new(),
+            Err(e) => return Err(io_err("listing controls", &path, e)),
+        };
+        if let Some(p) = &pipeline {
+            for (sfd, c) in p.controls() {
+                if !controls.iter().any(|(_, d)| d.id == c.id) {
+                    controls.push((sfd, c));
+                }
             }
+        }
+        let settings: Vec<(String, ControlValue)> = self
+            .cfg
+            .controls
+            .iter()
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
+        // Flips that change the Bayer order go on before the format is chosen: the sensor
+        // then enumerates (and the node must be given) the order they produce.
+        let (layout, other): (Vec<_>, Vec<_>) = settings
+            .into_iter()
+            .partition(|(k, _)| find_control(&controls, k).is_some_and(|(_, c)| modifies_layout(c)));
+        self.report_refused(apply_controls(&controls, &layout), &path)?;
+        let (w, h) = match self.cfg.size()? {
+            Some(s) => Some(s),
+            None if first => None,
             None => {
                 let (w, h) = self.format.size();
-                (w as u32, h as u32)
+                Some((w as u32, h as u32))
             }
-        };
+        }
+        .map_or_else(
+            || -> Result<(u32, u32)> {
+                if pipeline.is_some() {
+                    return Ok((0, 0)); // the pipeline chooses
+                }
+                let cur =
+                    ioctl::get_format(fd, t).map_err(|e| io_err("reading the format", &path, e))?;
+                Ok((cur.width, cur.height))
+            },
+            Ok,
+        )?;
+        if let Some(p) = &pipeline {
+            let wanted = (self.fourcc != 0).then_some(self.fourcc);
+            let size = (w, h) != (0, 0);
+            let chosen = p
+                .configure(fd, t, wanted, size.then_some((w, h)))
+                .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+            if first {
+                (self.say)(&format!(
+                    "media pipeline {}: {} → {}; sensor `{}` sends {} {}x{}, the node writes `{}`",
+                    p.media_path.display(),
+                    p.path.sensor.name,
+                    p.path.video.name,
+                    p.path.sensor.name,
+                    crate::sources::mc::bus_name(chosen.code),
+                    chosen.at_node.width,
+                    chosen.at_node.height,
+                    crate::sources::fourcc::name(chosen.fourcc).trim_end()
+                ));
+            }
+            self.fourcc = chosen.fourcc;
+            return self.finish_start(node, first, controls, other, pipeline, (chosen.at_node.width, chosen.at_node.height));
+        }
+        self.finish_start(node, first, controls, other, pipeline, (w, h))
+    }
+
+    /// Sets the node's format, frame rate and the remaining controls, and starts streaming.
+    fn finish_start(
+        &mut self,
+        node: Node,
+        first: bool,
+        controls: Vec<(i32, ControlDesc)>,
+        settings: Vec<(String, ControlValue)>,
+        pipeline: Option<MediaPipeline>,
+        (w, h): (u32, u32),
+    ) -> Result<Connection> {
+        let fd = node.handle.fd();
+        let path = node.info.path.clone();
+        let t = node.info.caps.buf_type();
         let pix = ioctl::set_format(fd, t, self.fourcc, w, h)
             .map_err(|e| io_err("setting the format", &path, e))?;
         if pix.fourcc != self.fourcc {
@@ -267,7 +353,7 @@ impl V4l2Source {
                 crate::sources::fourcc::name(pix.fourcc).trim_end()
             )));
         }
-        if self.cfg.size.is_some() && (pix.width, pix.height) != (w, h) {
+        if (self.cfg.size.is_some() || pipeline.is_some()) && (pix.width, pix.height) != (w, h) {
             return Err(Error::Invalid(format!(
                 "{}: asked for {w}x{h}, the driver offers {}x{} for this format (see `pinhole cameras --devices`)",
                 path.display(),
@@ -286,36 +372,27 @@ impl V4l2Source {
                 self.format.size()
             )));
         }
-        if let Some(fps) = self.cfg.fps {
-            let (num, den) = fps_fraction(fps);
-            match ioctl::set_frame_interval(fd, t, num, den) {
-                Ok(Some(_)) | Ok(None) => {}
-                Err(e) => return Err(io_err("setting the frame rate", &path, e)),
-            }
-        }
-        self.interval_s = match ioctl::get_frame_interval(fd, t) {
-            Ok(Some((n, d))) if d > 0 => f64::from(n) / f64::from(d),
-            _ => self.cfg.fps.map_or(0.0, |f| 1.0 / f),
-        };
-        let controls =
-            ioctl::query_controls(fd).map_err(|e| io_err("listing controls", &path, e))?;
-        let expo = self.exposure_controls(&controls);
-        let settings: Vec<(String, ControlValue)> = self
-            .cfg
-            .controls
-            .iter()
-            .map(|(k, v)| (k.clone(), v.clone()))
-            .collect();
-        apply_controls(fd, &controls, &settings)
-            .map_err(|e| Error::Invalid(format!("{}: {e}", path.display())))?;
+        // Controls before the frame rate: blanking is a control, and auto modes must be off
+        // before manual values are taken.
+        self.report_refused(apply_controls(&controls, &settings), &path)?;
+        self.interval_s = self.set_rate(fd, t, &controls, &path, (pix.width, pix.height), first)?;
+        let expo = self.exposure_controls(&controls, (pix.width, pix.height));
         // Check the buffers fit before streaming.
         let planes = pix.planes.len().max(1);
         let ring = MmapRing::start(Arc::clone(&node.handle), t, planes, self.cfg.buffers, fmt)
-            .map_err(|e| io_err("starting the stream", &path, e))?;
+            .map_err(|e| match (&pipeline, e.raw_os_error()) {
+                (Some(p), Some(libc::EPIPE)) => Error::Invalid(format!(
+                    "{}: starting the stream: {e}: {}",
+                    path.display(),
+                    p.explain_mismatch(pix.fourcc, (pix.width, pix.height))
+                )),
+                _ => io_err("starting the stream", &path, e),
+            })?;
         let conn = Connection {
             node,
             ring,
             controls,
+            pipeline,
             expo,
             quirk_said: false,
         };
@@ -325,20 +402,86 @@ impl V4l2Source {
         Ok(conn)
     }
 
-    fn exposure_controls(&self, controls: &[ControlDesc]) -> ExposureControls {
-        let find = |key: &str| {
-            controls
-                .iter()
-                .find(|c| device::control_key(&c.name) == key)
-                .cloned()
-        };
+    /// Says each control the driver refused (the camera goes on without it); a config error
+    /// (no such control, a value out of range) refuses the camera.
+    fn report_refused(&self, r: Result<Vec<String>>, path: &std::path::Path) -> Result<()> {
+        match r {
+            Ok(refused) => {
+                for m in refused {
+                    (self.say)(&format!("{}: {m}; going on without it", path.display()));
+                }
+                Ok(())
+            }
+            Err(e) => Err(Error::Invalid(format!("{}: {e}", path.display()))),
+        }
+    }
+
+    /// Sets the configured frame rate: `VIDIOC_S_PARM` where the node has it, else the
+    /// sensor's vertical blanking (media-controller sensors); returns the interval in force.
+    fn set_rate(
+        &self,
+        fd: i32,
+        t: u32,
+        controls: &[(i32, ControlDesc)],
+        path: &std::path::Path,
+        (w, h): (u32, u32),
+        first: bool,
+    ) -> Result<f64> {
+        let blanking = Blanking::find(controls);
+        if let Some(fps) = self.cfg.fps {
+            let (num, den) = fps_fraction(fps);
+            match ioctl::set_frame_interval(fd, t, num, den) {
+                Ok(Some(_)) => {}
+                Ok(None) | Err(_) if blanking.is_some() => {
+                    let b = blanking.as_ref().expect("checked");
+                    if let Err(e) = b.set_fps(fps, (w, h)) {
+                        (self.say)(&format!("{}: frame rate {fps} not set: {e}", path.display()));
+                    }
+                }
+                Ok(None) => {
+                    if first {
+                        (self.say)(&format!(
+                            "{}: the node has no frame-rate setting (no S_PARM, no sensor blanking controls); streaming at the rate the driver gives",
+                            path.display()
+                        ));
+                    }
+                }
+                Err(e) if matches!(e.raw_os_error(), Some(libc::ENOTTY) | Some(libc::EINVAL)) => {
+                    if first {
+                        (self.say)(&format!(
+                            "{}: the node has no frame-rate setting ({e}); streaming at the rate the driver gives",
+                            path.display()
+                        ));
+                    }
+                }
+                Err(e) => return Err(io_err("setting the frame rate", path, e)),
+            }
+        }
+        Ok(match ioctl::get_frame_interval(fd, t) {
+            Ok(Some((n, d))) if d > 0 && n > 0 => f64::from(n) / f64::from(d),
+            _ => match blanking.and_then(|b| b.fps((w, h))) {
+                Some(f) => 1.0 / f,
+                None => self.cfg.fps.map_or(0.0, |f| 1.0 / f),
+            },
+        })
+    }
+
+    fn exposure_controls(&self, controls: &[(i32, ControlDesc)], (w, _h): (u32, u32)) -> ExposureControls {
+        let find = |key: &str| find_control(controls, key).map(|(fd, c)| (fd, c.clone()));
+        // A sensor sub-device's `exposure` counts lines: a line lasts (width + hblank) pixels
+        // at the pixel rate.
+        let line_s = Blanking::find(controls).and_then(|b| b.line_seconds(w));
         let exposure = find("exposure_time_absolute")
-            .map(|c| (c, EXPOSURE_ABSOLUTE_UNIT_S))
-            .or_else(|| find("exposure").and_then(|c| self.cfg.exposure_unit_s.map(|u| (c, u))));
+            .map(|(fd, c)| (fd, c, EXPOSURE_ABSOLUTE_UNIT_S))
+            .or_else(|| {
+                find("exposure").and_then(|(fd, c)| {
+                    self.cfg.exposure_unit_s.or(line_s).map(|u| (fd, c, u))
+                })
+            });
         let gain = self.cfg.gain_unity.and_then(|u| {
             find("analogue_gain")
                 .or_else(|| find("gain"))
-                .map(|c| (c, 1.0 / u))
+                .map(|(fd, c)| (fd, c, 1.0 / u))
         });
         ExposureControls { exposure, gain }
     }
@@ -349,15 +492,15 @@ impl V4l2Source {
         if !self.cfg.auto_exposure || !matches!(self.format, StreamFormat::Raw { .. }) {
             return None;
         }
-        let free = |c: &Option<(ControlDesc, f64)>| {
+        let free = |c: &Option<(i32, ControlDesc, f64)>| {
             c.as_ref()
-                .filter(|(d, _)| {
+                .filter(|(_, d, _)| {
                     !self
                         .cfg
                         .controls
                         .contains_key(&device::control_key(&d.name))
                 })
-                .filter(|(d, _)| !d.read_only())
+                .filter(|(_, d, _)| !d.read_only())
                 .cloned()
         };
         let (exposure, gain) = (free(&conn.expo.exposure), free(&conn.expo.gain));
@@ -367,7 +510,7 @@ impl V4l2Source {
         let (now_e, now_g) = read_exposure(conn);
         let interval = (self.interval_s > 0.0).then_some(self.interval_s as f32);
         let e_range = match &exposure {
-            Some((d, unit)) => [
+            Some((_, d, unit)) => [
                 d.minimum.max(1) as f32 * *unit as f32,
                 d.maximum.max(1) as f32 * *unit as f32,
             ],
@@ -377,7 +520,7 @@ impl V4l2Source {
             }
         };
         let g_range = match &gain {
-            Some((d, scale)) => [
+            Some((_, d, scale)) => [
                 d.minimum.max(1) as f32 * *scale as f32,
                 d.maximum.max(1) as f32 * *scale as f32,
             ],
@@ -417,11 +560,10 @@ impl V4l2Source {
         let Some(req) = ae.update(&stats, Some(in_force)) else {
             return;
         };
-        let fd = conn.node.handle.fd();
-        let write = |c: &Option<(ControlDesc, f64)>, v: f32| {
-            if let Some((d, unit)) = c {
+        let write = |c: &Option<(i32, ControlDesc, f64)>, v: f32| {
+            if let Some((fd, d, unit)) = c {
                 let raw = (f64::from(v) / unit).round() as i64;
-                let _ = ioctl::set_control(fd, d.id, d.kind, raw.clamp(d.minimum, d.maximum));
+                let _ = ioctl::set_control(*fd, d.id, d.kind, raw.clamp(d.minimum, d.maximum));
             }
         };
         write(&conn.expo.exposure, req.exposure_s);
@@ -444,8 +586,13 @@ impl V4l2Source {
         let Some(conn) = &self.conn else { return };
         let mut changed = false;
         while let Some(settings) = self.mailbox.next.pop() {
-            match apply_controls(conn.node.handle.fd(), &conn.controls, &settings) {
-                Ok(()) => changed = true,
+            match apply_controls(&conn.controls, &settings) {
+                Ok(refused) => {
+                    changed = true;
+                    for m in refused {
+                        (self.say)(&format!("control not applied: {m}"));
+                    }
+                }
                 Err(e) => (self.say)(&format!("controls not applied: {e}")),
             }
             for (k, v) in settings {
@@ -577,35 +724,98 @@ fn sleep_unless(stop: &AtomicBool, d: Duration) {
 }
 
 fn read_exposure(c: &Connection) -> (Option<f32>, Option<f32>) {
-    let fd = c.node.handle.fd();
-    let e = c.expo.exposure.as_ref().and_then(|(d, unit)| {
-        ioctl::get_control(fd, d.id, d.kind)
-            .ok()
-            .map(|v| (v as f64 * unit) as f32)
-    });
-    let g = c.expo.gain.as_ref().and_then(|(d, scale)| {
-        ioctl::get_control(fd, d.id, d.kind)
-            .ok()
-            .map(|v| (v as f64 * scale) as f32)
-    });
-    (e, g)
+    let read = |x: &Option<(i32, ControlDesc, f64)>| {
+        x.as_ref().and_then(|(fd, d, unit)| {
+            ioctl::get_control(*fd, d.id, d.kind)
+                .ok()
+                .map(|v| (v as f64 * unit) as f32)
+        })
+    };
+    (read(&c.expo.exposure), read(&c.expo.gain))
 }
 
-/// Sets controls by config key, checking each against what the driver says it takes.
+/// `V4L2_CTRL_FLAG_MODIFY_LAYOUT`: setting the control changes the buffer layout (a flip on
+/// a Bayer sensor changes the colour order).
+const CTRL_FLAG_MODIFY_LAYOUT: u32 = 0x0400;
+
+/// Whether a control changes the format the sensor sends (flips on most raw sensors).
+pub fn modifies_layout(c: &ControlDesc) -> bool {
+    c.flags & CTRL_FLAG_MODIFY_LAYOUT != 0
+}
+
+/// The control with config key `key`, with the descriptor it is set through.
+fn find_control<'a>(controls: &'a [(i32, ControlDesc)], key: &str) -> Option<(i32, &'a ControlDesc)> {
+    controls
+        .iter()
+        .find(|(_, c)| device::control_key(&c.name) == key)
+        .map(|(fd, c)| (*fd, c))
+}
+
+/// A sensor's blanking controls (media-controller sensors set the frame rate through them,
+/// not through `VIDIOC_S_PARM`).
+struct Blanking {
+    pixel_rate: i64,
+    hblank: (i32, ControlDesc),
+    vblank: (i32, ControlDesc),
+}
+
+const CID_VBLANK: u32 = 0x009e_0901;
+const CID_HBLANK: u32 = 0x009e_0902;
+const CID_PIXEL_RATE: u32 = 0x009f_0902;
+
+impl Blanking {
+    fn find(controls: &[(i32, ControlDesc)]) -> Option<Self> {
+        let by_id = |id| controls.iter().find(|(_, c)| c.id == id).cloned();
+        let (rfd, rate) = by_id(CID_PIXEL_RATE)?;
+        let pixel_rate = ioctl::get_control(rfd, rate.id, rate.kind).ok()?;
+        Some(Self {
+            pixel_rate,
+            hblank: by_id(CID_HBLANK)?,
+            vblank: by_id(CID_VBLANK)?,
+        })
+    }
+
+    fn get(c: &(i32, ControlDesc)) -> Option<i64> {
+        ioctl::get_control(c.0, c.1.id, c.1.kind).ok()
+    }
+
+    fn line_seconds(&self, width: u32) -> Option<f64> {
+        let line = i64::from(width) + Self::get(&self.hblank)?;
+        (self.pixel_rate > 0 && line > 0).then(|| line as f64 / self.pixel_rate as f64)
+    }
+
+    fn fps(&self, (w, h): (u32, u32)) -> Option<f64> {
+        pipeline::fps_from_blanking(self.pixel_rate, w, h, Self::get(&self.hblank)?, Self::get(&self.vblank)?)
+    }
+
+    fn set_fps(&self, fps: f64, (w, h): (u32, u32)) -> std::result::Result<(), String> {
+        let hblank = Self::get(&self.hblank).ok_or("hblank unreadable")?;
+        let v = &self.vblank.1;
+        let vblank = pipeline::vblank_for_fps(self.pixel_rate, w, h, hblank, fps, (v.minimum, v.maximum, v.step))
+            .ok_or("the pixel rate or the line length is 0")?;
+        ioctl::set_control(self.vblank.0, v.id, v.kind, vblank).map_err(|e| format!("vblank {vblank}: {e}"))
+    }
+}
+
+/// Sets controls by config key, checking each against what the driver says it takes. Auto
+/// modes go first: a manual exposure or white balance is refused (or ignored) while its auto
+/// mode is on. A key the camera does not have or a value out of range is a config error
+/// (`Err`); a value the driver refuses is reported in the `Ok` list and the rest still apply.
 pub fn apply_controls(
-    fd: i32,
-    controls: &[ControlDesc],
+    controls: &[(i32, ControlDesc)],
     settings: &[(String, ControlValue)],
-) -> Result<()> {
-    for (key, value) in settings {
-        let Some(c) = controls
-            .iter()
-            .find(|c| device::control_key(&c.name) == *key)
-        else {
+) -> Result<Vec<String>> {
+    let mut ordered: Vec<&(String, ControlValue)> = settings.iter().collect();
+    // Stable: auto modes (`auto_exposure`, `white_balance_automatic`, `exposure_auto`,
+    // `gain_automatic`, `focus_automatic_continuous`) before everything else.
+    ordered.sort_by_key(|(k, _)| !(k.contains("auto")));
+    let mut refused = Vec::new();
+    for (key, value) in ordered {
+        let Some((fd, c)) = find_control(controls, key) else {
             let mut keys: Vec<String> = controls
                 .iter()
-                .filter(|c| c.kind.settable() && !c.read_only())
-                .map(|c| device::control_key(&c.name))
+                .filter(|(_, c)| c.kind.settable() && !c.read_only())
+                .map(|(_, c)| device::control_key(&c.name))
                 .collect();
             keys.sort();
             return Err(Error::config(
@@ -615,14 +825,11 @@ pub fn apply_controls(
         };
         let v = control_value(c, value)
             .map_err(|m| Error::config(format!("source.v4l2.controls.{key}"), m))?;
-        ioctl::set_control(fd, c.id, c.kind, v).map_err(|e| {
-            Error::config(
-                format!("source.v4l2.controls.{key}"),
-                format!("the driver refused {v}: {e}"),
-            )
-        })?;
+        if let Err(e) = ioctl::set_control(fd, c.id, c.kind, v) {
+            refused.push(format!("the driver refused `{key}` = {v}: {e}"));
+        }
     }
-    Ok(())
+    Ok(refused)
 }
 
 fn control_value(c: &ControlDesc, v: &ControlValue) -> std::result::Result<i64, String> {
