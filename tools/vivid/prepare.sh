@@ -2,23 +2,28 @@
 # Fetch a Debian kernel and build what the vivid VM needs ahead of a run:
 #   - the kernel's uncompressed vmlinux (boots through the PVH entry, about twice as fast);
 #   - the modules vivid, 9p and virtio need, with their dependencies, and a modules.dep for them;
-#   - a base initramfs: busybox-static, /init (init.sh), the modules, v4l2-ctl and its libraries.
+#   - a base initramfs: busybox-static, /init (init.sh), the modules, v4l2-ctl and media-ctl with
+#     their libraries;
+#   - with --vimc, also vimc.ko built from Debian's kernel source and an initramfs overlay holding
+#     it and the modules it needs (vimc.sh; about a minute the first time).
 # Everything lands in ${PINHOLE_VM_CACHE:-$HOME/.cache/pinhole-vm}; a second run finds it there and
 # only checks it (well under a second). run.sh calls this itself.
 #
-# usage: prepare.sh [-q]     (-q: say nothing when all is cached)
+# usage: prepare.sh [-q] [--vimc]     (-q: say nothing when all is cached)
 set -euo pipefail
 
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 # shellcheck source=lib.sh
 . "$here/lib.sh"
 
-quiet=0
-case "${1:-}" in
-    -q) quiet=1 ;;
-    "") ;;
-    *) vm_die "usage: prepare.sh [-q]" ;;
-esac
+quiet=0 vimc=0
+for a in "$@"; do
+    case $a in
+        -q) quiet=1 ;;
+        --vimc) vimc=1 ;;
+        *) vm_die "usage: prepare.sh [-q] [--vimc]" ;;
+    esac
+done
 say() { [[ $quiet == 1 ]] || vm_log "$@"; }
 
 # The modules the guest's /init loads; their dependencies are found in modules.dep.
@@ -32,6 +37,7 @@ vm_need cpio cpio
 vm_need depmod kmod
 vm_need busybox busybox-static
 vm_need v4l2-ctl v4l-utils
+vm_need media-ctl v4l-utils
 vm_need ldd libc-bin
 vm_need flock util-linux
 busybox_bin=$(command -v busybox)
@@ -169,12 +175,13 @@ fi
 # --- the base initramfs -------------------------------------------------------------------
 # Keyed by everything that goes into it, so a changed init.sh or a new busybox rebuilds it.
 v4l2_ctl=$(command -v v4l2-ctl)
+media_ctl=$(command -v media-ctl)
 key=$(
     {
         printf '%s\n' "$kname"
         cat "$here/init.sh" "$here/prepare.sh" "$here/lib.sh"
-        sha256sum "$busybox_bin" "$v4l2_ctl"
-        vm_host_libs "$v4l2_ctl" | while IFS= read -r l; do sha256sum "$l"; done
+        sha256sum "$busybox_bin" "$v4l2_ctl" "$media_ctl"
+        { vm_host_libs "$v4l2_ctl" && vm_host_libs "$media_ctl"; } | sort -u | while IFS= read -r l; do sha256sum "$l"; done
     } | sha256sum | cut -c1-16
 )
 base="$PINHOLE_VM_CACHE/base-$key.cpio"
@@ -191,6 +198,7 @@ if [[ ! -s $base ]]; then
     [[ -e $stage/bin/sh ]] || ln -s busybox "$stage/bin/sh"
     cp -a "$kdir/modroot/lib/modules" "$stage/lib/"
     vm_stage_binary "$v4l2_ctl" "$stage" /usr/bin/v4l2-ctl
+    vm_stage_binary "$media_ctl" "$stage" /usr/bin/media-ctl
     install -m 0755 "$here/init.sh" "$stage/init"
     printf 'root:x:0:0:root:/root:/bin/sh\n' >"$stage/etc/passwd"
     printf 'root:x:0:\nvideo:x:44:\n' >"$stage/etc/group"
@@ -199,9 +207,19 @@ if [[ ! -s $base ]]; then
     find "$PINHOLE_VM_CACHE" -maxdepth 1 -name 'base-*.cpio' ! -name "base-$key.cpio" -delete
 fi
 
+# --- vimc (only when asked: it downloads 155 MB and builds for about a minute, once) -------
+vimc_cpio=""
+if [[ $vimc == 1 ]]; then
+    PINHOLE_VM_LOCKED=1 PINHOLE_VM_QUIET=$quiet "$here/vimc.sh" "$deb" "$VM_KVER" "$kdir/modroot"
+    # shellcheck source=/dev/null
+    . "$PINHOLE_VM_CACHE/vimc/$kname/vimc.env"
+    vimc_cpio=$VM_VIMC_CPIO
+fi
+
 {
     printf 'VM_KERNEL_DEB=%s\n' "$kname"
     printf 'VM_KVER=%s\nVM_KERNEL=%s\nVM_BASE_CPIO=%s\n' "$VM_KVER" "$VM_KERNEL" "$base"
+    printf 'VM_VIMC_CPIO=%s\n' "$vimc_cpio"
 } >"$PINHOLE_VM_CACHE/current.env.tmp"
 mv "$PINHOLE_VM_CACHE/current.env.tmp" "$PINHOLE_VM_CACHE/current.env"
 say "ready: $kname ($VM_KVER, $VM_MODULES modules), $(basename "$VM_KERNEL"), $(basename "$base")"
