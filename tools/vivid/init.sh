@@ -6,6 +6,7 @@
 #   cwd    the directory to run it in (falls back to /)
 #   share  the host directory shared under tag pinhole.share, mounted at that same path (may be empty)
 #   vivid  vivid's module parameters (no file: vivid is not loaded)
+#   vimc   vimc's module parameters (no file: vimc is not loaded; run.sh adds the module only then)
 # and two virtio-serial ports, pinhole.stdout and pinhole.stderr, that are the command's
 # standard output and error. /init writes back into the control directory:
 #   rc           the command's exit status, written after its output has been consumed by the host
@@ -76,6 +77,12 @@ if [ -e "$ctl/vivid" ]; then
     # shellcheck disable=SC2046
     modprobe vivid $(cat "$ctl/vivid") 2>"$ctl/vivid.log" ||
         fail "modprobe vivid $(cat "$ctl/vivid") failed: $(cat "$ctl/vivid.log")"
+fi
+
+if [ -e "$ctl/vimc" ]; then
+    # shellcheck disable=SC2046
+    modprobe vimc $(cat "$ctl/vimc") 2>"$ctl/vimc.log" ||
+        fail "modprobe vimc $(cat "$ctl/vimc") failed: $(cat "$ctl/vimc.log")"
 fi
 
 cwd=$(cat "$ctl/cwd" 2>/dev/null)

@@ -1,9 +1,13 @@
 #!/usr/bin/env bash
-# Boot a throwaway qemu VM (TCG) with the vivid virtual camera loaded and run one command in it.
+# Boot a throwaway qemu VM (TCG) with the vivid virtual camera loaded (or vimc, or both) and run
+# one command in it.
 #
 # usage: run.sh [options] -- COMMAND [ARGS...]
 #   --vivid "PARAMS"  vivid's module parameters (default: "n_devs=2 multiplanar=1,2 node_types=0x1,0x1")
 #   --no-vivid        do not load vivid
+#   --vimc ["PARAMS"] load vimc (built once from Debian's kernel source, see vimc.sh), with PARAMS
+#                     when the next word does not start with "-"; vivid is then not loaded unless
+#                     --vivid is given too
 #   --mem M           guest memory, as qemu's -m takes it (default 1024M)
 #   --smp N           guest CPUs (default 1)
 #   --cpu MODEL       qemu CPU model (default Nehalem: SSE4.2 and POPCNT; "max" boots slower)
@@ -37,7 +41,8 @@ usage() {
 }
 
 vivid="n_devs=2 multiplanar=1,2 node_types=0x1,0x1"
-load_vivid=1
+load_vivid=1 vivid_asked=0
+vimc="" load_vimc=0
 mem=1024M
 smp=1
 cpu=Nehalem
@@ -49,8 +54,12 @@ console=0
 keep=0
 while [[ $# -gt 0 ]]; do
     case $1 in
-        --vivid) vivid=${2?--vivid needs an argument} load_vivid=1 && shift 2 ;;
-        --no-vivid) load_vivid=0 && shift ;;
+        --vivid) vivid=${2?--vivid needs an argument} vivid_asked=1 && shift 2 ;;
+        --no-vivid) load_vivid=0 vivid_asked=0 && shift ;;
+        --vimc)
+            load_vimc=1 && shift
+            if [[ $# -gt 0 && $1 != -* ]]; then vimc=$1 && shift; fi
+            ;;
         --mem) mem=${2?--mem needs an argument} && shift 2 ;;
         --smp) smp=${2?--smp needs an argument} && shift 2 ;;
         --cpu) cpu=${2?--cpu needs an argument} && shift 2 ;;
@@ -67,14 +76,22 @@ while [[ $# -gt 0 ]]; do
     esac
 done
 [[ $# -gt 0 ]] || usage
+# --vimc replaces vivid unless vivid was asked for by name.
+[[ $load_vimc == 0 || $vivid_asked == 1 ]] || load_vivid=0
+[[ $vivid_asked == 0 ]] || load_vivid=1
 [[ $timeout_s =~ ^[0-9]+$ ]] || vm_die "--timeout takes whole seconds, not '$timeout_s'"
 [[ $smp =~ ^[0-9]+$ ]] || vm_die "--smp takes a number, not '$smp'"
 
 vm_need qemu-system-x86_64 qemu-system-x86
 vm_need timeout coreutils
-"$here/prepare.sh" -q
+if [[ $load_vimc == 1 ]]; then
+    "$here/prepare.sh" -q --vimc
+else
+    "$here/prepare.sh" -q
+fi
 # shellcheck source=/dev/null
 . "$PINHOLE_VM_CACHE/current.env"
+[[ $load_vimc == 0 || -s ${VM_VIMC_CPIO:-} ]] || vm_die "prepare.sh --vimc left no vimc initramfs"
 
 if [[ -n $share ]]; then
     [[ -d $share ]] || vm_die "--share $share: no such directory"
@@ -124,10 +141,13 @@ if [[ -n $share ]]; then
 fi
 printf '%s\n' "$cwd" >"$ctl/cwd"
 [[ $load_vivid == 0 ]] || printf '%s\n' "$vivid" >"$ctl/vivid"
+[[ $load_vimc == 0 ]] || printf '%s\n' "$vimc" >"$ctl/vimc"
 
-# The initramfs: the cached base, and when there are --bin files a second archive after it
-# (the kernel unpacks concatenated archives in order).
-initrd=$VM_BASE_CPIO
+# The initramfs: the cached base, then with --vimc the vimc overlay (vimc.ko and a modules.dep
+# that replaces the base's), then when there are --bin files an archive of them (the kernel
+# unpacks concatenated archives in order, a later file replacing an earlier one).
+parts=("$VM_BASE_CPIO")
+[[ $load_vimc == 0 ]] || parts+=("$VM_VIMC_CPIO")
 if [[ ${#bins[@]} -gt 0 ]]; then
     stage=$run/stage
     mkdir -p "$stage"
@@ -135,8 +155,13 @@ if [[ ${#bins[@]} -gt 0 ]]; then
         vm_stage_binary "$b" "$stage" "/usr/local/bin/$(basename "$b")"
     done
     vm_cpio "$stage" "$run/extra.cpio"
-    cat "$VM_BASE_CPIO" "$run/extra.cpio" >"$run/initrd.cpio"
-    rm -rf "$stage" "$run/extra.cpio"
+    rm -rf "$stage"
+    parts+=("$run/extra.cpio")
+fi
+initrd=$VM_BASE_CPIO
+if [[ ${#parts[@]} -gt 1 ]]; then
+    cat "${parts[@]}" >"$run/initrd.cpio"
+    rm -f "$run/extra.cpio"
     initrd=$run/initrd.cpio
 fi
 
