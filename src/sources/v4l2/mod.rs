@@ -78,7 +78,7 @@ struct Connection {
     /// media-controller pipeline) the sensor's and the other sub-devices' on the chain.
     controls: Vec<(i32, ControlDesc)>,
     /// The media-controller pipeline behind the node (kept open: the sub-devices' fds).
-    pipeline: Option<MediaPipeline>,
+    _pipeline: Option<MediaPipeline>,
     expo: ExposureControls,
     /// The driver's numbering has misbehaved on this stream (said once per stream).
     quirk_said: bool,
@@ -392,7 +392,7 @@ impl V4l2Source {
             node,
             ring,
             controls,
-            pipeline,
+            _pipeline: pipeline,
             expo,
             quirk_said: false,
         };

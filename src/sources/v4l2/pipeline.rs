@@ -376,6 +376,7 @@ impl MediaPipeline {
                 show(f)
             )));
         }
+        self.feed_branches(self.path.sensor.id, self.sensor_pad(), f);
         for (i, h) in self.path.hops.iter().enumerate() {
             if h.sink.entity == self.path.video.id {
                 break;
@@ -413,8 +414,40 @@ impl MediaPipeline {
             } else {
                 media::set_pad_format(sd.fd(), out_pad, want).unwrap_or(now)
             };
+            self.feed_branches(h.sink.entity, out_pad, f);
         }
         Ok(f)
+    }
+
+    /// Gives `f` to the sink pads of the other enabled links leaving (entity, pad): the
+    /// kernel validates every enabled link of the connected graph at STREAMON, so a branch
+    /// we do not stream from (vimc's sensor also feeds its debayer) must match too. Best
+    /// effort: a branch that takes another format is left for STREAMON to judge.
+    fn feed_branches(&self, entity: u32, pad: u32, f: PadFormat) {
+        let t = &self.topology;
+        let Some(src) = t.pads.iter().find(|p| p.entity == entity && p.index == pad) else {
+            return;
+        };
+        for l in t.links.iter().filter(|l| l.is_data() && l.enabled() && l.source == src.id) {
+            if self.path.hops.iter().any(|h| h.link.id == l.id) {
+                continue;
+            }
+            let Some(sink) = t.pad(l.sink) else { continue };
+            let Some(node) = t
+                .devnode_of_entity(sink.entity)
+                .and_then(|(a, b)| media::devnode_path(a, b))
+            else {
+                continue;
+            };
+            if let Some(e) = t.entity(sink.entity) {
+                if e.function == mc::FUNCTION_IO_V4L {
+                    continue; // another capture node: its own format is its user's business
+                }
+            }
+            if let Ok(file) = media::open_node(&node) {
+                let _ = media::set_pad_format(file.as_raw_fd(), sink.index, f);
+            }
+        }
     }
 
     /// Says what is wrong when STREAMON failed with EPIPE: the formats along the chain.

@@ -1,0 +1,111 @@
+//! What the live-driver tests (vivid, vimc) share: both drivers draw the kernel's test
+//! pattern generator's 75% colour bars, so one check tells a wrong Bayer order (red and blue
+//! swapped) or a wrong bit depth (the 75% level moved) on either.
+#![allow(dead_code)]
+
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use pinhole::config::IspConfig;
+use pinhole::config::WhiteBalance;
+use pinhole::frame::Rgb8Frame;
+use pinhole::graph::bands::BandPool;
+use pinhole::isp::plan::IspPlan;
+use pinhole::sources::buffer::StreamFormat;
+use pinhole::sources::v4l2::V4l2Source;
+use pinhole::sources::{Captured, FrameSource, Pixels, SourceFrame};
+
+pub fn quiet() -> Arc<dyn Fn(&str) + Send + Sync> {
+    Arc::new(|line: &str| eprintln!("source: {line}"))
+}
+
+pub fn next(src: &mut V4l2Source) -> Captured {
+    let stop = AtomicBool::new(false);
+    loop {
+        match src.next_frame(&stop).expect("the stream goes on") {
+            SourceFrame::Frame(c) => return c,
+            SourceFrame::Bad(e) => eprintln!("bad frame: {e}"),
+        }
+    }
+}
+
+/// The ISP with every colour stage off: demosaiced values at the sensor's scale, 8-bit out.
+pub fn plain_isp() -> IspConfig {
+    let mut isp = IspConfig {
+        white_balance: WhiteBalance::None,
+        color_matrix: pinhole::config::ColorCorrection::None,
+        gamma: pinhole::config::Gamma::Linear,
+        ..IspConfig::default()
+    };
+    isp.undistort.enabled = false;
+    isp
+}
+
+/// The 75% colour bars, left to right, as which of R, G, B are on.
+pub const BARS: [[bool; 3]; 8] = [
+    [true, true, true],    // white
+    [true, true, false],   // yellow
+    [false, true, true],   // cyan
+    [false, true, false],  // green
+    [true, false, true],   // magenta
+    [true, false, false],  // red
+    [false, false, true],  // blue
+    [false, false, false], // black
+];
+
+/// Checks the bars on the middle row, in order or (`mirrored`) right to left: each lit
+/// channel at 75% (191 of 255), each dark one near 0.
+pub fn check_bars_order(rgb: &Rgb8Frame, what: &str, mirrored: bool) {
+    if let Some(dir) = std::env::var_os("PINHOLE_VIVID_DUMP") {
+        let name: String = what
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect();
+        let _ = rgb
+            .to_image()
+            .save(std::path::Path::new(&dir).join(format!("{name}.png")));
+    }
+    let y = rgb.height / 2;
+    for (i, want) in BARS.iter().enumerate() {
+        let bar = if mirrored { 7 - i } else { i };
+        let x = (2 * bar + 1) * rgb.width / 16;
+        let p = &rgb.data[(y * rgb.width + x) * 3..][..3];
+        for c in 0..3 {
+            let v = p[c];
+            let ok = if want[c] {
+                (171..=211).contains(&v)
+            } else {
+                v <= 24
+            };
+            assert!(
+                ok,
+                "{what}: bar {i} at x {x}: RGB {p:?}, expected {want:?} at 75%"
+            );
+        }
+    }
+}
+
+pub fn check_bars(rgb: &Rgb8Frame, what: &str) {
+    check_bars_order(rgb, what, false)
+}
+
+/// Develops a captured RAW buffer in place with [`plain_isp`].
+pub fn develop(src: &V4l2Source, c: &Captured) -> Rgb8Frame {
+    let StreamFormat::Raw {
+        width,
+        height,
+        layout,
+        meta,
+        ..
+    } = src.stream_format()
+    else {
+        panic!("a RAW stream");
+    };
+    let plan = IspPlan::for_raw(&plain_isp(), *width, *height, *layout, meta, None, 1).unwrap();
+    let Pixels::Buffer(b) = &c.pixels else {
+        panic!("a driver buffer")
+    };
+    let image = b.raw_image().expect("a RAW buffer");
+    let pool = Arc::new(BandPool::new(1));
+    plan.develop_image(&pool.runner(), &image).unwrap()
+}
