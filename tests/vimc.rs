@@ -162,7 +162,9 @@ fn sensor_controls_are_set_read_back_and_a_flip_mirrors_the_bars() {
         return;
     }
     reset_to_default();
-    let mut cfg = config(Some("RGGB"), Some("640x480"));
+    // Not vimc's default size: the debayer and scaler branch the sensor also feeds must be
+    // given the new size, or STREAMON fails with EPIPE (vimc validates the whole graph).
+    let mut cfg = config(Some("RGGB"), Some("320x240"));
     cfg.controls
         .insert("horizontal_flip".into(), ControlValue::Bool(true));
     cfg.controls.insert("saturation".into(), ControlValue::Int(140));

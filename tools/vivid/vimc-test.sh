@@ -74,10 +74,11 @@ for f in $formats; do
 done
 reset >/dev/null 2>&1
 pinhole run --config camera.toml --frames 1500 >run.txt 2>&1 &
+pid=\$!
 sleep 4
 pinhole subscribe vimc --count 5 --save sub >sub.txt 2>&1; echo \$? >sub.rc
 v4l2-ctl -d /dev/v4l-subdev0 -C horizontal_flip >flip.txt 2>&1
-kill -INT %1 2>/dev/null
+kill \$pid 2>/dev/null
 wait
 GUEST
 status=0
@@ -95,7 +96,7 @@ else
 fi
 dngs=()
 for f in $formats; do
-    n=$(ls "$work/rec-$f"/frame_*.dng 2>/dev/null | wc -l)
+    n=$(find "$work/rec-$f" -name 'frame_*.dng' 2>/dev/null | wc -l)
     if [[ $(rc record-$f) == 0 && $n == 5 && $(rc replay-$f) == 0 ]] &&
         grep -q '"frames_out": *5' "$work/replay-$f.json"; then
         ok "record $f from the RGB888 default: 5 frames, replayed ($(grep -o 'fmt:[A-Z0-9_]*/[0-9x]*' "$work/pad-$f.txt"))"
@@ -104,7 +105,7 @@ for f in $formats; do
         bad "record $f: rc $(rc record-$f), $n frames, replay rc $(rc replay-$f): $(cat "$work/record-$f.txt" "$work/replay-$f.err" 2>/dev/null | head -c 800)"
     fi
 done
-saved=$(ls "$work"/sub/*.png 2>/dev/null | wc -l)
+saved=$(find "$work/sub" -name '*.png' 2>/dev/null | wc -l)
 if [[ $(rc sub) == 0 && $saved -ge 5 ]] && grep -q 'horizontal_flip: 1' "$work/flip.txt"; then
     ok "run with a vimc camera published frames that subscribe read ($saved saved); the flip was set on the sensor"
 else

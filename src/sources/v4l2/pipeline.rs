@@ -419,11 +419,18 @@ impl MediaPipeline {
         Ok(f)
     }
 
-    /// Gives `f` to the sink pads of the other enabled links leaving (entity, pad): the
-    /// kernel validates every enabled link of the connected graph at STREAMON, so a branch
-    /// we do not stream from (vimc's sensor also feeds its debayer) must match too. Best
-    /// effort: a branch that takes another format is left for STREAMON to judge.
+    /// Gives `f` to the sink pads of the other enabled links leaving (entity, pad), and so on
+    /// down each branch: the kernel validates every enabled link of the connected graph at
+    /// STREAMON, so a branch we do not stream from (vimc's sensor also feeds its debayer and,
+    /// through it, the scaler) must match too. Each branch entity's source pads are carried
+    /// on with whatever format its driver derived from the new sink format. Best effort: a
+    /// branch that will not take a format is left for STREAMON to judge.
     fn feed_branches(&self, entity: u32, pad: u32, f: PadFormat) {
+        self.feed(entity, pad, f, 0);
+    }
+
+    fn feed(&self, entity: u32, pad: u32, f: PadFormat, depth: usize) {
+        const DEEPEST: usize = 8;
         let t = &self.topology;
         let Some(src) = t.pads.iter().find(|p| p.entity == entity && p.index == pad) else {
             return;
@@ -433,19 +440,28 @@ impl MediaPipeline {
                 continue;
             }
             let Some(sink) = t.pad(l.sink) else { continue };
+            if t.entity(sink.entity).is_some_and(|e| e.function == mc::FUNCTION_IO_V4L) {
+                continue; // another capture node: its own format is its user's business
+            }
             let Some(node) = t
                 .devnode_of_entity(sink.entity)
                 .and_then(|(a, b)| media::devnode_path(a, b))
             else {
                 continue;
             };
-            if let Some(e) = t.entity(sink.entity) {
-                if e.function == mc::FUNCTION_IO_V4L {
-                    continue; // another capture node: its own format is its user's business
-                }
+            let Ok(file) = media::open_node(&node) else { continue };
+            let fd = file.as_raw_fd();
+            if media::set_pad_format(fd, sink.index, f).is_err() || depth >= DEEPEST {
+                continue;
             }
-            if let Ok(file) = media::open_node(&node) {
-                let _ = media::set_pad_format(file.as_raw_fd(), sink.index, f);
+            for out in t
+                .pads
+                .iter()
+                .filter(|p| p.entity == sink.entity && p.flags & mc::PAD_SOURCE != 0)
+            {
+                if let Ok(derived) = media::get_pad_format(fd, out.index) {
+                    self.feed(sink.entity, out.index, derived, depth + 1);
+                }
             }
         }
     }
