@@ -12,6 +12,7 @@ pub mod auto_exposure;
 pub mod buffer;
 pub mod fourcc;
 pub mod replay;
+pub mod sensor;
 pub mod status;
 #[cfg(feature = "v4l2")]
 pub mod v4l2;
