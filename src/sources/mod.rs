@@ -13,6 +13,7 @@ pub mod buffer;
 pub mod fourcc;
 pub mod mc;
 pub mod replay;
+pub mod sensor;
 pub mod status;
 #[cfg(feature = "v4l2")]
 pub mod v4l2;
