@@ -255,7 +255,7 @@ const fn max3(v: &[f64; 3]) -> f64 {
 const fn normalise_to_d65(m: &M3) -> Option<M3> {
     let w = mul_v(m, &D65_XYZ);
     let k = max3(&w);
-    if !(k > 1e-9) {
+    if k.is_nan() || k <= 1e-9 {
         return None;
     }
     let mut r = *m;
@@ -278,7 +278,7 @@ pub const fn neutral_at(curve: &[[f64; 3]], ct: f64) -> Option<[f64; 3]> {
     if n == 0 {
         return None;
     }
-    if !(ct > curve[0][0]) {
+    if ct.is_nan() || ct <= curve[0][0] {
         return Some([curve[0][1], 1.0, curve[0][2]]);
     }
     let mut i = 1;
