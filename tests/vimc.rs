@@ -112,8 +112,12 @@ fn every_bayer_format_streams_from_the_default_state_with_the_bars_in_order() {
     for code in formats {
         let name = fourcc::name(code);
         reset_to_default();
-        let mut src = V4l2Source::open(&config(Some(name.trim_end()), Some("640x480")), "vimc", quiet())
-            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        let mut src = V4l2Source::open(
+            &config(Some(name.trim_end()), Some("640x480")),
+            "vimc",
+            quiet(),
+        )
+        .unwrap_or_else(|e| panic!("{name}: {e}"));
         // The sensor's pad now carries the bus code of the node's format.
         let pad = sensor_code();
         assert_eq!(
@@ -148,7 +152,10 @@ fn without_a_format_the_deepest_raw_format_is_chosen_at_the_sensors_size() {
         panic!("vimc's raw node gives RAW frames")
     };
     assert_eq!((width, height), (640, 480));
-    assert_eq!(meta.bits_per_sample, 12, "vimc's deepest Bayer format is 12-bit");
+    assert_eq!(
+        meta.bits_per_sample, 12,
+        "vimc's deepest Bayer format is 12-bit"
+    );
     let mut c = next(&mut src);
     for _ in 0..2 {
         c = next(&mut src);
@@ -167,7 +174,8 @@ fn sensor_controls_are_set_read_back_and_a_flip_mirrors_the_bars() {
     let mut cfg = config(Some("RGGB"), Some("320x240"));
     cfg.controls
         .insert("horizontal_flip".into(), ControlValue::Bool(true));
-    cfg.controls.insert("saturation".into(), ControlValue::Int(140));
+    cfg.controls
+        .insert("saturation".into(), ControlValue::Int(140));
     let mut src = V4l2Source::open(&cfg, "vimc", quiet()).unwrap();
     let sd = media::open_node(Path::new(SENSOR_A)).unwrap();
     let controls = ioctl::query_controls(sd.as_raw_fd()).unwrap();
@@ -185,7 +193,10 @@ fn sensor_controls_are_set_read_back_and_a_flip_mirrors_the_bars() {
     let StreamFormat::Raw { layout, .. } = src.stream_format() else {
         panic!("RAW")
     };
-    assert_eq!(*layout, SampleLayout::Cfa(pinhole::frame::BayerPattern::Rggb));
+    assert_eq!(
+        *layout,
+        SampleLayout::Cfa(pinhole::frame::BayerPattern::Rggb)
+    );
     let mut c = next(&mut src);
     for _ in 0..2 {
         c = next(&mut src);
@@ -234,10 +245,16 @@ fn a_mismatch_set_by_hand_is_repaired_and_an_impossible_format_is_refused() {
         .err()
         .expect("vimc cannot give pRAA");
     let m = e.to_string();
-    assert!(m.contains("cannot give `pRAA`") && m.contains("SRGGB10_1X10"), "{m}");
+    assert!(
+        m.contains("cannot give `pRAA`") && m.contains("SRGGB10_1X10"),
+        "{m}"
+    );
     let e = V4l2Source::open(&config(Some("RG10"), Some("5000x480")), "vimc", quiet())
         .err()
         .expect("no 5000x480 mode");
     let m = e.to_string();
-    assert!(m.contains("no 5000x480 mode") && m.contains("16x16..4096x2160"), "{m}");
+    assert!(
+        m.contains("no 5000x480 mode") && m.contains("16x16..4096x2160"),
+        "{m}"
+    );
 }

@@ -226,7 +226,11 @@ fn print_media(m: &pinhole::sources::v4l2::pipeline::MediaReport) {
     println!("    sensor:  {}", m.sensor);
     println!("    sensor formats:");
     for o in &m.sensor_offer {
-        println!("      {:<18} {}", mc::bus_name(o.code), describe_sizes(&o.sizes));
+        println!(
+            "      {:<18} {}",
+            mc::bus_name(o.code),
+            describe_sizes(&o.sizes)
+        );
     }
     println!("    entities:");
     for e in &m.entities {

@@ -397,6 +397,41 @@ pub fn bus_code_for_pixel_format(fourcc: u32) -> Option<u32> {
         .map(|b| b.code)
 }
 
+/// The frame rate from the sensor's blanking: pixels per second over pixels per frame
+/// (active plus horizontal and vertical blanking).
+pub fn fps_from_blanking(
+    pixel_rate: i64,
+    width: u32,
+    height: u32,
+    hblank: i64,
+    vblank: i64,
+) -> Option<f64> {
+    let line = i64::from(width) + hblank;
+    let frame = i64::from(height) + vblank;
+    (pixel_rate > 0 && line > 0 && frame > 0)
+        .then(|| pixel_rate as f64 / (line as f64 * frame as f64))
+}
+
+/// The vertical blanking that gives `fps`, clamped to the control's range and step.
+pub fn vblank_for_fps(
+    pixel_rate: i64,
+    width: u32,
+    height: u32,
+    hblank: i64,
+    fps: f64,
+    range: (i64, i64, u64),
+) -> Option<i64> {
+    let line = i64::from(width) + hblank;
+    if pixel_rate <= 0 || line <= 0 || !(fps.is_finite() && fps > 0.0) {
+        return None;
+    }
+    let lines = (pixel_rate as f64 / (fps * line as f64)).round() as i64;
+    let (min, max, step) = range;
+    let step = (step.max(1)) as i64;
+    let v = (lines - i64::from(height)).clamp(min, max);
+    Some(min + (v - min) / step * step)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -512,6 +547,27 @@ mod tests {
         assert_eq!(bus_code_for_pixel_format(praa), Some(0x300f));
         assert_eq!(bus_code("MEDIA_BUS_FMT_SGRBG12_1X12"), Some(0x3011));
         assert_eq!(bus_name(0x3014), "SRGGB8_1X8");
-        assert!(pixel_formats_for(0x100a).is_empty(), "RGB888 is no RAW format");
+        assert!(
+            pixel_formats_for(0x100a).is_empty(),
+            "RGB888 is no RAW format"
+        );
+    }
+
+    #[test]
+    fn blanking_gives_the_frame_rate_and_back() {
+        // IMX219 1640x1232 mode: 182.4 Mpx/s, line length 3448 (hblank 1808).
+        let (rate, w, h, hb) = (182_400_000, 1640, 1232, 1808);
+        let v = vblank_for_fps(rate, w, h, hb, 30.0, (4, 64_000, 1)).unwrap();
+        let fps = fps_from_blanking(rate, w, h, hb, v).unwrap();
+        assert!((fps - 30.0).abs() < 0.02, "{fps}");
+        // Too fast for the mode: the smallest blanking, and the rate it really gives.
+        let v = vblank_for_fps(rate, w, h, hb, 200.0, (4, 64_000, 1)).unwrap();
+        assert_eq!(v, 4);
+        assert!(fps_from_blanking(rate, w, h, hb, v).unwrap() < 43.0);
+        assert_eq!(vblank_for_fps(0, w, h, hb, 30.0, (4, 10, 1)), None);
+        assert_eq!(vblank_for_fps(rate, w, h, hb, f64::NAN, (4, 10, 1)), None);
+        // The step is kept.
+        let v = vblank_for_fps(rate, w, h, hb, 29.0, (4, 64_000, 8)).unwrap();
+        assert_eq!((v - 4) % 8, 0);
     }
 }

@@ -32,6 +32,7 @@ use crate::sources::{
     Captured, Feedback, FrameSource, Pixels, SourceFrame, SourceState, SourceStatus,
 };
 
+use crate::sources::sensor::{self, GainLaw, ResolvedSensor, SensorOverride};
 use device::Node;
 use ioctl::{ControlDesc, ControlKind};
 use pipeline::MediaPipeline;
@@ -68,7 +69,9 @@ impl ControlMailbox {
 #[derive(Clone, Debug, Default)]
 struct ExposureControls {
     exposure: Option<(i32, ControlDesc, f64)>,
-    gain: Option<(i32, ControlDesc, f64)>,
+    /// The gain control and the law from its code to linear gain (the sensor table's, or
+    /// `gain_unity`'s proportional one).
+    gain: Option<(i32, ControlDesc, GainLaw)>,
 }
 
 struct Connection {
@@ -114,6 +117,8 @@ pub struct V4l2Source {
     /// writes (RAW streams with exposure or gain controls of known units).
     feedback: Arc<Feedback>,
     ae: Option<AutoExposure>,
+    /// The sensor table's gain law for a known media-controller sensor.
+    gain_law: Option<GainLaw>,
 }
 
 fn io_err(what: &str, path: &std::path::Path, e: io::Error) -> Error {
@@ -202,6 +207,7 @@ impl V4l2Source {
             emitted: 0,
             feedback: Arc::new(Feedback::default()),
             ae: None,
+            gain_law: None,
         };
         src.status.set(SourceState::Starting, "");
         let conn = src.start(node, true)?;
@@ -282,9 +288,9 @@ impl V4l2Source {
             .collect();
         // Flips that change the Bayer order go on before the format is chosen: the sensor
         // then enumerates (and the node must be given) the order they produce.
-        let (layout, other): (Vec<_>, Vec<_>) = settings
-            .into_iter()
-            .partition(|(k, _)| find_control(&controls, k).is_some_and(|(_, c)| modifies_layout(c)));
+        let (layout, other): (Vec<_>, Vec<_>) = settings.into_iter().partition(|(k, _)| {
+            find_control(&controls, k).is_some_and(|(_, c)| modifies_layout(c))
+        });
         self.report_refused(apply_controls(&controls, &layout), &path)?;
         let (w, h) = match self.cfg.size()? {
             Some(s) => Some(s),
@@ -323,9 +329,22 @@ impl V4l2Source {
                     chosen.at_node.height,
                     crate::sources::fourcc::name(chosen.fourcc).trim_end()
                 ));
+                if !p.pruned.is_empty() {
+                    (self.say)(&format!(
+                        "disabled the links into branches this camera does not use (the kernel checks every enabled link at stream start): {}",
+                        p.pruned.join(", ")
+                    ));
+                }
             }
             self.fourcc = chosen.fourcc;
-            return self.finish_start(node, first, controls, other, pipeline, (chosen.at_node.width, chosen.at_node.height));
+            return self.finish_start(
+                node,
+                first,
+                controls,
+                other,
+                pipeline,
+                (chosen.at_node.width, chosen.at_node.height),
+            );
         }
         self.finish_start(node, first, controls, other, pipeline, (w, h))
     }
@@ -361,8 +380,46 @@ impl V4l2Source {
                 pix.height
             )));
         }
-        let fmt = device::stream_format(&pix, &self.camera, self.cfg.black_level)?;
+        // A media-controller sensor is known by its entity name: the sensor table gives its
+        // black level, gain law and colour matrix unless the config says otherwise.
+        let bits = match crate::sources::fourcc::classify(pix.fourcc) {
+            Some(crate::sources::fourcc::PixelKind::Raw { bits, .. }) => Some(bits),
+            _ => None,
+        };
+        let laws: Option<ResolvedSensor> = pipeline.as_ref().zip(bits).map(|(p, bits)| {
+            sensor::resolve(
+                &p.path.sensor.name,
+                bits,
+                &SensorOverride {
+                    black_level: (self.cfg.black_level > 0.0).then_some(self.cfg.black_level),
+                    gain_law: self.cfg.gain_unity.map(GainLaw::linear),
+                    color_matrix: None,
+                },
+            )
+        });
+        let black = laws
+            .as_ref()
+            .map_or(self.cfg.black_level, |l| l.black_level);
+        let mut fmt = device::stream_format(&pix, &self.camera, black)?;
+        if let (Some(l), StreamFormat::Raw { meta, .. }) = (&laws, &mut fmt) {
+            if l.model.is_some() {
+                meta.color_matrices = vec![l.frame_color_matrix()];
+            }
+        }
         if first {
+            if let Some(l) = &laws {
+                match (l.model, l.note()) {
+                    (Some(m), None) => (self.say)(&format!(
+                        "sensor `{}`: {} from the sensor table (black level {}, its gain law, a D65 colour matrix)",
+                        pipeline.as_ref().map_or("", |p| p.path.sensor.name.as_str()),
+                        m.description,
+                        l.black_level
+                    )),
+                    (_, Some(n)) => (self.say)(&format!("note: {n}")),
+                    (None, None) => {}
+                }
+            }
+            self.gain_law = laws.as_ref().and_then(|l| l.gain_law);
             self.format = fmt.clone();
         } else if !same_shape(&self.format, &fmt) {
             return Err(Error::Invalid(format!(
@@ -435,7 +492,10 @@ impl V4l2Source {
                 Ok(None) | Err(_) if blanking.is_some() => {
                     let b = blanking.as_ref().expect("checked");
                     if let Err(e) = b.set_fps(fps, (w, h)) {
-                        (self.say)(&format!("{}: frame rate {fps} not set: {e}", path.display()));
+                        (self.say)(&format!(
+                            "{}: frame rate {fps} not set: {e}",
+                            path.display()
+                        ));
                     }
                 }
                 Ok(None) => {
@@ -466,7 +526,11 @@ impl V4l2Source {
         })
     }
 
-    fn exposure_controls(&self, controls: &[(i32, ControlDesc)], (w, _h): (u32, u32)) -> ExposureControls {
+    fn exposure_controls(
+        &self,
+        controls: &[(i32, ControlDesc)],
+        (w, _h): (u32, u32),
+    ) -> ExposureControls {
         let find = |key: &str| find_control(controls, key).map(|(fd, c)| (fd, c.clone()));
         // A sensor sub-device's `exposure` counts lines: a line lasts (width + hblank) pixels
         // at the pixel rate.
@@ -474,14 +538,14 @@ impl V4l2Source {
         let exposure = find("exposure_time_absolute")
             .map(|(fd, c)| (fd, c, EXPOSURE_ABSOLUTE_UNIT_S))
             .or_else(|| {
-                find("exposure").and_then(|(fd, c)| {
-                    self.cfg.exposure_unit_s.or(line_s).map(|u| (fd, c, u))
-                })
+                find("exposure")
+                    .and_then(|(fd, c)| self.cfg.exposure_unit_s.or(line_s).map(|u| (fd, c, u)))
             });
-        let gain = self.cfg.gain_unity.and_then(|u| {
+        let law = self.gain_law.or(self.cfg.gain_unity.map(GainLaw::linear));
+        let gain = law.and_then(|law| {
             find("analogue_gain")
                 .or_else(|| find("gain"))
-                .map(|(fd, c)| (fd, c, 1.0 / u))
+                .map(|(fd, c)| (fd, c, law))
         });
         ExposureControls { exposure, gain }
     }
@@ -492,18 +556,15 @@ impl V4l2Source {
         if !self.cfg.auto_exposure || !matches!(self.format, StreamFormat::Raw { .. }) {
             return None;
         }
-        let free = |c: &Option<(i32, ControlDesc, f64)>| {
-            c.as_ref()
-                .filter(|(_, d, _)| {
-                    !self
-                        .cfg
-                        .controls
-                        .contains_key(&device::control_key(&d.name))
-                })
-                .filter(|(_, d, _)| !d.read_only())
-                .cloned()
+        let free = |d: &ControlDesc| {
+            !self
+                .cfg
+                .controls
+                .contains_key(&device::control_key(&d.name))
+                && !d.read_only()
         };
-        let (exposure, gain) = (free(&conn.expo.exposure), free(&conn.expo.gain));
+        let exposure = conn.expo.exposure.clone().filter(|(_, d, _)| free(d));
+        let gain = conn.expo.gain.clone().filter(|(_, d, _)| free(d));
         if exposure.is_none() && gain.is_none() {
             return None;
         }
@@ -520,10 +581,16 @@ impl V4l2Source {
             }
         };
         let g_range = match &gain {
-            Some((_, d, scale)) => [
-                d.minimum.max(1) as f32 * *scale as f32,
-                d.maximum.max(1) as f32 * *scale as f32,
-            ],
+            Some((_, d, law)) => {
+                // A proportional law gives 0 at code 0; the lowest usable gain is then code 1's.
+                let at = |c: i64| law.gain(c) as f32;
+                let lo = if at(d.minimum) > 0.0 {
+                    at(d.minimum)
+                } else {
+                    at(d.minimum.max(1))
+                };
+                [lo, at(d.maximum).max(lo)]
+            }
             None => {
                 let g = now_g.unwrap_or(1.0);
                 [g, g]
@@ -560,14 +627,14 @@ impl V4l2Source {
         let Some(req) = ae.update(&stats, Some(in_force)) else {
             return;
         };
-        let write = |c: &Option<(i32, ControlDesc, f64)>, v: f32| {
-            if let Some((fd, d, unit)) = c {
-                let raw = (f64::from(v) / unit).round() as i64;
-                let _ = ioctl::set_control(*fd, d.id, d.kind, raw.clamp(d.minimum, d.maximum));
-            }
-        };
-        write(&conn.expo.exposure, req.exposure_s);
-        write(&conn.expo.gain, req.gain);
+        if let Some((fd, d, unit)) = &conn.expo.exposure {
+            let raw = (f64::from(req.exposure_s) / unit).round() as i64;
+            let _ = ioctl::set_control(*fd, d.id, d.kind, raw.clamp(d.minimum, d.maximum));
+        }
+        if let Some((fd, d, law)) = &conn.expo.gain {
+            let raw = law.code_in(f64::from(req.gain), d.minimum, d.maximum);
+            let _ = ioctl::set_control(*fd, d.id, d.kind, raw);
+        }
         let now = read_exposure(conn);
         self.schedule(now);
     }
@@ -724,14 +791,18 @@ fn sleep_unless(stop: &AtomicBool, d: Duration) {
 }
 
 fn read_exposure(c: &Connection) -> (Option<f32>, Option<f32>) {
-    let read = |x: &Option<(i32, ControlDesc, f64)>| {
-        x.as_ref().and_then(|(fd, d, unit)| {
-            ioctl::get_control(*fd, d.id, d.kind)
-                .ok()
-                .map(|v| (v as f64 * unit) as f32)
-        })
-    };
-    (read(&c.expo.exposure), read(&c.expo.gain))
+    let e = c.expo.exposure.as_ref().and_then(|(fd, d, unit)| {
+        ioctl::get_control(*fd, d.id, d.kind)
+            .ok()
+            .map(|v| (v as f64 * unit) as f32)
+    });
+    let g = c.expo.gain.as_ref().and_then(|(fd, d, law)| {
+        ioctl::get_control(*fd, d.id, d.kind)
+            .ok()
+            .map(|v| law.gain(v) as f32)
+            .filter(|g| g.is_finite())
+    });
+    (e, g)
 }
 
 /// `V4L2_CTRL_FLAG_MODIFY_LAYOUT`: setting the control changes the buffer layout (a flip on
@@ -744,7 +815,10 @@ pub fn modifies_layout(c: &ControlDesc) -> bool {
 }
 
 /// The control with config key `key`, with the descriptor it is set through.
-fn find_control<'a>(controls: &'a [(i32, ControlDesc)], key: &str) -> Option<(i32, &'a ControlDesc)> {
+fn find_control<'a>(
+    controls: &'a [(i32, ControlDesc)],
+    key: &str,
+) -> Option<(i32, &'a ControlDesc)> {
     controls
         .iter()
         .find(|(_, c)| device::control_key(&c.name) == key)
@@ -785,15 +859,29 @@ impl Blanking {
     }
 
     fn fps(&self, (w, h): (u32, u32)) -> Option<f64> {
-        pipeline::fps_from_blanking(self.pixel_rate, w, h, Self::get(&self.hblank)?, Self::get(&self.vblank)?)
+        crate::sources::mc::fps_from_blanking(
+            self.pixel_rate,
+            w,
+            h,
+            Self::get(&self.hblank)?,
+            Self::get(&self.vblank)?,
+        )
     }
 
     fn set_fps(&self, fps: f64, (w, h): (u32, u32)) -> std::result::Result<(), String> {
         let hblank = Self::get(&self.hblank).ok_or("hblank unreadable")?;
         let v = &self.vblank.1;
-        let vblank = pipeline::vblank_for_fps(self.pixel_rate, w, h, hblank, fps, (v.minimum, v.maximum, v.step))
-            .ok_or("the pixel rate or the line length is 0")?;
-        ioctl::set_control(self.vblank.0, v.id, v.kind, vblank).map_err(|e| format!("vblank {vblank}: {e}"))
+        let vblank = crate::sources::mc::vblank_for_fps(
+            self.pixel_rate,
+            w,
+            h,
+            hblank,
+            fps,
+            (v.minimum, v.maximum, v.step),
+        )
+        .ok_or("the pixel rate or the line length is 0")?;
+        ioctl::set_control(self.vblank.0, v.id, v.kind, vblank)
+            .map_err(|e| format!("vblank {vblank}: {e}"))
     }
 }
 

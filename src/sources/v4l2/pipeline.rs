@@ -63,6 +63,8 @@ pub struct MediaPipeline {
     pub path: Path,
     /// The sensor's sub-device (first) and those of the entities between it and the node.
     pub subdevs: Vec<Subdev>,
+    /// Links into other branches that `open` disabled (see `prune_branches`).
+    pub pruned: Vec<String>,
 }
 
 fn os(what: &str, e: io::Error) -> Error {
@@ -74,10 +76,11 @@ impl MediaPipeline {
     /// for nodes like vivid's or a UVC webcam's that configure their own input). `sensor`
     /// picks among several sensors by entity name.
     pub fn open(video_fd: i32, caps: u32, sensor: Option<&str>) -> Result<Option<Self>> {
-        let Some(p) = Self::discover(video_fd, caps, sensor)? else {
+        let Some(mut p) = Self::discover(video_fd, caps, sensor)? else {
             return Ok(None);
         };
         p.enable_links()?;
+        p.pruned = p.prune_branches()?;
         Ok(Some(p))
     }
 
@@ -91,7 +94,10 @@ impl MediaPipeline {
         // duplicate is closed when `dup` is dropped.
         let dup = unsafe { libc::fcntl(video_fd, libc::F_DUPFD_CLOEXEC, 0) };
         if dup < 0 {
-            return Err(os("duplicating the video node's descriptor", io::Error::last_os_error()));
+            return Err(os(
+                "duplicating the video node's descriptor",
+                io::Error::last_os_error(),
+            ));
         }
         // SAFETY: `dup` is a fresh descriptor nobody else owns.
         let video: File = unsafe { std::os::fd::FromRawFd::from_raw_fd(dup) };
@@ -158,6 +164,7 @@ impl MediaPipeline {
             topology,
             path,
             subdevs,
+            pruned: Vec::new(),
         }))
     }
 
@@ -178,7 +185,12 @@ impl MediaPipeline {
                     continue;
                 };
                 media::setup_link(fd, (s.entity, s.index), (k.entity, k.index), false).map_err(
-                    |e| os(&format!("{}: disabling link {}", self.media_path.display(), r.id), e),
+                    |e| {
+                        os(
+                            &format!("{}: disabling link {}", self.media_path.display(), r.id),
+                            e,
+                        )
+                    },
                 )?;
             }
             media::setup_link(
@@ -202,6 +214,59 @@ impl MediaPipeline {
         Ok(())
     }
 
+    /// Disables the changeable links that carry the sensor's stream into branches other than
+    /// ours (libcamera's simple pipeline handler does the same): the kernel validates every
+    /// enabled link of the connected graph at STREAMON, so a branch whose entities we do not
+    /// configure (vimc's debayer feeding its scaler and a second capture node) would refuse
+    /// our stream. Only links reached from our sensor are touched: another sensor's chain on
+    /// the same media device keeps its links. Returns what was disabled, for the log.
+    pub fn prune_branches(&self) -> Result<Vec<String>> {
+        let t = &self.topology;
+        let fd = self.media.as_raw_fd();
+        let on_path = |id: u32| self.path.hops.iter().any(|h| h.link.id == id);
+        let mut reached = vec![self.path.sensor.id];
+        let mut i = 0;
+        let mut disabled = Vec::new();
+        while i < reached.len() {
+            let e = reached[i];
+            i += 1;
+            for l in t.links.iter().filter(|l| l.is_data() && l.enabled()) {
+                let (Some(src), Some(sink)) = (t.pad(l.source), t.pad(l.sink)) else {
+                    continue;
+                };
+                if src.entity != e {
+                    continue;
+                }
+                if !on_path(l.id) && !l.immutable() {
+                    media::setup_link(
+                        fd,
+                        (src.entity, src.index),
+                        (sink.entity, sink.index),
+                        false,
+                    )
+                    .map_err(|err| {
+                        os(
+                            &format!("{}: disabling link {}", self.media_path.display(), l.id),
+                            err,
+                        )
+                    })?;
+                    disabled.push(format!(
+                        "\"{}\":{} -> \"{}\":{}",
+                        self.entity_name(src.entity),
+                        src.index,
+                        self.entity_name(sink.entity),
+                        sink.index
+                    ));
+                    continue;
+                }
+                if !reached.contains(&sink.entity) {
+                    reached.push(sink.entity);
+                }
+            }
+        }
+        Ok(disabled)
+    }
+
     fn entity_name(&self, id: u32) -> &str {
         self.topology.entity(id).map_or("?", |e| e.name.as_str())
     }
@@ -220,7 +285,13 @@ impl MediaPipeline {
         let fd = self.sensor().fd();
         let pad = self.sensor_pad();
         let codes = media::enum_codes(fd, pad).map_err(|e| {
-            os(&format!("{}: listing the sensor's bus formats", self.sensor().path.display()), e)
+            os(
+                &format!(
+                    "{}: listing the sensor's bus formats",
+                    self.sensor().path.display()
+                ),
+                e,
+            )
         })?;
         Ok(codes
             .into_iter()
@@ -246,7 +317,9 @@ impl MediaPipeline {
         let current = media::get_pad_format(self.sensor().fd(), self.sensor_pad()).ok();
         let mut pairs: Vec<(u32, u32)> = Vec::new(); // (bus code, fourcc)
         for o in &offer {
-            let Some(b) = mc::bus_format(o.code) else { continue };
+            let Some(b) = mc::bus_format(o.code) else {
+                continue;
+            };
             let from_node = media::pixel_formats_from_code(video_fd, buf_type, o.code)
                 .map_err(|e| os("listing the node's pixel formats", e))?;
             let fourccs: Vec<u32> = match (b.kind, from_node) {
@@ -317,10 +390,16 @@ impl MediaPipeline {
                 s
             }
             None => match current {
-                Some(p) if sizes.is_empty() || sizes.iter().any(|r| fits(r, (p.width, p.height))) => {
+                Some(p)
+                    if sizes.is_empty() || sizes.iter().any(|r| fits(r, (p.width, p.height))) =>
+                {
                     (p.width, p.height)
                 }
-                _ => sizes.iter().map(|r| r.max).max_by_key(|&(w, h)| w * h).unwrap_or((640, 480)),
+                _ => sizes
+                    .iter()
+                    .map(|r| r.max)
+                    .max_by_key(|&(w, h)| w * h)
+                    .unwrap_or((640, 480)),
             },
         };
         let at_node = self.propagate(PadFormat {
@@ -364,7 +443,11 @@ impl MediaPipeline {
         let sensor = self.sensor();
         let mut f = media::set_pad_format(sensor.fd(), self.sensor_pad(), fmt).map_err(|e| {
             os(
-                &format!("{}: setting the sensor's format {}", sensor.path.display(), show(fmt)),
+                &format!(
+                    "{}: setting the sensor's format {}",
+                    sensor.path.display(),
+                    show(fmt)
+                ),
                 e,
             )
         })?;
@@ -384,8 +467,12 @@ impl MediaPipeline {
             let Some(sd) = self.subdev_of(h.sink.entity) else {
                 continue;
             };
-            let got = media::set_pad_format(sd.fd(), h.sink.index, f)
-                .map_err(|e| os(&format!("{}: setting sink pad {}", sd.path.display(), h.sink.index), e))?;
+            let got = media::set_pad_format(sd.fd(), h.sink.index, f).map_err(|e| {
+                os(
+                    &format!("{}: setting sink pad {}", sd.path.display(), h.sink.index),
+                    e,
+                )
+            })?;
             if got != f {
                 return Err(Error::Invalid(format!(
                     "`{}` takes {} on its sink pad {} but not {}",
@@ -395,13 +482,20 @@ impl MediaPipeline {
                     show(f)
                 )));
             }
-            let out_pad = self.path.hops.get(i + 1).map(|n| n.source.index).unwrap_or(0);
+            let out_pad = self
+                .path
+                .hops
+                .get(i + 1)
+                .map(|n| n.source.index)
+                .unwrap_or(0);
             let now = media::get_pad_format(sd.fd(), out_pad)
                 .map_err(|e| os(&format!("{}: reading pad {out_pad}", sd.path.display()), e))?;
             // A pass-through entity (a CSI-2 receiver) must send what it receives; one that
             // converts (a debayer) keeps its own code but takes the size.
             let want = PadFormat {
-                code: if mc::bus_format(now.code).map(|b| b.kind) == mc::bus_format(f.code).map(|b| b.kind) {
+                code: if mc::bus_format(now.code).map(|b| b.kind)
+                    == mc::bus_format(f.code).map(|b| b.kind)
+                {
                     f.code
                 } else {
                     now.code
@@ -435,12 +529,18 @@ impl MediaPipeline {
         let Some(src) = t.pads.iter().find(|p| p.entity == entity && p.index == pad) else {
             return;
         };
-        for l in t.links.iter().filter(|l| l.is_data() && l.enabled() && l.source == src.id) {
+        for l in t
+            .links
+            .iter()
+            .filter(|l| l.is_data() && l.enabled() && l.source == src.id)
+        {
             if self.path.hops.iter().any(|h| h.link.id == l.id) {
                 continue;
             }
             let Some(sink) = t.pad(l.sink) else { continue };
-            if t.entity(sink.entity).is_some_and(|e| e.function == mc::FUNCTION_IO_V4L) {
+            if t.entity(sink.entity)
+                .is_some_and(|e| e.function == mc::FUNCTION_IO_V4L)
+            {
                 continue; // another capture node: its own format is its user's business
             }
             let Some(node) = t
@@ -449,7 +549,9 @@ impl MediaPipeline {
             else {
                 continue;
             };
-            let Ok(file) = media::open_node(&node) else { continue };
+            let Ok(file) = media::open_node(&node) else {
+                continue;
+            };
             let fd = file.as_raw_fd();
             if media::set_pad_format(fd, sink.index, f).is_err() || depth >= DEEPEST {
                 continue;
@@ -472,7 +574,12 @@ impl MediaPipeline {
         for h in &self.path.hops {
             if let Some(sd) = self.subdev_of(h.source.entity) {
                 if let Ok(f) = media::get_pad_format(sd.fd(), h.source.index) {
-                    parts.push(format!("`{}` pad {} sends {}", sd.entity.name, h.source.index, show(f)));
+                    parts.push(format!(
+                        "`{}` pad {} sends {}",
+                        sd.entity.name,
+                        h.source.index,
+                        show(f)
+                    ));
                 }
             }
         }
@@ -528,13 +635,21 @@ impl MediaPipeline {
             .entities
             .iter()
             .map(|e| {
-                let node = t.devnode_of_entity(e.id).and_then(|(a, b)| media::devnode_path(a, b));
+                let node = t
+                    .devnode_of_entity(e.id)
+                    .and_then(|(a, b)| media::devnode_path(a, b));
                 let sd = self.subdev_of(e.id);
                 let mut pads: Vec<(u32, u32, Option<PadFormat>)> = t
                     .pads
                     .iter()
                     .filter(|p| p.entity == e.id)
-                    .map(|p| (p.index, p.flags, sd.and_then(|s| media::get_pad_format(s.fd(), p.index).ok())))
+                    .map(|p| {
+                        (
+                            p.index,
+                            p.flags,
+                            sd.and_then(|s| media::get_pad_format(s.fd(), p.index).ok()),
+                        )
+                    })
                     .collect();
                 pads.sort_by_key(|p| p.0);
                 EntityReport {
@@ -560,7 +675,12 @@ impl MediaPipeline {
             })
             .collect();
         let mut chain = vec![self.path.sensor.name.clone()];
-        chain.extend(self.path.hops.iter().map(|h| self.entity_name(h.sink.entity).to_string()));
+        chain.extend(
+            self.path
+                .hops
+                .iter()
+                .map(|h| self.entity_name(h.sink.entity).to_string()),
+        );
         let mut controls = Vec::new();
         for sd in &self.subdevs {
             for c in ioctl::query_controls(sd.fd()).unwrap_or_default() {
@@ -617,55 +737,4 @@ fn describe_offer(offer: &[SensorOffer]) -> String {
         .map(|o| format!("{} ({})", mc::bus_name(o.code), describe_sizes(&o.sizes)))
         .collect::<Vec<_>>()
         .join(", ")
-}
-
-/// The frame rate from the sensor's blanking: pixels per second over pixels per frame
-/// (active plus horizontal and vertical blanking).
-pub fn fps_from_blanking(pixel_rate: i64, width: u32, height: u32, hblank: i64, vblank: i64) -> Option<f64> {
-    let line = i64::from(width) + hblank;
-    let frame = i64::from(height) + vblank;
-    (pixel_rate > 0 && line > 0 && frame > 0).then(|| pixel_rate as f64 / (line as f64 * frame as f64))
-}
-
-/// The vertical blanking that gives `fps`, clamped to the control's range and step.
-pub fn vblank_for_fps(
-    pixel_rate: i64,
-    width: u32,
-    height: u32,
-    hblank: i64,
-    fps: f64,
-    range: (i64, i64, u64),
-) -> Option<i64> {
-    let line = i64::from(width) + hblank;
-    if pixel_rate <= 0 || line <= 0 || !(fps.is_finite() && fps > 0.0) {
-        return None;
-    }
-    let lines = (pixel_rate as f64 / (fps * line as f64)).round() as i64;
-    let (min, max, step) = range;
-    let step = (step.max(1)) as i64;
-    let v = (lines - i64::from(height)).clamp(min, max);
-    Some(min + (v - min) / step * step)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn blanking_gives_the_frame_rate_and_back() {
-        // IMX219 1640x1232 mode: 182.4 Mpx/s, line length 3448 (hblank 1808).
-        let (rate, w, h, hb) = (182_400_000, 1640, 1232, 1808);
-        let v = vblank_for_fps(rate, w, h, hb, 30.0, (4, 64_000, 1)).unwrap();
-        let fps = fps_from_blanking(rate, w, h, hb, v).unwrap();
-        assert!((fps - 30.0).abs() < 0.02, "{fps}");
-        // Too fast for the mode: the smallest blanking, and the rate it really gives.
-        let v = vblank_for_fps(rate, w, h, hb, 200.0, (4, 64_000, 1)).unwrap();
-        assert_eq!(v, 4);
-        assert!(fps_from_blanking(rate, w, h, hb, v).unwrap() < 43.0);
-        assert_eq!(vblank_for_fps(0, w, h, hb, 30.0, (4, 10, 1)), None);
-        assert_eq!(vblank_for_fps(rate, w, h, hb, f64::NAN, (4, 10, 1)), None);
-        // The step is kept.
-        let v = vblank_for_fps(rate, w, h, hb, 29.0, (4, 64_000, 8)).unwrap();
-        assert_eq!((v - 4) % 8, 0);
-    }
 }
