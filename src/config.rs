@@ -226,6 +226,24 @@ pub struct V4l2Config {
     /// RAW sensors: run auto exposure through the exposure and gain controls (those whose
     /// units are known). Setting either control in `controls` fixes that one.
     pub auto_exposure: bool,
+    /// RAW sensors with 16-bit containers (RG10, RG12, Y10, ...): where the sample sits in
+    /// the word. `lsb` is V4L2's definition; `msb` is what NVIDIA Jetson's VI writes (sample in
+    /// the high bits, low bits a copy), read shifted down to the sensor's bit depth.
+    pub sample_alignment: SampleAlignment,
+    /// Frame intervals without a frame (at least 1 s) after which the source restarts its
+    /// stream itself, and reopens the camera if that does not help; 0: never.
+    pub stall_frames: u32,
+}
+
+/// Where a RAW sample sits in its 16-bit container.
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum SampleAlignment {
+    /// In the low bits (V4L2's definition of RG10, Y12, ...).
+    #[default]
+    Lsb,
+    /// In the high bits.
+    Msb,
 }
 
 impl Default for V4l2Config {
@@ -243,6 +261,8 @@ impl Default for V4l2Config {
             exposure_unit_s: None,
             gain_unity: None,
             auto_exposure: true,
+            sample_alignment: SampleAlignment::Lsb,
+            stall_frames: 10,
         }
     }
 }
@@ -321,6 +341,12 @@ impl V4l2Config {
             if !(g.is_finite() && g > 0.0) {
                 return Err(Error::config("source.v4l2.gain_unity", "must be positive"));
             }
+        }
+        if self.stall_frames > 10_000 {
+            return Err(Error::config(
+                "source.v4l2.stall_frames",
+                "must be in 0..=10000 frame intervals (0: never restart a stalled stream)",
+            ));
         }
         for k in self.controls.keys() {
             if k.is_empty()
@@ -598,5 +624,25 @@ mod tests {
         let c = Config::parse("[isp]\nwhite_balance = \"grey-world\"\ndenoise = 4\n").unwrap();
         assert_eq!(c.isp.white_balance, WhiteBalance::GreyWorld);
         assert_eq!(c.isp.denoise, Denoise::Sigma(4.0));
+    }
+
+    #[test]
+    fn sample_alignment_and_stall_frames() {
+        let base = "[source.v4l2]\ndevice = \"/dev/video0\"\n";
+        let v = |extra: &str| Config::parse(&format!("{base}{extra}"));
+        let c = v("").unwrap();
+        let d = c.source.v4l2.unwrap();
+        assert_eq!(d.sample_alignment, SampleAlignment::Lsb);
+        assert_eq!(d.stall_frames, 10);
+        let c = v("sample_alignment = \"msb\"\nstall_frames = 0\n").unwrap();
+        let d = c.source.v4l2.unwrap();
+        assert_eq!(d.sample_alignment, SampleAlignment::Msb);
+        assert_eq!(d.stall_frames, 0);
+        let e = v("sample_alignment = \"middle\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("middle"), "{e}");
+        let e = v("stall_frames = 20000\n").unwrap_err().to_string();
+        assert!(e.contains("source.v4l2.stall_frames"), "{e}");
     }
 }

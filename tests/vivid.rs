@@ -3,9 +3,15 @@
 //! instance 1 multi-planar on `/dev/video1`) before running this binary there with
 //! `PINHOLE_VIVID=1`. On a machine without that, every test says it was not run and returns:
 //! `.ci/run` runs them in the VM, where they must pass.
+//!
+//! Checks compare pinhole with what the driver itself says (its raw `sequence` numbers, its
+//! controls read back on a file handle of the test's own), never pinhole with its own
+//! counters, and every wait for a frame has a deadline: a source that never delivers again
+//! fails the test instead of hanging it. The deadlines are far above any recovery time seen,
+//! and only a recovery that does not happen at all trips them.
 #![cfg(feature = "v4l2")]
 
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -59,13 +65,90 @@ fn quiet() -> Arc<dyn Fn(&str) + Send + Sync> {
     Arc::new(|line: &str| eprintln!("source: {line}"))
 }
 
-fn next(src: &mut V4l2Source) -> Captured {
-    let stop = AtomicBool::new(false);
-    loop {
-        match src.next_frame(&stop).expect("the stream goes on") {
-            SourceFrame::Frame(c) => return c,
-            SourceFrame::Bad(e) => eprintln!("bad frame: {e}"),
+/// A stop flag that a timer thread turns on at a deadline: `next_frame` then returns `None`
+/// wherever it waits (polling, or looking for a lost camera), so the test fails, not hangs.
+struct Deadline {
+    stop: Arc<AtomicBool>,
+    done: Arc<AtomicBool>,
+    after: Duration,
+    timer: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Deadline {
+    fn new(after: Duration) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let done = Arc::new(AtomicBool::new(false));
+        let (s, d) = (Arc::clone(&stop), Arc::clone(&done));
+        let timer = std::thread::spawn(move || {
+            let end = Instant::now() + after;
+            while !d.load(Ordering::Relaxed) {
+                if Instant::now() >= end {
+                    s.store(true, Ordering::Relaxed);
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        Self {
+            stop,
+            done,
+            after,
+            timer: Some(timer),
         }
+    }
+}
+
+impl Drop for Deadline {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::Relaxed);
+        if let Some(t) = self.timer.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The next good frame, failing the test with `what` if none comes before the deadline.
+fn next_by(src: &mut V4l2Source, deadline: &Deadline, what: &str) -> Captured {
+    loop {
+        match src.next_frame(&deadline.stop) {
+            Some(SourceFrame::Frame(c)) => return c,
+            Some(SourceFrame::Bad(e)) => eprintln!("bad frame: {e}"),
+            None => panic!(
+                "{what}: no frame within {:?} (source state {:?}: {})",
+                deadline.after,
+                src.status().unwrap().state(),
+                src.status().unwrap().reason()
+            ),
+        }
+    }
+}
+
+/// The next good frame of a stream that is running: 30 s is a hundred times vivid's slowest
+/// frame in a loaded VM, so only a stream that stopped trips it.
+fn next(src: &mut V4l2Source) -> Captured {
+    next_by(
+        src,
+        &Deadline::new(Duration::from_secs(30)),
+        "a running stream",
+    )
+}
+
+/// The driver's own sequence number of the frame `next` just returned.
+fn raw(src: &V4l2Source) -> u32 {
+    src.last_driver_sequence()
+        .expect("the source records the driver's sequence")
+}
+
+/// What pinhole must make of two consecutive driver numbers within one stream, worked out from
+/// the driver's numbers alone: (step in pinhole's sequence, frames counted as dropped). A gap
+/// of n is n - 1 drops; a number repeated or going back (vivid does both when its thread runs
+/// late) is a new frame that moves on by one and drops nothing.
+fn expected_step(prev: u32, now: u32) -> (u64, u64) {
+    let delta = now.wrapping_sub(prev);
+    if delta == 0 || delta > u32::MAX / 2 {
+        (1, 0)
+    } else {
+        (u64::from(delta), u64::from(delta) - 1)
     }
 }
 
@@ -221,10 +304,23 @@ fn timestamps_and_sequences_come_from_the_driver_and_increase() {
     let mut src =
         V4l2Source::open(&config(SINGLE, "RG10", "320x180", 30.0), "vivid", quiet()).unwrap();
     let mut last: Option<(u64, u64)> = None;
-    for _ in 0..30 {
+    let mut prev_raw: Option<u32> = None;
+    for i in 0..30 {
         let c = next(&mut src);
         let ts = c.monotonic_ns.expect("vivid stamps CLOCK_MONOTONIC");
         let seq = c.driver_sequence.expect("a driver sequence");
+        let r = raw(&src);
+        match (prev_raw, last) {
+            // The first frame of a source keeps the driver's own number.
+            (None, _) => assert_eq!(seq, u64::from(r), "frame {i}: the first frame's number"),
+            (Some(p), Some((_, s0))) => assert_eq!(
+                seq - s0,
+                expected_step(p, r).0,
+                "frame {i}: driver went {p} -> {r}, pinhole {s0} -> {seq}"
+            ),
+            (Some(_), None) => unreachable!(),
+        }
+        prev_raw = Some(r);
         let now = pinhole::share::monotonic_ns();
         // vivid stamps the end of the frame it is producing, which may be a little ahead.
         assert!(
@@ -250,37 +346,55 @@ fn dropped_buffers_are_counted_exactly() {
         ControlValue::Int(50),
     );
     let mut src = V4l2Source::open(&cfg, "vivid", quiet()).unwrap();
-    let first = next(&mut src);
-    let (s0, d0) = (first.driver_sequence.unwrap(), first.driver_dropped);
-    drop(first);
-    let mut received = 0u64;
-    let mut last = None;
-    for _ in 0..60 {
+    // (driver's raw sequence, pinhole's sequence, pinhole's running drop count, missed).
+    let mut frames = Vec::new();
+    for _ in 0..61 {
         let c = next(&mut src);
-        received += 1;
-        last = Some((c.driver_sequence.unwrap(), c.driver_dropped));
+        frames.push((
+            raw(&src),
+            c.driver_sequence.unwrap(),
+            c.driver_dropped,
+            c.missed,
+        ));
     }
-    let (s1, d1) = last.unwrap();
-    // Every sequence number between the first and the last frame was either received or
-    // counted as dropped by the driver.
-    assert_eq!(
-        received + (d1 - d0),
-        s1 - s0,
-        "received {received}, dropped {}",
-        d1 - d0
+    // Frame by frame, pinhole's numbers and drops against the gaps in the driver's numbers.
+    let (mut gaps, mut quirks) = (0u64, 0u64);
+    for (i, w) in frames.windows(2).enumerate() {
+        let ((r0, s0, d0, _), (r1, s1, d1, missed)) = (w[0], w[1]);
+        let (step, dropped) = expected_step(r0, r1);
+        quirks += u64::from(r1.wrapping_sub(r0) == 0 || r1.wrapping_sub(r0) > u32::MAX / 2);
+        assert_eq!(
+            s1 - s0,
+            step,
+            "frame {i}: driver {r0} -> {r1}, pinhole {s0} -> {s1}"
+        );
+        assert_eq!(
+            d1 - d0,
+            dropped,
+            "frame {i}: driver {r0} -> {r1}, drops counted"
+        );
+        assert_eq!(missed, dropped, "frame {i}: driver {r0} -> {r1}, missed");
+        gaps += dropped;
+    }
+    let (first, last) = (frames[0], frames[60]);
+    eprintln!(
+        "driver numbers {}..={}: 60 frames received, {gaps} in the driver's gaps, {quirks} repeats or steps back",
+        first.0, last.0
     );
-    let share = (d1 - d0) as f64 / (s1 - s0) as f64;
+    assert_eq!(
+        last.2 - first.2,
+        gaps,
+        "pinhole's drop count against the driver's gaps"
+    );
+    // The test means something only if vivid really dropped: about half at 50%.
+    let share = gaps as f64 / (gaps + 60) as f64;
     assert!(
         (0.3..=0.7).contains(&share),
-        "vivid drops about half: {share:.2}"
+        "vivid drops about half at 50%: {gaps} of {}",
+        gaps + 60
     );
     let status = src.status().unwrap();
-    assert_eq!(
-        status
-            .driver_dropped
-            .load(std::sync::atomic::Ordering::Relaxed),
-        d1
-    );
+    assert_eq!(status.driver_dropped.load(Ordering::Relaxed), last.2);
 }
 
 #[test]
@@ -306,18 +420,11 @@ fn controls_are_set_at_start_and_while_streaming_and_read_back() {
     // A reload while streaming: applied between two frames, no restart.
     src.controls()
         .send(vec![("brightness".into(), ControlValue::Int(64))]);
-    let before = src
-        .status()
-        .unwrap()
-        .reconnects
-        .load(std::sync::atomic::Ordering::Relaxed);
+    let before = src.status().unwrap().reconnects.load(Ordering::Relaxed);
     drop(next(&mut src));
     assert_eq!(read("brightness"), 64);
     assert_eq!(
-        src.status()
-            .unwrap()
-            .reconnects
-            .load(std::sync::atomic::Ordering::Relaxed),
+        src.status().unwrap().reconnects.load(Ordering::Relaxed),
         before
     );
     // A control the camera does not have is refused with the names it has.
@@ -359,17 +466,19 @@ fn press(id: &str, key: &str) {
 
 /// Streams while `fault` runs on another thread, until the source has lost and found its
 /// camera; returns the time from the fault's start to the first frame after it, and that frame.
+/// A recovery that does not happen within 60 s fails the test (the source would go on looking
+/// for its camera forever; the deadline's stop flag ends its `next_frame`).
 fn recover(src: &mut V4l2Source, fault: impl FnOnce() + Send + 'static) -> (Duration, Captured) {
     drop(next(src));
     let t = Instant::now();
     let faulting = std::thread::spawn(fault);
+    let deadline = Deadline::new(Duration::from_secs(60));
     loop {
-        let c = next(src);
+        let c = next_by(src, &deadline, "recovery after a fault");
         if c.resumed {
             faulting.join().unwrap();
             return (t.elapsed(), c);
         }
-        assert!(t.elapsed() < Duration::from_secs(20), "not recovered");
     }
 }
 
@@ -458,10 +567,7 @@ fn disconnect_fatal_error_and_unbind_are_each_recovered() {
         eprintln!("{what}: {ROUNDS} recovered, first frame after {mean:.3} s mean, {max:.3} s max");
     }
     assert_eq!(
-        src.status()
-            .unwrap()
-            .reconnects
-            .load(std::sync::atomic::Ordering::Relaxed),
+        src.status().unwrap().reconnects.load(Ordering::Relaxed),
         3 * ROUNDS
     );
     // Still streaming, and every descriptor of the lost streams closed.
@@ -470,6 +576,89 @@ fn disconnect_fatal_error_and_unbind_are_each_recovered() {
         open_fds(),
         fds_before,
         "file descriptors after {ROUNDS} rounds"
+    );
+}
+
+/// vivid at 100% dropped buffers delivers nothing and reports no error: the source must notice,
+/// restart its stream (in place, then by reopening the camera), and when the driver delivers
+/// again, frames flow with the time away counted as missed.
+#[test]
+fn a_stream_that_stops_delivering_is_restarted_by_its_source() {
+    if !in_vm() {
+        return;
+    }
+    let mut src =
+        V4l2Source::open(&config(SINGLE, "RG10", "320x180", 30.0), "vivid", quiet()).unwrap();
+    let status = src.status().unwrap();
+    let before = next(&mut src);
+    let seq0 = before.driver_sequence.unwrap();
+    drop(before);
+    let (restarts0, reconnects0) = (
+        status.restarts.load(Ordering::Relaxed),
+        status.reconnects.load(Ordering::Relaxed),
+    );
+    // Through the source's own mailbox, so a reopened camera gets 100% again from the config.
+    src.controls().send(vec![(
+        "percentage_of_dropped_buffers".into(),
+        ControlValue::Int(100),
+    )]);
+    // Once the source has restarted in place and reopened the camera, let frames through again.
+    let (mailbox, st) = (src.controls(), Arc::clone(&status));
+    let watcher = std::thread::spawn(move || {
+        let t = Instant::now();
+        while t.elapsed() < Duration::from_secs(60) {
+            if st.restarts.load(Ordering::Relaxed) >= restarts0 + 2 {
+                // The driver, read on a handle of our own, really delivers nothing.
+                let perc = control(SINGLE, "percentage_of_dropped_buffers", None);
+                mailbox.send(vec![(
+                    "percentage_of_dropped_buffers".into(),
+                    ControlValue::Int(0),
+                )]);
+                return Some(perc);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    });
+    // Frames the driver filled before 100% took effect may still come: read on to the first
+    // frame after the stall.
+    let deadline = Deadline::new(Duration::from_secs(90));
+    let c = loop {
+        let c = next_by(&mut src, &deadline, "frames after the stall");
+        if c.resumed {
+            break c;
+        }
+    };
+    let perc = watcher.join().unwrap();
+    assert_eq!(
+        perc,
+        Some(100),
+        "the source restarted (in place and by reopening) within 60 s of a stream that delivered nothing"
+    );
+    assert!(status.restarts.load(Ordering::Relaxed) >= restarts0 + 2);
+    assert!(
+        status.reconnects.load(Ordering::Relaxed) > reconnects0,
+        "the second restart reopened the camera"
+    );
+    assert!(
+        c.missed > 0,
+        "the time without frames shows as missed frames"
+    );
+    assert!(
+        c.driver_sequence.unwrap() > seq0 + c.missed,
+        "pinhole's numbers go on across the stall"
+    );
+    check_bars(&develop(&src, &c), "after a stall");
+    drop(c);
+    // Still streaming, with no more restarts.
+    let restarts = status.restarts.load(Ordering::Relaxed);
+    for _ in 0..10 {
+        drop(next(&mut src));
+    }
+    assert_eq!(status.restarts.load(Ordering::Relaxed), restarts);
+    assert_eq!(
+        status.state(),
+        pinhole::sources::status::SourceState::Streaming
     );
 }
 

@@ -306,6 +306,9 @@ mod tests {
         match p {
             Packing::U8 => out.extend(row.iter().map(|&v| v as u8)),
             Packing::U16Le => out.extend(row.iter().flat_map(|v| v.to_le_bytes())),
+            Packing::U16LeMsb { bits } => {
+                out.extend(row.iter().flat_map(|v| (v << (16 - bits)).to_le_bytes()))
+            }
             Packing::Mipi10 => {
                 for g in row.chunks(4) {
                     let mut lo = 0u8;

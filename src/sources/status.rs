@@ -53,6 +53,9 @@ pub struct SourceStatus {
     pub frames: AtomicU64,
     /// Times the device was found again after it vanished or failed.
     pub reconnects: AtomicU64,
+    /// Times the source restarted a stream that stopped delivering without an error (in place,
+    /// or by reopening the camera; a reopen also counts as a reconnect).
+    pub restarts: AtomicU64,
     /// Why the source is waiting or failed (set when the state changes, not per frame).
     reason: Mutex<String>,
 }

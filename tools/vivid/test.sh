@@ -2,7 +2,9 @@
 # pinhole's live-capture tests against the kernel's vivid driver, in the VM (run by .ci/run,
 # runnable by hand from the repo root). Two VM runs:
 #   1. tests/vivid.rs, built with --features v4l2: Bayer orders and depths on single- and
-#      multi-planar nodes, grey, timestamps, drops, controls, disconnect/fatal error/unbind;
+#      multi-planar nodes, grey, timestamps and drops against the driver's own numbers,
+#      controls, disconnect/fatal error/unbind, a stalled stream restarted by its source;
+#      then tests/vivid_alloc.rs: allocations in the steady state of a graph on the live source;
 #   2. the command line as a user runs it: `cameras --devices`, `record` then `replay` of the
 #      recording, `run` on RAW and on YUYV/NV12 cameras with `subscribe` reading the frames.
 # Exit status 0 when every check passed.
@@ -24,6 +26,9 @@ cargo build --features v4l2 --bin pinhole
 cargo test --features v4l2 --test vivid --no-run --message-format=json >target/vivid-build.json
 test_bin=$(sed -n 's/.*"executable":"\([^"]*vivid-[0-9a-f]*\)".*/\1/p' target/vivid-build.json | tail -n 1)
 [[ -x $test_bin ]] || { echo "no vivid test binary built"; exit 1; }
+cargo test --features v4l2 --test vivid_alloc --no-run --message-format=json >target/vivid-alloc-build.json
+alloc_bin=$(sed -n 's/.*"executable":"\([^"]*vivid_alloc-[0-9a-f]*\)".*/\1/p' target/vivid-alloc-build.json | tail -n 1)
+[[ -x $alloc_bin ]] || { echo "no vivid_alloc test binary built"; exit 1; }
 
 "$here/prepare.sh" -q
 
@@ -32,6 +37,16 @@ status=0
 "$here/run.sh" --timeout 600 --bin "$test_bin" -- \
     "PINHOLE_VIVID=1 $(basename "$test_bin") --test-threads=1 --nocapture" || status=$?
 if [[ $status == 0 ]]; then ok "tests/vivid.rs passed in the VM"; else bad "tests/vivid.rs: exit status $status"; fi
+
+echo "== run 1b: tests/vivid_alloc.rs in the VM (allocations on the live source)"
+status=0
+"$here/run.sh" --timeout 300 --bin "$alloc_bin" -- \
+    "PINHOLE_VIVID=1 $(basename "$alloc_bin")" | tee target/vivid-alloc.txt || status=$?
+if [[ $status == 0 ]] && grep -q 'live_v4l2_source_does_not_allocate ... ok' target/vivid-alloc.txt; then
+    ok "tests/vivid_alloc.rs: $(grep 'allocations in' target/vivid-alloc.txt)"
+else
+    bad "tests/vivid_alloc.rs: exit status $status: $(tail -n 5 target/vivid-alloc.txt)"
+fi
 
 echo "== run 2: the command line in the VM"
 work=$repo/target/vivid-cli

@@ -18,10 +18,57 @@ pub const MEMORY_MMAP: u32 = v4l2_memory_V4L2_MEMORY_MMAP;
 /// Most planes a buffer can have (VIDEO_MAX_PLANES).
 pub const MAX_PLANES: usize = 8;
 
+/// Plain C data of the V4L2 ABI for which all-zero bytes are a valid value (integers, arrays of
+/// them, unions of them, raw pointers, which may be null): what the kernel's own callers
+/// memset to 0 before filling in the fields they set.
+///
 /// # Safety
-/// `arg` must be the argument type the request code names.
+/// Only for types for which every field is valid as zero bytes.
+unsafe trait Plain {}
+
+// SAFETY: each of these bindgen structs is integers, integer arrays, unions of those and raw
+// pointers; zero is a valid value of every field (a null pointer included).
+unsafe impl Plain for v4l2_capability {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_fmtdesc {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_frmsizeenum {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_frmivalenum {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_format {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_streamparm {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_requestbuffers {}
+// SAFETY: as above (`m` holds a raw plane pointer: null when zero).
+unsafe impl Plain for v4l2_buffer {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_plane {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_query_ext_ctrl {}
+// SAFETY: as above.
+unsafe impl Plain for v4l2_querymenu {}
+// SAFETY: as above (its union may hold a pointer: null when zero).
+unsafe impl Plain for v4l2_ext_control {}
+// SAFETY: as above (`controls` is a raw pointer: null when zero).
+unsafe impl Plain for v4l2_ext_controls {}
+// SAFETY: an array of zero-valid elements is zero-valid.
+unsafe impl<T: Plain, const N: usize> Plain for [T; N] {}
+
+/// An all-zero V4L2 argument, to fill in before the ioctl.
+fn zeroed<T: Plain>() -> T {
+    // SAFETY: `T: Plain` promises all-zero bytes are a valid `T`.
+    unsafe { mem::zeroed() }
+}
+
+/// # Safety
+/// `arg` must be the argument type the request code names, and every pointer inside it must
+/// point at memory of the size it says that lives through the call.
 unsafe fn call<T>(fd: c_int, request: vidioc::_IOC_TYPE, arg: &mut T) -> io::Result<()> {
     loop {
+        // The v4l crate's ioctl is a safe fn over a raw pointer; what makes passing this one
+        // sound is the caller's promise above.
         match v4l2::ioctl(fd, request, arg as *mut T as *mut c_void) {
             Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
             other => return other,
@@ -70,7 +117,8 @@ impl Caps {
 
 pub fn querycap(fd: c_int) -> io::Result<Caps> {
     // SAFETY: zeroed plain-data struct of the request's type.
-    let mut c: v4l2_capability = unsafe { mem::zeroed() };
+    let mut c: v4l2_capability = zeroed();
+    // SAFETY: `c` is the `v4l2_capability` VIDIOC_QUERYCAP takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_QUERYCAP, &mut c)? };
     let caps = if c.capabilities & V4L2_CAP_DEVICE_CAPS != 0 {
         c.device_caps
@@ -96,9 +144,10 @@ pub struct FormatDesc {
 pub fn enum_formats(fd: c_int, buf_type: u32) -> io::Result<Vec<FormatDesc>> {
     let mut out = Vec::new();
     for index in 0..256 {
-        let mut d: v4l2_fmtdesc = unsafe { mem::zeroed() };
+        let mut d: v4l2_fmtdesc = zeroed();
         d.index = index;
         d.type_ = buf_type;
+        // SAFETY: `d` is the `v4l2_fmtdesc` VIDIOC_ENUM_FMT takes, with no pointers in it.
         match unsafe { call(fd, vidioc::VIDIOC_ENUM_FMT, &mut d) } {
             Ok(()) => out.push(FormatDesc {
                 fourcc: d.pixelformat,
@@ -126,9 +175,10 @@ pub enum FrameSizes {
 pub fn enum_frame_sizes(fd: c_int, fourcc: u32) -> io::Result<FrameSizes> {
     let mut discrete = Vec::new();
     for index in 0..1024 {
-        let mut s: v4l2_frmsizeenum = unsafe { mem::zeroed() };
+        let mut s: v4l2_frmsizeenum = zeroed();
         s.index = index;
         s.pixel_format = fourcc;
+        // SAFETY: `s` is the `v4l2_frmsizeenum` VIDIOC_ENUM_FRAMESIZES takes, with no pointers in it.
         match unsafe { call(fd, vidioc::VIDIOC_ENUM_FRAMESIZES, &mut s) } {
             Ok(()) => {}
             Err(e) if e.raw_os_error() == Some(libc::EINVAL) => break,
@@ -166,16 +216,18 @@ pub fn enum_frame_intervals(
 ) -> io::Result<FrameIntervals> {
     let mut discrete = Vec::new();
     for index in 0..1024 {
-        let mut s: v4l2_frmivalenum = unsafe { mem::zeroed() };
+        let mut s: v4l2_frmivalenum = zeroed();
         s.index = index;
         s.pixel_format = fourcc;
         s.width = width;
         s.height = height;
+        // SAFETY: `s` is the `v4l2_frmivalenum` VIDIOC_ENUM_FRAMEINTERVALS takes, with no pointers in it.
         match unsafe { call(fd, vidioc::VIDIOC_ENUM_FRAMEINTERVALS, &mut s) } {
             Ok(()) => {}
             Err(e) if e.raw_os_error() == Some(libc::EINVAL) => break,
             Err(e) => return Err(e),
         }
+        // SAFETY: the union member read is the one `type_` names.
         unsafe {
             if s.type_ == v4l2_frmivaltypes_V4L2_FRMIVAL_TYPE_DISCRETE {
                 let d = s.__bindgen_anon_1.discrete;
@@ -239,8 +291,9 @@ fn from_format(f: &v4l2_format) -> PixFormat {
 }
 
 pub fn get_format(fd: c_int, buf_type: u32) -> io::Result<PixFormat> {
-    let mut f: v4l2_format = unsafe { mem::zeroed() };
+    let mut f: v4l2_format = zeroed();
     f.type_ = buf_type;
+    // SAFETY: `f` is the `v4l2_format` VIDIOC_G_FMT takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_G_FMT, &mut f)? };
     Ok(from_format(&f))
 }
@@ -253,10 +306,12 @@ pub fn set_format(
     width: u32,
     height: u32,
 ) -> io::Result<PixFormat> {
-    let mut f: v4l2_format = unsafe { mem::zeroed() };
+    let mut f: v4l2_format = zeroed();
     f.type_ = buf_type;
+    // SAFETY: `f` is the `v4l2_format` VIDIOC_G_FMT takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_G_FMT, &mut f)? };
-    // SAFETY: writing the union member `type_` names.
+    // SAFETY: the union member written (and iterated) is the one `type_` names, which G_FMT
+    // just filled; `f` is the `v4l2_format` VIDIOC_S_FMT takes, with no pointers in it.
     unsafe {
         if buf_type == CAPTURE_MPLANE {
             f.fmt.pix_mp.width = width;
@@ -290,10 +345,12 @@ pub fn set_frame_interval(
     num: u32,
     den: u32,
 ) -> io::Result<Option<(u32, u32)>> {
-    let mut p: v4l2_streamparm = unsafe { mem::zeroed() };
+    let mut p: v4l2_streamparm = zeroed();
     p.type_ = buf_type;
+    // SAFETY: `p` is the `v4l2_streamparm` VIDIOC_G_PARM takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_G_PARM, &mut p)? };
-    // SAFETY: `capture` is the member for capture types.
+    // SAFETY: `capture` is the union member for capture buffer types, which G_PARM filled;
+    // `p` is the `v4l2_streamparm` VIDIOC_S_PARM takes, with no pointers in it.
     unsafe {
         if p.parm.capture.capability & V4L2_CAP_TIMEPERFRAME == 0 {
             return Ok(None);
@@ -307,9 +364,11 @@ pub fn set_frame_interval(
 }
 
 pub fn get_frame_interval(fd: c_int, buf_type: u32) -> io::Result<Option<(u32, u32)>> {
-    let mut p: v4l2_streamparm = unsafe { mem::zeroed() };
+    let mut p: v4l2_streamparm = zeroed();
     p.type_ = buf_type;
+    // SAFETY: `p` is the `v4l2_streamparm` VIDIOC_G_PARM takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_G_PARM, &mut p)? };
+    // SAFETY: `capture` is the union member for capture buffer types, which G_PARM filled.
     unsafe {
         let t = p.parm.capture.timeperframe;
         Ok(
@@ -321,10 +380,11 @@ pub fn get_frame_interval(fd: c_int, buf_type: u32) -> io::Result<Option<(u32, u
 
 /// VIDIOC_REQBUFS: the count the driver granted.
 pub fn request_buffers(fd: c_int, buf_type: u32, count: u32) -> io::Result<u32> {
-    let mut r: v4l2_requestbuffers = unsafe { mem::zeroed() };
+    let mut r: v4l2_requestbuffers = zeroed();
     r.count = count;
     r.type_ = buf_type;
     r.memory = MEMORY_MMAP;
+    // SAFETY: `r` is the `v4l2_requestbuffers` VIDIOC_REQBUFS takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_REQBUFS, &mut r)? };
     Ok(r.count)
 }
@@ -359,8 +419,8 @@ fn buffer_call(
     index: u32,
     planes: usize,
 ) -> io::Result<BufferDesc> {
-    let mut b: v4l2_buffer = unsafe { mem::zeroed() };
-    let mut p: [v4l2_plane; MAX_PLANES] = unsafe { mem::zeroed() };
+    let mut b: v4l2_buffer = zeroed();
+    let mut p: [v4l2_plane; MAX_PLANES] = zeroed();
     b.type_ = buf_type;
     b.memory = MEMORY_MMAP;
     b.index = index;
@@ -368,6 +428,8 @@ fn buffer_call(
         b.m.planes = p.as_mut_ptr();
         b.length = planes.clamp(1, MAX_PLANES) as u32;
     }
+    // SAFETY: `b` is the `v4l2_buffer` QUERYBUF, QBUF and DQBUF take; on a multi-planar node its
+    // `m.planes` points at `p`, whose MAX_PLANES entries cover `length`, and `p` outlives the call.
     unsafe { call(fd, request, &mut b)? };
     let mut d = BufferDesc {
         index: b.index,
@@ -412,11 +474,13 @@ pub fn dequeue_buffer(fd: c_int, buf_type: u32, planes: usize) -> io::Result<Opt
 
 pub fn stream_on(fd: c_int, buf_type: u32) -> io::Result<()> {
     let mut t = buf_type as c_int;
+    // SAFETY: `t` is the `c_int` buffer type VIDIOC_STREAMON takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_STREAMON, &mut t) }
 }
 
 pub fn stream_off(fd: c_int, buf_type: u32) -> io::Result<()> {
     let mut t = buf_type as c_int;
+    // SAFETY: `t` is the `c_int` buffer type VIDIOC_STREAMOFF takes, with no pointers in it.
     unsafe { call(fd, vidioc::VIDIOC_STREAMOFF, &mut t) }
 }
 
@@ -503,8 +567,9 @@ pub fn query_controls(fd: c_int) -> io::Result<Vec<ControlDesc>> {
     let mut out = Vec::new();
     let mut id = 0u32;
     for _ in 0..4096 {
-        let mut q: v4l2_query_ext_ctrl = unsafe { mem::zeroed() };
+        let mut q: v4l2_query_ext_ctrl = zeroed();
         q.id = id | V4L2_CTRL_FLAG_NEXT_CTRL | V4L2_CTRL_FLAG_NEXT_COMPOUND;
+        // SAFETY: `q` is the `v4l2_query_ext_ctrl` VIDIOC_QUERY_EXT_CTRL takes, with no pointers in it.
         match unsafe { call(fd, vidioc::VIDIOC_QUERY_EXT_CTRL, &mut q) } {
             Ok(()) => {}
             Err(e) if e.raw_os_error() == Some(libc::EINVAL) => break,
@@ -530,10 +595,11 @@ pub fn query_controls(fd: c_int) -> io::Result<Vec<ControlDesc>> {
             && d.maximum - d.minimum < 256
         {
             for index in d.minimum..=d.maximum {
-                let mut m: v4l2_querymenu = unsafe { mem::zeroed() };
+                let mut m: v4l2_querymenu = zeroed();
                 m.id = d.id;
                 m.index = index as u32;
                 // Drivers may skip indices inside the range (EINVAL for those).
+                // SAFETY: `m` is the `v4l2_querymenu` VIDIOC_QUERYMENU takes, with no pointers in it.
                 if unsafe { call(fd, vidioc::VIDIOC_QUERYMENU, &mut m) }.is_ok() {
                     // SAFETY: the member read is the one the control type names.
                     let label = unsafe {
@@ -554,12 +620,14 @@ pub fn query_controls(fd: c_int) -> io::Result<Vec<ControlDesc>> {
 
 /// The current value of a scalar control.
 pub fn get_control(fd: c_int, id: u32, kind: ControlKind) -> io::Result<i64> {
-    let mut c: v4l2_ext_control = unsafe { mem::zeroed() };
+    let mut c: v4l2_ext_control = zeroed();
     c.id = id;
-    let mut cs: v4l2_ext_controls = unsafe { mem::zeroed() };
+    let mut cs: v4l2_ext_controls = zeroed();
     cs.__bindgen_anon_1.which = V4L2_CTRL_WHICH_CUR_VAL;
     cs.count = 1;
     cs.controls = &mut c;
+    // SAFETY: `cs` is the `v4l2_ext_controls` VIDIOC_G_EXT_CTRLS takes; its `controls` points
+    // at `c`, one live `v4l2_ext_control`, and `count` is 1.
     unsafe { call(fd, vidioc::VIDIOC_G_EXT_CTRLS, &mut cs)? };
     // SAFETY: 64-bit controls fill `value64`, the others `value`.
     Ok(unsafe {
@@ -575,16 +643,18 @@ pub fn get_control(fd: c_int, id: u32, kind: ControlKind) -> io::Result<i64> {
 
 /// Sets a scalar control (the driver may clamp it; read it back to know).
 pub fn set_control(fd: c_int, id: u32, kind: ControlKind, value: i64) -> io::Result<()> {
-    let mut c: v4l2_ext_control = unsafe { mem::zeroed() };
+    let mut c: v4l2_ext_control = zeroed();
     c.id = id;
     if kind == ControlKind::Integer64 {
         c.__bindgen_anon_1.value64 = value;
     } else {
         c.__bindgen_anon_1.value = value.clamp(i32::MIN.into(), i32::MAX.into()) as i32;
     }
-    let mut cs: v4l2_ext_controls = unsafe { mem::zeroed() };
+    let mut cs: v4l2_ext_controls = zeroed();
     cs.__bindgen_anon_1.which = V4L2_CTRL_WHICH_CUR_VAL;
     cs.count = 1;
     cs.controls = &mut c;
+    // SAFETY: `cs` is the `v4l2_ext_controls` VIDIOC_S_EXT_CTRLS takes; its `controls` points
+    // at `c`, one live `v4l2_ext_control`, and `count` is 1.
     unsafe { call(fd, vidioc::VIDIOC_S_EXT_CTRLS, &mut cs) }
 }

@@ -7,7 +7,9 @@
 //! maps and lends the driver's buffers; `device` finds nodes by a stable id and negotiates the
 //! format. [`V4l2Source`] is the `FrameSource`: it hands the graph the driver's buffers in
 //! place, reports its state, sets controls (at start, on reload, from auto exposure), and finds
-//! its camera again when it vanishes or fails.
+//! its camera again when it vanishes or fails, or when it stops delivering frames without an
+//! error (a stalled stream is restarted in place, then reopened: a driver that neither errors
+//! nor delivers would otherwise hold the source, and everything downstream, forever).
 
 pub mod device;
 pub mod ioctl;
@@ -22,7 +24,7 @@ use std::time::{Duration, Instant};
 
 use crossbeam::queue::ArrayQueue;
 
-use crate::config::{ControlValue, V4l2Config};
+use crate::config::{ControlValue, SampleAlignment, V4l2Config};
 use crate::error::{Error, Result};
 use crate::sources::auto_exposure::{AeConfig, AutoExposure, Settings};
 use crate::sources::buffer::StreamFormat;
@@ -39,6 +41,9 @@ use stream::MmapRing;
 const RESCAN: Duration = Duration::from_millis(100);
 /// Longest wait in one poll, so `stop` and control changes are seen.
 const POLL_MS: i32 = 100;
+/// Shortest wait without a frame before a stream counts as stalled, whatever `stall_frames`
+/// says: below it a slow or loaded machine would restart healthy streams.
+const STALL_MIN: Duration = Duration::from_secs(1);
 /// The standard exposure control's unit (V4L2_CID_EXPOSURE_ABSOLUTE: 100 us).
 const EXPOSURE_ABSOLUTE_UNIT_S: f64 = 100e-6;
 
@@ -77,6 +82,20 @@ struct Connection {
     quirk_said: bool,
 }
 
+/// Watching for a stream that stopped delivering without an error.
+#[derive(Debug, Default)]
+struct Stall {
+    /// The last frame, or the start of a wait with none seen yet.
+    since: Option<Instant>,
+    /// Restarts since the last frame: the first restarts the stream in place, the later ones
+    /// reopen the camera.
+    tries: u32,
+    /// When the stall was first seen, for the "delivering again" line.
+    began: Option<Instant>,
+    /// The driver's own `sequence` of the last frame handed out.
+    last_driver_sequence: Option<u32>,
+}
+
 /// A V4L2 camera as a frame source.
 pub struct V4l2Source {
     cfg: V4l2Config,
@@ -107,6 +126,7 @@ pub struct V4l2Source {
     /// writes (RAW streams with exposure or gain controls of known units).
     feedback: Arc<Feedback>,
     ae: Option<AutoExposure>,
+    stall: Stall,
 }
 
 fn io_err(what: &str, path: &std::path::Path, e: io::Error) -> Error {
@@ -189,6 +209,7 @@ impl V4l2Source {
             emitted: 0,
             feedback: Arc::new(Feedback::default()),
             ae: None,
+            stall: Stall::default(),
         };
         src.status.set(SourceState::Starting, "");
         let conn = src.start(node, true)?;
@@ -223,6 +244,13 @@ impl V4l2Source {
         self.conn
             .as_ref()
             .map(|c| (c.node.info.path.as_path(), c.node.info.id.as_str()))
+    }
+
+    /// The driver's own `sequence` of the last frame `next_frame` handed out, before pinhole's
+    /// numbering (which goes on across restarts): what tests compare pinhole's numbers and
+    /// drop counts with.
+    pub fn last_driver_sequence(&self) -> Option<u32> {
+        self.stall.last_driver_sequence
     }
 
     /// Whether auto exposure runs (and so wants statistics through `feedback`).
@@ -276,6 +304,7 @@ impl V4l2Source {
             )));
         }
         let fmt = device::stream_format(&pix, &self.camera, self.cfg.black_level)?;
+        let fmt = align_samples(fmt, self.cfg.sample_alignment);
         if first {
             self.format = fmt.clone();
         } else if !same_shape(&self.format, &fmt) {
@@ -517,6 +546,131 @@ impl V4l2Source {
             }
         }
     }
+
+    /// How long without a frame counts as a stall: `stall_frames` frame intervals, at least
+    /// `STALL_MIN`; `None` when restarting is off.
+    fn stall_timeout(&self) -> Option<Duration> {
+        if self.cfg.stall_frames == 0 {
+            return None;
+        }
+        let frames =
+            Duration::from_secs_f64(self.interval_s.max(0.0) * f64::from(self.cfg.stall_frames));
+        Some(frames.max(STALL_MIN))
+    }
+
+    /// A poll that timed out: if no frame came for the stall timeout, restart the stream in
+    /// place the first time and reopen the camera after that, until frames come. Said once per
+    /// stall; every restart is counted in `SourceStatus::restarts`. The time without frames
+    /// counts as missed frames, as after a reconnect.
+    fn check_stall(&mut self) {
+        let now = Instant::now();
+        let since = *self.stall.since.get_or_insert(now);
+        let Some(timeout) = self.stall_timeout() else {
+            return;
+        };
+        let waited = now.duration_since(since);
+        if waited < timeout {
+            return;
+        }
+        let Some(conn) = self.conn.as_ref() else {
+            return;
+        };
+        if self.stall.tries == 0 {
+            (self.say)(&format!(
+                "camera stalled: no frame for {:.1} s; restarting its stream (then reopening \
+                 it, until frames come)",
+                waited.as_secs_f64()
+            ));
+            self.status.set(SourceState::Waiting, "stalled: no frames");
+            self.stall.began = Some(since);
+            // The frames it would have sent from the one that did not come on.
+            let due = since + Duration::from_secs_f64(self.interval_s.max(0.0));
+            self.lost_at.get_or_insert(due.min(now));
+        }
+        self.stall.tries += 1;
+        self.stall.since = Some(now);
+        self.status.restarts.fetch_add(1, Ordering::Relaxed);
+        if self.stall.tries == 1 {
+            match conn.ring.restart() {
+                // The driver numbers the restarted stream from 0.
+                Ok(()) => self.sequence.new_stream(),
+                Err(e) => self.lose(format!("restarting a stalled stream: {e}")),
+            }
+            return;
+        }
+        self.reopen_stalled();
+    }
+
+    /// Closes the stalled camera and opens it again, as a reconnect does; if it is not there
+    /// or not usable, the source goes on looking for it as after a loss.
+    fn reopen_stalled(&mut self) {
+        if let Some(c) = self.conn.take() {
+            c.ring.stop();
+        }
+        let node = match &self.id {
+            Some(id) => device::find_by_id(id),
+            None => self
+                .cfg
+                .device
+                .as_deref()
+                .and_then(|p| device::open(p).ok()),
+        };
+        let Some(node) = node else {
+            self.lose("the stalled camera is gone".into());
+            return;
+        };
+        match self.start(node, false) {
+            Ok(c) => {
+                self.conn = Some(c);
+                self.status.reconnects.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(e) => self.lose(format!("reopening the stalled camera: {e}")),
+        }
+    }
+
+    /// A frame arrived: the stall watch starts again, and a stall that was on is over.
+    fn frame_arrived(&mut self, driver_sequence: u32) {
+        self.stall.since = Some(Instant::now());
+        self.stall.last_driver_sequence = Some(driver_sequence);
+        if self.stall.tries > 0 {
+            let away = self.stall.began.map_or(0.0, |t| t.elapsed().as_secs_f64());
+            (self.say)(&format!(
+                "camera delivering again after {away:.2} s without frames ({} restart{})",
+                self.stall.tries,
+                if self.stall.tries == 1 { "" } else { "s" }
+            ));
+            self.stall.tries = 0;
+            self.stall.began = None;
+            self.status.set(SourceState::Streaming, "");
+        }
+    }
+}
+
+/// The stream's format with `sample_alignment` applied: MSB-aligned 16-bit containers are
+/// read shifted down to the sensor's depth. Other packings have no container to align in.
+fn align_samples(fmt: StreamFormat, alignment: SampleAlignment) -> StreamFormat {
+    match (fmt, alignment) {
+        (
+            StreamFormat::Raw {
+                width,
+                height,
+                layout,
+                packing: crate::frame::Packing::U16Le,
+                stride,
+                meta,
+            },
+            SampleAlignment::Msb,
+        ) => StreamFormat::Raw {
+            width,
+            height,
+            layout,
+            packing: crate::frame::Packing::msb_aligned(meta.bits_per_sample)
+                .unwrap_or(crate::frame::Packing::U16Le),
+            stride,
+            meta,
+        },
+        (fmt, _) => fmt,
+    }
 }
 
 fn same_shape(a: &StreamFormat, b: &StreamFormat) -> bool {
@@ -674,6 +828,8 @@ impl FrameSource for V4l2Source {
                 return None;
             }
             if self.conn.is_none() {
+                // The stall watch starts afresh on the stream a reconnect brings.
+                self.stall.since = None;
                 self.reconnect(stop);
                 continue;
             }
@@ -697,6 +853,7 @@ impl FrameSource for V4l2Source {
                 continue;
             }
             if r == 0 {
+                self.check_stall();
                 continue;
             }
             if pfd.revents & (libc::POLLERR | libc::POLLHUP | libc::POLLNVAL) != 0
@@ -719,6 +876,7 @@ impl FrameSource for V4l2Source {
                     continue;
                 }
             };
+            self.frame_arrived(d.sequence);
             let resumed = self.lost_at.is_some();
             let conn = self.conn.as_mut().expect("connected");
             let away = match self.lost_at.take() {
@@ -753,7 +911,16 @@ impl FrameSource for V4l2Source {
                     self.camera, d.sequence
                 ))));
             }
-            let pixels = Pixels::Buffer(conn.ring.lend(&d));
+            let pixels = match conn.ring.lend(&d) {
+                Ok(b) => Pixels::Buffer(b),
+                // The ring has queued it back already.
+                Err(e) => {
+                    return Some(SourceFrame::Bad(Error::Invalid(format!(
+                        "{}: the driver's buffer for frame {} is not a whole frame: {e}",
+                        self.camera, d.sequence
+                    ))))
+                }
+            };
             self.emitted += 1;
             let (exposure_s, gain) = self.settings_for(global);
             return Some(SourceFrame::Frame(Captured {
@@ -780,5 +947,37 @@ impl FrameSource for V4l2Source {
 
     fn feedback(&self) -> Option<Arc<Feedback>> {
         self.ae.as_ref().map(|_| Arc::clone(&self.feedback))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::{Packing, RawMeta, SampleLayout};
+
+    fn raw(packing: Packing, bits: u8) -> StreamFormat {
+        StreamFormat::Raw {
+            width: 4,
+            height: 2,
+            layout: SampleLayout::Mono,
+            packing,
+            stride: 8,
+            meta: RawMeta::new("t", bits),
+        }
+    }
+
+    #[test]
+    fn msb_alignment_shifts_16_bit_containers_by_the_sensor_depth_and_nothing_else() {
+        let aligned = align_samples(raw(Packing::U16Le, 12), SampleAlignment::Msb);
+        assert_eq!(aligned, raw(Packing::U16LeMsb { bits: 12 }, 12));
+        // The default, and packings with no container to align in, stay as they are.
+        assert_eq!(
+            align_samples(raw(Packing::U16Le, 10), SampleAlignment::Lsb),
+            raw(Packing::U16Le, 10)
+        );
+        assert_eq!(
+            align_samples(raw(Packing::Mipi10, 10), SampleAlignment::Msb),
+            raw(Packing::Mipi10, 10)
+        );
     }
 }
