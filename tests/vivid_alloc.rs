@@ -51,10 +51,12 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Frames before counting starts (format settling, auto exposure's first steps, the graph's
-/// pools filling) and frames counted.
-const WARMUP: u64 = 30;
-const MEASURED: u64 = 60;
+/// Frames developed before counting starts (format settling, auto exposure's first steps, the
+/// graph's pools filling) and frames counted. The VM emulates its CPU, so the graph develops a
+/// few frames a second and drops the rest (the drop path is counted too); the run goes on until
+/// enough frames reached the sink.
+const WARMUP: u64 = 20;
+const MEASURED: u64 = 40;
 
 fn main() {
     if std::env::var_os("PINHOLE_VIVID").is_none() {
@@ -67,7 +69,7 @@ fn main() {
         id: Some("platform:vivid-000/vivid-000-vid-cap".into()),
         format: Some("RG10".into()),
         size: Some("320x180".into()),
-        fps: Some(15.0),
+        fps: Some(10.0),
         // vivid's gain control with a unity the loop can use: auto exposure runs every frame.
         gain_unity: Some(16.0),
         ..V4l2Config::default()
@@ -79,7 +81,8 @@ fn main() {
     ] {
         cfg.controls.insert(k.into(), v);
     }
-    let total = WARMUP + MEASURED + 10;
+    // A bound only: the sink stops the run once enough frames reached it.
+    let total = 50 * (WARMUP + MEASURED);
     let src = V4l2Source::open(&cfg, "vivid", Arc::new(|l: &str| eprintln!("source: {l}")))
         .expect("vivid's single-planar node")
         .with_limit(Some(total));
@@ -96,6 +99,8 @@ fn main() {
     };
     let mut isp = IspConfig {
         white_balance: pinhole::config::WhiteBalance::GreyWorld,
+        // The cheaper demosaic, so the emulated CPU develops more of the frames.
+        demosaic: "bilinear".into(),
         ..IspConfig::default()
     };
     isp.undistort.enabled = false;
@@ -103,9 +108,12 @@ fn main() {
     let len = plan.output_len();
     let seen = Arc::new(AtomicU64::new(0));
     let seen_in_sink = Arc::clone(&seen);
+    let stop = Arc::new(AtomicBool::new(false));
+    let stop_in_sink = Arc::clone(&stop);
     let sink = Box::new(
         move || -> pinhole::Result<Box<dyn pinhole::graph::sink::FrameSink>> {
             let seen = Arc::clone(&seen_in_sink);
+            let stop = Arc::clone(&stop_in_sink);
             Ok(Box::new(LocalSink::discard(len).with_callback(
                 move |_, _| {
                     // Counted by frames reaching the sink, not by sequence: vivid's numbers
@@ -116,20 +124,14 @@ fn main() {
                         COUNTING.store(true, Ordering::Relaxed);
                     } else if n == WARMUP + MEASURED {
                         COUNTING.store(false, Ordering::Relaxed);
+                        stop.store(true, Ordering::Relaxed);
                     }
                 },
             )))
         },
     );
     let source: Box<dyn FrameSource> = Box::new(src);
-    let report = pipeline::run(
-        plan,
-        source,
-        sink,
-        &GraphOptions::default(),
-        Arc::new(AtomicBool::new(false)),
-    )
-    .unwrap();
+    let report = pipeline::run(plan, source, sink, &GraphOptions::default(), stop).unwrap();
     COUNTING.store(false, Ordering::Relaxed);
     let frames = seen.load(Ordering::Relaxed);
     let allocs = ALLOCATIONS.load(Ordering::Relaxed);
