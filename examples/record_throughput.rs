@@ -68,6 +68,7 @@ fn run(r: &Run<'_>, sync: bool, paced: Option<f64>) {
             sequence: k,
             exposure_s: Some(0.01),
             gain: Some(2.0),
+            ..FrameStamp::default()
         };
         loop {
             let t = Instant::now();

@@ -154,7 +154,7 @@ fn round_trip_all_patterns_depths_and_odd_active_areas() {
                 let opts = DngWriteOptions {
                     margins,
                     default_crop: Some([2, 2, 30, 16]),
-                    software: String::new(),
+                    ..DngWriteOptions::default()
                 };
                 let bytes = encode_dng(&f, &opts).unwrap();
                 let g = decode_bytes(&bytes, Path::new("mem.dng")).unwrap();

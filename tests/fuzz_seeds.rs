@@ -267,7 +267,7 @@ fn write_fuzz_seeds() {
             fill: 64,
         }),
         default_crop: Some([0, 0, 6, 4]),
-        software: String::new(),
+        ..DngWriteOptions::default()
     };
     let f = frame(8, 6, 10, SampleLayout::Cfa(BayerPattern::Bggr));
     dngs.push(("margins10.dng".into(), encode_dng(&f, &margins).unwrap()));

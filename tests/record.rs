@@ -126,6 +126,7 @@ fn stamp(k: u64) -> FrameStamp {
         sequence: 1000 + k,
         exposure_s: Some(0.001 * (k + 1) as f32 + 1e-5),
         gain: Some(1.0 + 0.137 * k as f32),
+        ..FrameStamp::default()
     }
 }
 
@@ -477,8 +478,7 @@ fn a_full_queue_drops_and_counts_and_loses_nothing_queued() {
         let st = FrameStamp {
             timestamp_ns: 1_000 + k * 1_000,
             sequence: k,
-            exposure_s: None,
-            gain: None,
+            ..FrameStamp::default()
         };
         // Count the pushing thread's allocations after the first push (the pool is made from
         // options here, so the first frame only sends the recording's metadata).
@@ -760,4 +760,299 @@ fn killed_index_writer() {
         Ok(())
     });
     panic!("should have been killed");
+}
+
+/// The value of `tag` in a directory of a DNG we wrote (little-endian), as text or numbers.
+fn tag_text(t: &pinhole::raw::tiff::Tiff<'_>, dir: usize, tag: u16) -> String {
+    let e = t.ifds[dir]
+        .get(tag)
+        .unwrap_or_else(|| panic!("tag {tag} missing from directory {dir}"));
+    t.ascii(e)
+}
+fn tag_reals(t: &pinhole::raw::tiff::Tiff<'_>, dir: usize, tag: u16) -> Vec<f64> {
+    let e = t.ifds[dir]
+        .get(tag)
+        .unwrap_or_else(|| panic!("tag {tag} missing from directory {dir}"));
+    t.reals(e).unwrap()
+}
+
+/// What a raw developer needs, as the recorder is told it: sensor name, colour matrix and its
+/// illuminant, levels, per-frame and recording-wide white balance, wall-clock dates (given and
+/// derived), the monotonic stamp in XMP; and our reader reads the frame back unchanged.
+#[test]
+fn recorded_dngs_carry_the_sensor_the_balance_and_the_time() {
+    use pinhole::raw::dng::*;
+    let dir = scratch("dng-tags");
+    let matrix = [0.8, -0.2, -0.1, -0.4, 1.3, 0.1, -0.05, 0.2, 0.55];
+    let opts = RecorderOptions {
+        sensor: Some("imx999".into()),
+        color_matrix: Some(matrix),
+        illuminant: 17,
+        black_level: Some([60.0, 61.0, 62.0, 63.0]),
+        white_level: Some(1000.0),
+        wb_gains: Some([1.5, 1.0, 2.5]),
+        ..options("tag cam")
+    };
+    let mut rec = Recorder::create(&dir, opts).unwrap();
+    let (w, h, bits) = (20, 10, 10);
+    // The frame's own levels and matrix are overridden by the options.
+    let m = meta(bits);
+    let data: Vec<u16> = samples(w, h, bits, 1)
+        .iter()
+        .map(|&v| v.min(1000))
+        .collect();
+    let img = RawImage {
+        width: w,
+        height: h,
+        layout: SampleLayout::Cfa(BayerPattern::Gbrg),
+        samples: Samples::U16 {
+            data: &data,
+            stride: w,
+        },
+        meta: &m,
+    };
+    let given = FrameStamp {
+        wb_gains: Some([2.0, 1.0, 4.0]),
+        wall_ns: Some(1_709_251_198_123_456_789),
+        ..stamp(0)
+    };
+    let before = pinhole::clock::wall_ns();
+    assert_eq!(rec.push(&img, given).unwrap(), Pushed::Queued);
+    assert_eq!(rec.push(&img, stamp(1)).unwrap(), Pushed::Queued);
+    let after = pinhole::clock::wall_ns();
+    assert!(rec.notes().is_empty(), "{:?}", rec.notes());
+    let report = rec.finish().unwrap();
+    assert_eq!((report.frames_written, report.error), (2, None));
+    assert!(report.notes.is_empty(), "{:?}", report.notes);
+
+    let r = Recording::open(&dir).unwrap();
+    for (k, entry) in r.frames.iter().enumerate() {
+        let st = if k == 0 { given } else { stamp(1) };
+        let bytes = std::fs::read(&entry.path).unwrap();
+        let t = pinhole::raw::tiff::Tiff::parse(&bytes, &entry.path).unwrap();
+        assert_eq!(t.ifds.len(), 2, "IFD0 and EXIF");
+        assert_eq!(tag_text(&t, 0, MAKE), "pinhole");
+        assert_eq!(tag_text(&t, 0, MODEL), "imx999");
+        assert_eq!(tag_text(&t, 0, UNIQUE_CAMERA_MODEL), "tag cam");
+        assert_eq!(tag_text(&t, 0, SOFTWARE), "pinhole record");
+        assert_eq!(tag_reals(&t, 0, DNG_VERSION), [1.0, 4.0, 0.0, 0.0]);
+        assert_eq!(tag_reals(&t, 0, ORIENTATION), [1.0]);
+        assert_eq!(tag_reals(&t, 0, CFA_PATTERN), [1.0, 2.0, 0.0, 1.0], "GBRG");
+        assert_eq!(tag_reals(&t, 0, BLACK_LEVEL), [60.0, 61.0, 62.0, 63.0]);
+        assert_eq!(tag_reals(&t, 0, BLACK_LEVEL_REPEAT_DIM), [2.0, 2.0]);
+        assert_eq!(tag_reals(&t, 0, WHITE_LEVEL), [1000.0]);
+        assert_eq!(tag_reals(&t, 0, CALIBRATION_ILLUMINANT_1), [17.0]);
+        let cm = tag_reals(&t, 0, COLOR_MATRIX_1);
+        assert!(cm.iter().zip(matrix).all(|(a, b)| (a - b as f64).abs() < 1e-4));
+        // Frame 0 its own gains, frame 1 the recording's: AsShotNeutral = G / gains.
+        let neutral = if k == 0 { [0.5, 1.0, 0.25] } else { [1.0 / 1.5, 1.0, 0.4] };
+        let n = tag_reals(&t, 0, AS_SHOT_NEUTRAL);
+        assert!(n.iter().zip(neutral).all(|(a, b)| (a - b).abs() < 1e-6), "{n:?}");
+        let exposure = tag_reals(&t, 1, EXPOSURE_TIME)[0];
+        assert_eq!(exposure as f32, st.exposure_s.unwrap());
+        let iso = tag_reals(&t, 1, ISO)[0];
+        assert_eq!(iso, (st.gain.unwrap() * 100.0).round() as f64);
+        // Dates: the given instant, or push time less the frame's age (a test stamp is not
+        // CLOCK_MONOTONIC, so push time), in UTC.
+        let date = tag_text(&t, 1, DATE_TIME_ORIGINAL);
+        assert_eq!(tag_text(&t, 0, DATE_TIME), date);
+        assert_eq!(tag_text(&t, 1, OFFSET_TIME_ORIGINAL), "+00:00");
+        let sub = tag_text(&t, 1, SUB_SEC_TIME_ORIGINAL);
+        if k == 0 {
+            assert_eq!((date.as_str(), sub.as_str()), ("2024:02:29 23:59:58", "123456"));
+        } else {
+            let secs = |ns: u64| ns / 1_000_000_000;
+            let written = unix_seconds(&date);
+            assert!(
+                (secs(before)..=secs(after)).contains(&written),
+                "{date} is not between {before} and {after}"
+            );
+            assert_eq!(sub.len(), 6);
+        }
+        let xmp = t.ifds[0].get(XMP).unwrap();
+        let xmp = String::from_utf8_lossy(&bytes[xmp.start..xmp.start + xmp.len]).into_owned();
+        assert!(
+            xmp.contains(&format!("pinhole:MonotonicNs=\"{}\"", st.timestamp_ns))
+                && xmp.contains(&format!("pinhole:Sequence=\"{}\"", st.sequence)),
+            "{xmp}"
+        );
+
+        let f = pinhole::raw::decode_file(&entry.path).unwrap();
+        assert!(f.data == data, "samples differ");
+        assert_eq!(f.layout, SampleLayout::Cfa(BayerPattern::Gbrg));
+        assert_eq!(f.meta.camera, "tag cam");
+        assert_eq!(f.meta.black_level, [60.0, 61.0, 62.0, 63.0]);
+        assert_eq!(f.meta.white_level, [1000.0; 4]);
+        assert_eq!(f.meta.exposure_s, st.exposure_s);
+        assert!(close(f.meta.gain.unwrap(), st.gain.unwrap()));
+        let n = f.meta.as_shot_neutral.unwrap();
+        assert!(n.iter().zip(neutral).all(|(a, b)| (*a as f64 - b).abs() < 1e-6));
+        assert_eq!(f.meta.color_matrices.len(), 1);
+        assert_eq!(f.meta.color_matrices[0].illuminant, 17);
+    }
+
+    // Values no DNG could carry are refused up front, with the value named.
+    for (opts, what) in [
+        (
+            RecorderOptions {
+                color_matrix: Some([1.0, 2.0, 3.0, 2.0, 4.0, 6.0, 0.0, 0.0, 1.0]),
+                ..RecorderOptions::default()
+            },
+            "singular",
+        ),
+        (
+            RecorderOptions {
+                wb_gains: Some([1.0, 0.0, 1.0]),
+                ..RecorderOptions::default()
+            },
+            "positive",
+        ),
+        (
+            RecorderOptions {
+                white_level: Some(f32::NAN),
+                ..RecorderOptions::default()
+            },
+            "white level",
+        ),
+    ] {
+        let e = Recorder::create(&scratch("dng-bad"), opts).err().unwrap();
+        assert!(e.to_string().contains(what), "{e}");
+    }
+    // A white level above the frame's bit depth is refused at the first frame.
+    let mut rec = Recorder::create(
+        &scratch("dng-white"),
+        RecorderOptions {
+            white_level: Some(4095.0),
+            ..RecorderOptions::default()
+        },
+    )
+    .unwrap();
+    let e = rec.push(&img, stamp(0)).unwrap_err();
+    assert!(e.to_string().contains("10-bit"), "{e}");
+}
+
+/// Seconds since the Unix epoch of an EXIF `YYYY:MM:DD HH:MM:SS` in UTC (days from civil date
+/// by counting, so the test does not share the writer's arithmetic).
+fn unix_seconds(date: &str) -> u64 {
+    let n: Vec<u64> = date
+        .split([':', ' '])
+        .map(|p| p.parse().unwrap())
+        .collect();
+    let leap = |y: u64| (y % 4 == 0 && y % 100 != 0) || y % 400 == 0;
+    let mut days: u64 = (1970..n[0]).map(|y| if leap(y) { 366 } else { 365 }).sum();
+    let months = [31, 28, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31];
+    for (i, d) in months.iter().enumerate().take(n[1] as usize - 1) {
+        days += d + u64::from(i == 1 && leap(n[0]));
+    }
+    days += n[2] - 1;
+    days * 86_400 + n[3] * 3600 + n[4] * 60 + n[5]
+}
+
+/// The colour bars of vivid's and vimc's test pattern (75%: white, yellow, cyan, green,
+/// magenta, red, blue, black), as a sensor with unequal channel sensitivities sees them,
+/// recorded with the white balance that undoes them. `.ci/run` then has LibRaw develop these
+/// files (`tools/dng/check.py --bars 8 target/dng-check/*/*.dng`): a wrong CFA pattern, white
+/// balance or level there shows as wrong bars. Here: the samples and the tags that make it so.
+#[test]
+fn colour_bar_recordings_for_the_dng_checker() {
+    let target = Path::new(env!("CARGO_TARGET_TMPDIR")).parent().unwrap();
+    let root = target.join("dng-check");
+    // Sensor channel sensitivities (R, G, B) and the gains that balance them.
+    let response = [0.5f32, 1.0, 0.7];
+    let gains = response.map(|r| 1.0 / r);
+    // Linear value of 75% bars (sRGB-encoded 0.75).
+    let on = ((0.75f32 + 0.055) / 1.055).powf(2.4);
+    let bars: [[f32; 3]; 8] = [
+        [1.0, 1.0, 1.0],
+        [1.0, 1.0, 0.0],
+        [0.0, 1.0, 1.0],
+        [0.0, 1.0, 0.0],
+        [1.0, 0.0, 1.0],
+        [1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0],
+        [0.0, 0.0, 0.0],
+    ];
+    for (name, pattern, bits, black, per_frame) in [
+        ("bggr10", BayerPattern::Bggr, 10u8, 64.0f32, true),
+        ("grbg12", BayerPattern::Grbg, 12, 256.0, false),
+    ] {
+        let dir = root.join(name);
+        let _ = std::fs::remove_dir_all(&dir);
+        let white = ((1u32 << bits) - 1) as f32;
+        let (w, h) = (160, 48);
+        let data: Vec<u16> = (0..w * h)
+            .map(|i| {
+                let (x, y) = (i % w, i / w);
+                let c = pattern.color_at(x, y);
+                let v = bars[x * 8 / w][c] * on * response[c];
+                (black + v * (white - black)).round() as u16
+            })
+            .collect();
+        let opts = RecorderOptions {
+            sensor: Some("colour-bar sensor".into()),
+            black_level: Some([black; 4]),
+            white_level: Some(white),
+            wb_gains: (!per_frame).then_some(gains),
+            ..options("bars")
+        };
+        let mut rec = Recorder::create(&dir, opts).unwrap();
+        let m = RawMeta::new("bars", bits);
+        let img = RawImage {
+            width: w,
+            height: h,
+            layout: SampleLayout::Cfa(pattern),
+            samples: Samples::U16 {
+                data: &data,
+                stride: w,
+            },
+            meta: &m,
+        };
+        for k in 0..2 {
+            let st = FrameStamp {
+                wb_gains: per_frame.then_some(gains),
+                ..stamp(k)
+            };
+            assert_eq!(rec.push(&img, st).unwrap(), Pushed::Queued);
+        }
+        let report = rec.finish().unwrap();
+        assert_eq!((report.frames_written, report.error), (2, None));
+        // No colour matrix was given: the fallback is used and said.
+        assert_eq!(report.notes.len(), 1, "{:?}", report.notes);
+        assert!(report.notes[0].contains("sRGB"), "{:?}", report.notes);
+        let r = Recording::open(&dir).unwrap();
+        let f = pinhole::raw::decode_file(&r.frames[1].path).unwrap();
+        assert!(f.data == data);
+        assert_eq!(f.layout, SampleLayout::Cfa(pattern));
+        let n = f.meta.as_shot_neutral.unwrap();
+        assert!(n.iter().zip(response).all(|(a, b)| (a - b).abs() < 1e-6), "{n:?}");
+        assert_eq!(f.meta.black_level, [black; 4]);
+        assert_eq!(f.meta.white_level, [white; 4]);
+    }
+    // Without any white balance the note says none is in force.
+    let mut rec = Recorder::create(&scratch("dng-nowb"), options("plain")).unwrap();
+    let m = RawMeta::new("plain", 10);
+    let data = vec![100u16; 16 * 8];
+    let img = RawImage {
+        width: 16,
+        height: 8,
+        layout: SampleLayout::Cfa(BayerPattern::Rggb),
+        samples: Samples::U16 {
+            data: &data,
+            stride: 16,
+        },
+        meta: &m,
+    };
+    rec.push(&img, stamp(0)).unwrap();
+    let report = rec.finish().unwrap();
+    assert!(
+        report
+            .notes
+            .iter()
+            .any(|n| n.contains("1, 1, 1") && n.contains("no white balance in force")),
+        "{:?}",
+        report.notes
+    );
+    let r = Recording::open(&report.dir).unwrap();
+    let f = pinhole::raw::decode_file(&r.frames[0].path).unwrap();
+    assert_eq!(f.meta.as_shot_neutral, Some([1.0; 3]));
 }

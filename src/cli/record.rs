@@ -2,6 +2,12 @@
 //! (one DNG per frame, `recording.toml` with driver timestamps and sequences). The writer runs
 //! on its own thread behind a bounded queue, so a slow disk drops frames (counted) instead of
 //! stalling the camera; a full disk stops the recording with every finished frame intact.
+//!
+//! Each DNG carries the white balance the ISP would apply to the frame, so a raw developer
+//! shows it as `run` would: the config's manual gains, or its estimator (grey-world and the
+//! like) run on each frame with the live pipeline's smoothing; for `as-shot` and `none` no
+//! balance is in force (AsShotNeutral 1, 1, 1). What the recorder fell back to (no sensor
+//! colour matrix, no white balance) is printed at the end.
 
 use std::path::PathBuf;
 
@@ -51,7 +57,9 @@ pub fn run(a: Args) -> Result<()> {
     use std::time::Instant;
 
     use anyhow::Context;
-    use pinhole::config::Config;
+    use pinhole::config::{Config, WhiteBalance};
+    use pinhole::isp::wb_smoothing::GainSmoother;
+    use pinhole::isp::white_balance;
     use pinhole::recording::{FrameStamp, Pushed, Recorder, RecorderOptions};
     use pinhole::sources::buffer::StreamFormat;
     use pinhole::sources::v4l2::V4l2Source;
@@ -113,6 +121,10 @@ pub fn run(a: Args) -> Result<()> {
             fps,
             calibration,
             frame_size: Some((*width, *height)),
+            wb_gains: match cfg.isp.white_balance {
+                WhiteBalance::Manual(g) => Some(g),
+                _ => None,
+            },
             // Half a second of slack at 30 fps: a disk's fsync stalls are absorbed, not dropped.
             buffers: 16,
             ..RecorderOptions::default()
@@ -130,6 +142,12 @@ pub fn run(a: Args) -> Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&stop))
             .context("installing signal handlers")?;
     }
+    // Estimated balance, per frame, smoothed as the live pipeline smooths it.
+    let estimated = matches!(
+        cfg.isp.white_balance,
+        WhiteBalance::GreyWorld | WhiteBalance::ShadesOfGrey | WhiteBalance::GreyEdge
+    );
+    let mut smoother = GainSmoother::new(8.0, 0.0)?;
     let mut source = source.with_limit(Some(a.frames));
     let status = source.status();
     let started = Instant::now();
@@ -155,6 +173,11 @@ pub fn run(a: Args) -> Result<()> {
             sequence: c.driver_sequence.unwrap_or(0),
             exposure_s: c.exposure_s,
             gain: c.gain,
+            wb_gains: estimated
+                .then(|| white_balance::gains(&cfg.isp.white_balance, &image).ok())
+                .flatten()
+                .map(|g| smoother.update(g)),
+            wall_ns: None,
         };
         match recorder.push(&image, stamp) {
             Ok(Pushed::Queued) | Ok(Pushed::Dropped) => {}
@@ -180,6 +203,9 @@ pub fn run(a: Args) -> Result<()> {
         report.frames_written as f64 / secs.max(1e-9),
         report.frames_dropped,
     );
+    for note in &report.notes {
+        println!("note: {note}");
+    }
     if let Some(e) = report.error.or(failure) {
         // The writer's error already says how many frames are complete.
         anyhow::bail!(

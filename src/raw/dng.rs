@@ -35,7 +35,19 @@ pub const CFA_PATTERN: u16 = 33422;
 pub const EXPOSURE_TIME: u16 = 33434;
 pub const ISO: u16 = 34855;
 /// TIFF/EP ExposureIndex (IFD0; EXIF keeps its own at 41493): the sensitivity used, a RATIONAL.
+/// Our writer wrote this one in IFD0 until it moved its EXIF tags into an EXIF directory.
 pub const EXPOSURE_INDEX: u16 = 37397;
+/// EXIF's ExposureIndex (ExifIFD), where the writer now keeps 100·gain.
+pub const EXIF_EXPOSURE_INDEX: u16 = 41493;
+pub const DATE_TIME: u16 = 306;
+pub const XMP: u16 = 700;
+pub const EXIF_IFD: u16 = super::tiff::TAG_EXIF_IFD;
+pub const EXIF_VERSION: u16 = 36864;
+pub const DATE_TIME_ORIGINAL: u16 = 36867;
+pub const OFFSET_TIME: u16 = 36880;
+pub const OFFSET_TIME_ORIGINAL: u16 = 36881;
+pub const SUB_SEC_TIME: u16 = 37520;
+pub const SUB_SEC_TIME_ORIGINAL: u16 = 37521;
 pub const DNG_VERSION: u16 = 50706;
 pub const DNG_BACKWARD_VERSION: u16 = 50707;
 pub const UNIQUE_CAMERA_MODEL: u16 = 50708;
@@ -110,6 +122,8 @@ struct Ctx<'t, 'a> {
     tiff: &'t Tiff<'a>,
     raw: &'t Ifd,
     ifd0: &'t Ifd,
+    /// IFD0's EXIF directory, where EXIF puts exposure time and sensitivity.
+    exif: Option<&'t Ifd>,
 }
 
 impl Ctx<'_, '_> {
@@ -128,6 +142,16 @@ impl Ctx<'_, '_> {
     }
     fn reals(&self, tag: u16) -> Result<Option<Vec<f64>>> {
         self.find(tag).map(|e| self.tiff.reals(e)).transpose()
+    }
+    /// An EXIF tag: from the EXIF directory, else the raw directory or IFD0 (TIFF/EP's place,
+    /// and where our writer kept ExposureTime and ISO before it wrote an EXIF directory).
+    fn exif_entry(&self, tag: u16) -> Option<&super::tiff::Entry> {
+        self.exif.and_then(|d| d.get(tag)).or_else(|| self.find(tag))
+    }
+    fn exif_reals(&self, tag: u16) -> Result<Option<Vec<f64>>> {
+        self.exif_entry(tag)
+            .map(|e| self.tiff.reals(e))
+            .transpose()
     }
     fn required(&self, tag: u16, what: &str) -> Result<u64> {
         self.uint(tag)?
@@ -166,7 +190,17 @@ pub fn inspect(tiff: &Tiff<'_>) -> Result<DngInfo> {
             "DNG has no main image directory (NewSubFileType 0); only previews were found",
         )
     })?;
-    let c = Ctx { tiff, raw, ifd0 };
+    let exif_at = match ifd0.get(EXIF_IFD) {
+        Some(e) => tiff.uints(e)?.first().map(|&v| v as usize),
+        None => None,
+    };
+    let exif = exif_at.and_then(|at| tiff.ifds.iter().find(|d| d.offset == at));
+    let c = Ctx {
+        tiff,
+        raw,
+        ifd0,
+        exif,
+    };
 
     let w = c.required(IMAGE_WIDTH, "ImageWidth")?;
     let h = c.required(IMAGE_LENGTH, "ImageLength")?;
@@ -370,19 +404,28 @@ pub fn inspect(tiff: &Tiff<'_>) -> Result<DngInfo> {
         }
     }
     meta.exposure_s = c
-        .reals(EXPOSURE_TIME)?
+        .exif_reals(EXPOSURE_TIME)?
         .and_then(|v| v.first().copied())
         .filter(|v| *v > 0.0)
         .map(|v| v as f32);
     // ExposureIndex is a fraction (our writer's exact 100·gain); ISOSpeedRatings is a SHORT.
-    let exposure_index = c
-        .reals(EXPOSURE_INDEX)?
-        .and_then(|v| v.first().copied())
+    // EXIF's own ExposureIndex first, then TIFF/EP's (our older files).
+    let exposure_index = match c.exif_reals(EXIF_EXPOSURE_INDEX)? {
+        Some(v) => Some(v),
+        None => c.reals(EXPOSURE_INDEX)?,
+    }
+    .and_then(|v| v.first().copied())
         .filter(|v| v.is_finite() && *v > 0.0)
         .map(|v| (v / 100.0) as f32);
     meta.gain = match exposure_index {
         Some(g) => Some(g),
-        None => c.uint(ISO)?.filter(|v| *v > 0).map(|v| v as f32 / 100.0),
+        None => c
+            .exif_entry(ISO)
+            .map(|e| tiff.uints(e))
+            .transpose()?
+            .and_then(|v| v.first().copied())
+            .filter(|v| *v > 0)
+            .map(|v| v as f32 / 100.0),
     };
 
     Ok(DngInfo {

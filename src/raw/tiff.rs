@@ -34,6 +34,8 @@ pub struct Entry {
 #[derive(Clone, Debug, Default)]
 pub struct Ifd {
     pub entries: Vec<Entry>,
+    /// Where the directory starts in the file (how a pointer tag such as ExifIFD names it).
+    pub offset: usize,
 }
 
 impl Ifd {
@@ -226,7 +228,13 @@ impl<'a> Tiff<'a> {
             });
         }
         let next = self.u32_at(off + 2 + n * 12)? as usize;
-        Ok((Ifd { entries }, next))
+        Ok((
+            Ifd {
+                entries,
+                offset: off,
+            },
+            next,
+        ))
     }
 
     fn value_bytes(&self, e: &Entry) -> &'a [u8] {

@@ -21,6 +21,19 @@
 //!   that error and [`Recorder::finish`] reports it. If even the index cannot be written, the
 //!   previous one stays, listing a prefix of the finished frames.
 //!
+//! - **Every frame opens in any raw developer.** Besides the samples, each DNG says what a
+//!   developer needs to show the frame as the camera saw it (`raw::writer` writes the tags):
+//!   the sensor's black and white levels ([`RecorderOptions::black_level`], `white_level`, else
+//!   the frame's), its colour matrix ([`RecorderOptions::color_matrix`] with its illuminant,
+//!   else the frame's, else `raw::writer::FALLBACK_COLOR_MATRIX`, which says "the camera's RGB
+//!   is linear sRGB", the assumption pinhole's ISP makes without a matrix), the white balance
+//!   in force as AsShotNeutral (the frame's [`FrameStamp::wb_gains`], else
+//!   [`RecorderOptions::wb_gains`], else the frame's own AsShotNeutral, else 1, 1, 1, which means
+//!   "no white balance in force", what the ISP's default as-shot balance applies to a camera
+//!   that reports none), exposure time and gain as applied to the frame, and its wall-clock
+//!   capture time ([`FrameStamp::wall_ns`], else derived from the monotonic timestamp). Which
+//!   fallbacks a recording took is in [`RecordReport::notes`], for `record` to say.
+//!
 //! Frames are stored as uncompressed DNGs with samples packed at the sensor's bit depth (a
 //! 10-bit 1920x1080 frame is 2.6 MB; 30 fps is 78 MB/s). Measured with
 //! `examples/record_throughput.rs` on a shared 2-core VM: about 75-85 frames/s (200 MB/s) to
@@ -32,7 +45,7 @@ use super::{
     sync_dir, write_index_file, IndexFile, IndexFrame, INDEX_FILE, STATUS_COMPLETE,
     STATUS_RECORDING, TEMP_SUFFIX,
 };
-use crate::frame::{RawFrame, RawImage, RawMeta, SampleLayout};
+use crate::frame::{ColorMatrix, RawFrame, RawImage, RawMeta, SampleLayout};
 use crate::raw::{encode_dng_into, DngWriteOptions};
 use crate::{Error, Result};
 use crossbeam::channel::{bounded, Receiver, Sender, TryRecvError, TrySendError};
@@ -50,6 +63,24 @@ pub struct RecorderOptions {
     /// Camera name for the index and the DNGs' UniqueCameraModel; empty takes the first
     /// frame's `meta.camera`.
     pub camera: String,
+    /// The sensor's name (e.g. `imx219`), the DNGs' Model; None writes the camera name.
+    pub sensor: Option<String>,
+    /// The sensor's colour matrix, DNG's ColorMatrix1 convention: XYZ to camera-native RGB,
+    /// 3x3 row-major, for the illuminant [`RecorderOptions::illuminant`]. None keeps the
+    /// frame's matrices, and a frame without one gets `raw::writer::FALLBACK_COLOR_MATRIX`.
+    pub color_matrix: Option<[f32; 9]>,
+    /// CalibrationIlluminant1 of `color_matrix`, an EXIF LightSource code (21 = D65, 17 =
+    /// standard light A, 23 = D50).
+    pub illuminant: u16,
+    /// The sensor's black level per 2x2 CFA position, row-major (`[b; 4]` for one level), at
+    /// the frame's bit depth; None keeps the frame's.
+    pub black_level: Option<[f32; 4]>,
+    /// The sensor's white (saturation) level at the frame's bit depth; None keeps the frame's
+    /// (`2^bits - 1` from a V4L2 source).
+    pub white_level: Option<f32>,
+    /// White-balance gains (R, G, B) in force for the whole recording (e.g. the config's manual
+    /// gains), for frames whose [`FrameStamp::wb_gains`] is None.
+    pub wb_gains: Option<[f32; 3]>,
     /// Where the frames come from, for the index (e.g. `/dev/video0 (vivid, platform:vivid-000)`).
     pub source: Option<String>,
     /// The camera's pixel format, for the index (e.g. `RG10`).
@@ -81,6 +112,12 @@ impl Default for RecorderOptions {
     fn default() -> Self {
         Self {
             camera: String::new(),
+            sensor: None,
+            color_matrix: None,
+            illuminant: crate::raw::writer::ILLUMINANT_D65,
+            black_level: None,
+            white_level: None,
+            wb_gains: None,
             source: None,
             format: None,
             fps: None,
@@ -105,6 +142,15 @@ pub struct FrameStamp {
     pub exposure_s: Option<f32>,
     /// Analogue gain (1.0 = unity); None takes the image's `meta.gain`.
     pub gain: Option<f32>,
+    /// White-balance gains (R, G, B, as the ISP applies them to camera RGB) in force for this
+    /// frame, e.g. an auto white balance's; AsShotNeutral is their inverse with green 1.
+    /// None takes [`RecorderOptions::wb_gains`].
+    pub wb_gains: Option<[f32; 3]>,
+    /// Wall-clock capture time in ns since the Unix epoch, for the DNG's dates. None: the
+    /// recorder dates the frame at push time less its age on CLOCK_MONOTONIC (so
+    /// `timestamp_ns` should be a CLOCK_MONOTONIC stamp, as V4L2's are; one that is in the
+    /// future or over a minute old is not, and its frame is dated at push time).
+    pub wall_ns: Option<u64>,
 }
 
 /// What became of a pushed frame.
@@ -139,6 +185,9 @@ pub struct RecordReport {
     pub index: Option<PathBuf>,
     /// Why writing stopped early, or why the final index could not be written.
     pub error: Option<String>,
+    /// What the DNGs say in the absence of the recorder being told (the colour-matrix and
+    /// white-balance fallbacks taken), one sentence each; empty when nothing fell back.
+    pub notes: Vec<String>,
 }
 
 /// Records frames into a directory; see the module documentation.
@@ -156,6 +205,7 @@ pub struct Recorder {
     last_timestamp: Option<u64>,
     queued: u64,
     dropped: u64,
+    notes: Vec<String>,
 }
 
 /// Failure state the writer thread publishes to `push`.
@@ -209,6 +259,8 @@ struct Slot {
 struct Start {
     meta: RawMeta,
     shape: Shape,
+    /// AsShotNeutral for frames without white-balance gains of their own.
+    neutral: [f32; 3],
 }
 
 enum Msg {
@@ -231,6 +283,7 @@ impl Recorder {
                 "frame rate {fps} is not a positive number"
             )));
         }
+        check_sensor_options(&opts)?;
         match std::fs::read_dir(dir) {
             Ok(mut entries) => {
                 if entries.next().is_some() {
@@ -296,8 +349,10 @@ impl Recorder {
             frame: None,
             dng: DngWriteOptions {
                 software: "pinhole record".into(),
+                model: opts.sensor.clone().unwrap_or_default(),
                 ..DngWriteOptions::default()
             },
+            neutral: [1.0; 3],
             out: Vec::new(),
             name: String::new(),
             path: dir.join("frame"),
@@ -334,6 +389,7 @@ impl Recorder {
             last_timestamp: None,
             queued: 0,
             dropped: 0,
+            notes: Vec::new(),
         })
     }
 
@@ -370,7 +426,7 @@ impl Recorder {
             bits: image.meta.bits_per_sample,
         };
         match self.shape {
-            None => self.start(image, shape)?,
+            None => self.start(image, shape, &stamp)?,
             Some(s) if s != shape => {
                 return Err(Error::Invalid(format!(
                     "the frame changed mid-recording from {s} to {shape}; a recording holds one \
@@ -397,6 +453,9 @@ impl Recorder {
             image.row_into(y, out);
         }
         slot.stamp = stamp;
+        if stamp.wall_ns.is_none() {
+            slot.stamp.wall_ns = Some(wall_clock_of(stamp.timestamp_ns));
+        }
         slot.number = self.next_number;
         let queue = self.queue.as_ref().ok_or_else(|| self.writer_gone())?;
         match queue.try_send(Msg::Frame(slot)) {
@@ -438,10 +497,17 @@ impl Recorder {
             ))
         })?;
         report.frames_dropped = self.dropped;
+        report.notes = std::mem::take(&mut self.notes);
         Ok(report)
     }
 
-    fn start(&mut self, image: &RawImage<'_>, shape: Shape) -> Result<()> {
+    /// What the DNGs say about the sensor and the white balance when the recorder was not told
+    /// (see [`RecordReport::notes`]).
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    fn start(&mut self, image: &RawImage<'_>, shape: Shape, first: &FrameStamp) -> Result<()> {
         if matches!(shape.layout, SampleLayout::LinearRgb) {
             return Err(Error::Unsupported(
                 "recording LinearRgb frames; the recorder writes Bayer (CFA) and mono frames"
@@ -468,10 +534,67 @@ impl Recorder {
         } else if meta.camera.is_empty() {
             meta.camera = "unknown camera".into();
         }
+        let max = ((1u32 << shape.bits) - 1) as f32;
+        if let Some(b) = self.opts.black_level {
+            meta.black_level = b;
+        }
+        if let Some(w) = self.opts.white_level {
+            meta.white_level = [w; 4];
+        }
+        if meta.white_level.iter().any(|&w| w > max)
+            || meta.white_level.iter().zip(&meta.black_level).any(|(w, b)| w <= b)
+        {
+            return Err(Error::Invalid(format!(
+                "white level {:?} and black level {:?} do not fit {}-bit frames (black < white                  <= {max} wanted); check the sensor's levels",
+                meta.white_level, meta.black_level, shape.bits
+            )));
+        }
+        let mut notes = Vec::new();
+        let colour = !matches!(shape.layout, SampleLayout::Mono);
+        if let Some(m) = self.opts.color_matrix {
+            meta.color_matrices = vec![ColorMatrix {
+                illuminant: self.opts.illuminant,
+                xyz_to_camera: [
+                    [m[0], m[1], m[2]],
+                    [m[3], m[4], m[5]],
+                    [m[6], m[7], m[8]],
+                ],
+            }];
+        } else if colour && meta.color_matrices.is_empty() {
+            notes.push(
+                "no colour matrix for this sensor: the DNGs carry the XYZ(D65)->linear sRGB \
+                 fallback (ColorMatrix1, D65), so raw developers show the camera's RGB as sRGB, \
+                 as pinhole's ISP does without a matrix"
+                    .to_string(),
+            );
+        }
+        let neutral = match (self.opts.wb_gains, meta.as_shot_neutral) {
+            (Some(g), _) => neutral_of(g).unwrap_or([1.0; 3]),
+            (None, Some(n)) => n,
+            (None, None) => {
+                if colour && first.wb_gains.is_none() {
+                    notes.push(
+                        "no white-balance gains given: AsShotNeutral is 1, 1, 1 (no white \
+                         balance in force), as pinhole's as-shot balance does for this camera"
+                            .to_string(),
+                    );
+                }
+                [1.0; 3]
+            }
+        };
+        if !colour {
+            meta.as_shot_neutral = None;
+            meta.color_matrices.clear();
+        }
         let queue = self.queue.as_ref().ok_or_else(|| self.writer_gone())?;
         queue
-            .try_send(Msg::Start(Box::new(Start { meta, shape })))
+            .try_send(Msg::Start(Box::new(Start {
+                meta,
+                shape,
+                neutral,
+            })))
             .map_err(|_| self.writer_gone())?;
+        self.notes = notes;
         if !self.pool_made {
             make_pool(
                 &self.free_return,
@@ -507,6 +630,56 @@ impl Drop for Recorder {
     }
 }
 
+/// Refuses sensor values no DNG could carry (the frame's bit depth is checked at the first push).
+fn check_sensor_options(opts: &RecorderOptions) -> Result<()> {
+    if let Some(m) = opts.color_matrix {
+        let det = m[0] * (m[4] * m[8] - m[5] * m[7]) - m[1] * (m[3] * m[8] - m[5] * m[6])
+            + m[2] * (m[3] * m[7] - m[4] * m[6]);
+        if m.iter().any(|v| !v.is_finite()) || !det.is_normal() {
+            return Err(Error::Invalid(format!(
+                "colour matrix {m:?} is singular or not finite; a DNG colour matrix maps XYZ \
+                 to camera RGB and must be invertible"
+            )));
+        }
+    }
+    if let Some(b) = opts.black_level.filter(|b| b.iter().any(|v| !(v.is_finite() && *v >= 0.0)))
+    {
+        return Err(Error::Invalid(format!(
+            "black level {b:?} has a value that is not a non-negative number"
+        )));
+    }
+    if let Some(w) = opts.white_level.filter(|w| !(w.is_finite() && *w > 0.0)) {
+        return Err(Error::Invalid(format!(
+            "white level {w} is not a positive number"
+        )));
+    }
+    if let Some(g) = opts.wb_gains.filter(|g| neutral_of(*g).is_none()) {
+        return Err(Error::Invalid(format!(
+            "white-balance gains {g:?} must be three positive numbers"
+        )));
+    }
+    Ok(())
+}
+
+/// AsShotNeutral of white-balance gains: their inverse, green 1; None unless all are positive.
+fn neutral_of(g: [f32; 3]) -> Option<[f32; 3]> {
+    g.iter()
+        .all(|v| v.is_finite() && *v > 0.0)
+        .then(|| [g[1] / g[0], 1.0, g[1] / g[2]])
+}
+
+/// Wall-clock time of a CLOCK_MONOTONIC stamp: now, less the frame's age on that clock. A
+/// stamp in the future or over a minute old is not CLOCK_MONOTONIC (no driver holds a frame
+/// that long), so the frame is dated now rather than at some unrelated instant.
+fn wall_clock_of(monotonic_ns: u64) -> u64 {
+    let (wall, mono) = (crate::clock::wall_ns(), crate::clock::monotonic_ns());
+    let age = mono
+        .checked_sub(monotonic_ns)
+        .filter(|&a| a <= 60_000_000_000)
+        .unwrap_or(0);
+    wall.saturating_sub(age)
+}
+
 fn make_pool(free: &Sender<Slot>, n: usize, samples: usize) {
     for _ in 0..n {
         let slot = Slot {
@@ -533,6 +706,8 @@ struct Writer {
     /// The recording's frame: the pooled samples are swapped in while a frame is encoded.
     frame: Option<RawFrame>,
     dng: DngWriteOptions,
+    /// AsShotNeutral of frames without white-balance gains of their own.
+    neutral: [f32; 3],
     out: Vec<u8>,
     name: String,
     path: PathBuf,
@@ -555,6 +730,7 @@ impl Writer {
             match msg {
                 Msg::Start(s) => {
                     self.index.camera = s.meta.camera.clone();
+                    self.neutral = s.neutral;
                     self.frame = Some(RawFrame {
                         width: s.shape.width,
                         height: s.shape.height,
@@ -591,6 +767,18 @@ impl Writer {
         frame.meta.exposure_s = known(slot.stamp.exposure_s.or(exposure));
         frame.meta.gain = known(slot.stamp.gain.or(gain));
         let (frame_exposure, frame_gain) = (frame.meta.exposure_s, frame.meta.gain);
+        if !matches!(frame.layout, SampleLayout::Mono) {
+            // The frame's own gains, else the recording's (an invalid one counts as none).
+            frame.meta.as_shot_neutral = Some(
+                slot.stamp
+                    .wb_gains
+                    .and_then(neutral_of)
+                    .unwrap_or(self.neutral),
+            );
+        }
+        self.dng.capture_unix_ns = slot.stamp.wall_ns;
+        self.dng.monotonic_ns = Some(slot.stamp.timestamp_ns);
+        self.dng.sequence = Some(slot.stamp.sequence);
         let encoded = encode_dng_into(frame, &self.dng, &mut self.out);
         std::mem::swap(&mut frame.data, &mut slot.data);
         frame.meta.exposure_s = exposure;
