@@ -843,11 +843,21 @@ fn recorded_dngs_carry_the_sensor_the_balance_and_the_time() {
         assert_eq!(tag_reals(&t, 0, WHITE_LEVEL), [1000.0]);
         assert_eq!(tag_reals(&t, 0, CALIBRATION_ILLUMINANT_1), [17.0]);
         let cm = tag_reals(&t, 0, COLOR_MATRIX_1);
-        assert!(cm.iter().zip(matrix).all(|(a, b)| (a - b as f64).abs() < 1e-4));
+        assert!(cm
+            .iter()
+            .zip(matrix)
+            .all(|(a, b)| (a - b as f64).abs() < 1e-4));
         // Frame 0 its own gains, frame 1 the recording's: AsShotNeutral = G / gains.
-        let neutral = if k == 0 { [0.5, 1.0, 0.25] } else { [1.0 / 1.5, 1.0, 0.4] };
+        let neutral = if k == 0 {
+            [0.5, 1.0, 0.25]
+        } else {
+            [1.0 / 1.5, 1.0, 0.4]
+        };
         let n = tag_reals(&t, 0, AS_SHOT_NEUTRAL);
-        assert!(n.iter().zip(neutral).all(|(a, b)| (a - b).abs() < 1e-6), "{n:?}");
+        assert!(
+            n.iter().zip(neutral).all(|(a, b)| (a - b).abs() < 1e-6),
+            "{n:?}"
+        );
         let exposure = tag_reals(&t, 1, EXPOSURE_TIME)[0];
         assert_eq!(exposure as f32, st.exposure_s.unwrap());
         let iso = tag_reals(&t, 1, ISO)[0];
@@ -859,7 +869,10 @@ fn recorded_dngs_carry_the_sensor_the_balance_and_the_time() {
         assert_eq!(tag_text(&t, 1, OFFSET_TIME_ORIGINAL), "+00:00");
         let sub = tag_text(&t, 1, SUB_SEC_TIME_ORIGINAL);
         if k == 0 {
-            assert_eq!((date.as_str(), sub.as_str()), ("2024:02:29 23:59:58", "123456"));
+            assert_eq!(
+                (date.as_str(), sub.as_str()),
+                ("2024:02:29 23:59:58", "123456")
+            );
         } else {
             let secs = |ns: u64| ns / 1_000_000_000;
             let written = unix_seconds(&date);
@@ -886,7 +899,10 @@ fn recorded_dngs_carry_the_sensor_the_balance_and_the_time() {
         assert_eq!(f.meta.exposure_s, st.exposure_s);
         assert!(close(f.meta.gain.unwrap(), st.gain.unwrap()));
         let n = f.meta.as_shot_neutral.unwrap();
-        assert!(n.iter().zip(neutral).all(|(a, b)| (*a as f64 - b).abs() < 1e-6));
+        assert!(n
+            .iter()
+            .zip(neutral)
+            .all(|(a, b)| (*a as f64 - b).abs() < 1e-6));
         assert_eq!(f.meta.color_matrices.len(), 1);
         assert_eq!(f.meta.color_matrices[0].illuminant, 17);
     }
@@ -934,11 +950,8 @@ fn recorded_dngs_carry_the_sensor_the_balance_and_the_time() {
 /// Seconds since the Unix epoch of an EXIF `YYYY:MM:DD HH:MM:SS` in UTC (days from civil date
 /// by counting, so the test does not share the writer's arithmetic).
 fn unix_seconds(date: &str) -> u64 {
-    let n: Vec<u64> = date
-        .split([':', ' '])
-        .map(|p| p.parse().unwrap())
-        .collect();
-    let leap = |y: u64| (y % 4 == 0 && y % 100 != 0) || y % 400 == 0;
+    let n: Vec<u64> = date.split([':', ' ']).map(|p| p.parse().unwrap()).collect();
+    let leap = |y: u64| (y.is_multiple_of(4) && !y.is_multiple_of(100)) || y.is_multiple_of(400);
     let mut days: u64 = (1970..n[0]).map(|y| if leap(y) { 366 } else { 365 }).sum();
     let months = [31, 28, 31, 30, 31, 30, 31, 31, 30, 31, 30, 31];
     for (i, d) in months.iter().enumerate().take(n[1] as usize - 1) {
@@ -1024,7 +1037,10 @@ fn colour_bar_recordings_for_the_dng_checker() {
         assert!(f.data == data);
         assert_eq!(f.layout, SampleLayout::Cfa(pattern));
         let n = f.meta.as_shot_neutral.unwrap();
-        assert!(n.iter().zip(response).all(|(a, b)| (a - b).abs() < 1e-6), "{n:?}");
+        assert!(
+            n.iter().zip(response).all(|(a, b)| (a - b).abs() < 1e-6),
+            "{n:?}"
+        );
         assert_eq!(f.meta.black_level, [black; 4]);
         assert_eq!(f.meta.white_level, [white; 4]);
     }

@@ -146,12 +146,12 @@ impl Ctx<'_, '_> {
     /// An EXIF tag: from the EXIF directory, else the raw directory or IFD0 (TIFF/EP's place,
     /// and where our writer kept ExposureTime and ISO before it wrote an EXIF directory).
     fn exif_entry(&self, tag: u16) -> Option<&super::tiff::Entry> {
-        self.exif.and_then(|d| d.get(tag)).or_else(|| self.find(tag))
+        self.exif
+            .and_then(|d| d.get(tag))
+            .or_else(|| self.find(tag))
     }
     fn exif_reals(&self, tag: u16) -> Result<Option<Vec<f64>>> {
-        self.exif_entry(tag)
-            .map(|e| self.tiff.reals(e))
-            .transpose()
+        self.exif_entry(tag).map(|e| self.tiff.reals(e)).transpose()
     }
     fn required(&self, tag: u16, what: &str) -> Result<u64> {
         self.uint(tag)?
@@ -415,8 +415,8 @@ pub fn inspect(tiff: &Tiff<'_>) -> Result<DngInfo> {
         None => c.reals(EXPOSURE_INDEX)?,
     }
     .and_then(|v| v.first().copied())
-        .filter(|v| v.is_finite() && *v > 0.0)
-        .map(|v| (v / 100.0) as f32);
+    .filter(|v| v.is_finite() && *v > 0.0)
+    .map(|v| (v / 100.0) as f32);
     meta.gain = match exposure_index {
         Some(g) => Some(g),
         None => c

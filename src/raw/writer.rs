@@ -521,7 +521,10 @@ pub fn encode_dng_into(frame: &RawFrame, opts: &DngWriteOptions, out: &mut Vec<u
         tags.push(longs(EXIF_IFD, &[0])); // patched below
     }
     if opts.monotonic_ns.is_some() || opts.sequence.is_some() {
-        tags.push(bytes(XMP, xmp_packet(opts.monotonic_ns, opts.sequence).as_bytes()));
+        tags.push(bytes(
+            XMP,
+            xmp_packet(opts.monotonic_ns, opts.sequence).as_bytes(),
+        ));
     }
     if let Some([x, y, cw, ch]) = opts.default_crop {
         if cw == 0 || ch == 0 || (x + cw) as usize > w || (y + ch) as usize > h {
@@ -658,11 +661,9 @@ mod tests {
     #[test]
     fn fallback_matrix_inverts_srgb_to_xyz() {
         let m = crate::isp::color::SRGB_TO_XYZ;
-        for i in 0..3 {
+        for (i, row) in FALLBACK_COLOR_MATRIX.chunks_exact(3).enumerate() {
             for j in 0..3 {
-                let p: f64 = (0..3)
-                    .map(|k| FALLBACK_COLOR_MATRIX[i * 3 + k] as f64 * m[k][j])
-                    .sum();
+                let p: f64 = row.iter().zip(&m).map(|(&a, b)| a as f64 * b[j]).sum();
                 let want = if i == j { 1.0 } else { 0.0 };
                 assert!((p - want).abs() < 2e-3, "[{i}][{j}] = {p}");
             }
@@ -731,10 +732,17 @@ mod tests {
             .iter()
             .zip(FALLBACK_COLOR_MATRIX)
             .all(|(a, b)| (a - b as f64).abs() < 1e-4));
-        assert_eq!(t.uints(ifd0.get(CALIBRATION_ILLUMINANT_1).unwrap()).unwrap(), [21]);
+        assert_eq!(
+            t.uints(ifd0.get(CALIBRATION_ILLUMINANT_1).unwrap())
+                .unwrap(),
+            [21]
+        );
         let back = crate::raw::decode_bytes(&bytes, name).unwrap();
         assert_eq!(back.data, f.data);
-        assert_eq!((back.meta.exposure_s, back.meta.gain), (Some(0.01), Some(2.5)));
+        assert_eq!(
+            (back.meta.exposure_s, back.meta.gain),
+            (Some(0.01), Some(2.5))
+        );
         assert_eq!(back.meta.color_matrices.len(), 1);
 
         // Without dates, exposure or gain (synth's deterministic minimum) there is no EXIF

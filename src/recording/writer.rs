@@ -542,7 +542,11 @@ impl Recorder {
             meta.white_level = [w; 4];
         }
         if meta.white_level.iter().any(|&w| w > max)
-            || meta.white_level.iter().zip(&meta.black_level).any(|(w, b)| w <= b)
+            || meta
+                .white_level
+                .iter()
+                .zip(&meta.black_level)
+                .any(|(w, b)| w <= b)
         {
             return Err(Error::Invalid(format!(
                 "white level {:?} and black level {:?} do not fit {}-bit frames (black < white                  <= {max} wanted); check the sensor's levels",
@@ -554,11 +558,7 @@ impl Recorder {
         if let Some(m) = self.opts.color_matrix {
             meta.color_matrices = vec![ColorMatrix {
                 illuminant: self.opts.illuminant,
-                xyz_to_camera: [
-                    [m[0], m[1], m[2]],
-                    [m[3], m[4], m[5]],
-                    [m[6], m[7], m[8]],
-                ],
+                xyz_to_camera: [[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]],
             }];
         } else if colour && meta.color_matrices.is_empty() {
             notes.push(
@@ -642,7 +642,9 @@ fn check_sensor_options(opts: &RecorderOptions) -> Result<()> {
             )));
         }
     }
-    if let Some(b) = opts.black_level.filter(|b| b.iter().any(|v| !(v.is_finite() && *v >= 0.0)))
+    if let Some(b) = opts
+        .black_level
+        .filter(|b| b.iter().any(|v| !(v.is_finite() && *v >= 0.0)))
     {
         return Err(Error::Invalid(format!(
             "black level {b:?} has a value that is not a non-negative number"

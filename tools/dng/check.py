@@ -9,7 +9,8 @@ For every FILE, in order:
      `Validate: OK` and print no `Warning` line.
   2. LibRaw (PyPI `rawpy`, with `numpy`) must open FILE and develop it: camera white balance
      (AsShotNeutral), LibRaw's default sRGB output and gamma, 8 bits. The developed image must
-     have the file's size and must not be blank.
+     have the file's size, three channels (one for a monochrome DNG) and must not be blank.
+     LibRaw opens no image under 22 pixels wide or high; such a file fails with that reason.
   3. With `--bars N`: the developed image must show N vertical bars of equal width in the order
      of the 75% colour-bar test pattern of vivid and vimc (white, yellow, cyan, green, magenta,
      red, blue, black; N of at most 8 checks the first N). Each bar is judged by the median
@@ -53,6 +54,8 @@ WHITE_MAX_SAT = 0.25
 # below DARK.
 BRIGHT = 0.35
 DARK = 0.2
+# LibRaw refuses raw images narrower or lower than this (its identify step).
+LIBRAW_MIN_SIZE = 22
 
 
 class Failure(Exception):
@@ -60,13 +63,16 @@ class Failure(Exception):
 
 
 def exiftool_check(path):
-    """Runs exiftool's validator; returns its Validate value or raises Failure."""
+    """Runs exiftool's validator; returns the image's (width, height) or raises Failure."""
     r = subprocess.run(
-        ["exiftool", "-validate", "-warning", "-a", "-s", path],
+        ["exiftool", "-validate", "-warning", "-a", "-s", "-ImageWidth", "-ImageHeight", path],
         capture_output=True,
         text=True,
     )
     lines = [l.strip() for l in r.stdout.splitlines() if l.strip()]
+    values = dict(
+        (k.strip(), v.strip()) for k, v in (l.split(":", 1) for l in lines if ":" in l)
+    )
     warnings = [
         l.split(":", 1)[1].strip() for l in lines if l.split(":", 1)[0].strip() == "Warning"
     ]
@@ -74,13 +80,21 @@ def exiftool_check(path):
     if r.returncode != 0 or warnings or validate != ["OK"]:
         detail = "; ".join(warnings) or r.stderr.strip() or " ".join(lines) or "no output"
         raise Failure(f"exiftool -validate: {', '.join(validate) or 'no result'}: {detail}")
-    return validate[0]
+    try:
+        return int(values["ImageWidth"]), int(values["ImageHeight"])
+    except (KeyError, ValueError):
+        raise Failure("exiftool found no ImageWidth/ImageHeight")
 
 
-def develop(path):
+def develop(path, size):
     import numpy as np
     import rawpy
 
+    if min(size) < LIBRAW_MIN_SIZE:
+        raise Failure(
+            f"the image is {size[0]}x{size[1]}; LibRaw opens no raw image under "
+            f"{LIBRAW_MIN_SIZE} pixels wide or high (a LibRaw limit, not a fault of the file)"
+        )
     try:
         with rawpy.imread(path) as raw:
             rgb = raw.postprocess(use_camera_wb=True, output_bps=8)
@@ -89,8 +103,9 @@ def develop(path):
             wb = list(raw.camera_whitebalance)
     except Exception as e:  # LibRaw's errors are several classes; all mean "cannot develop".
         raise Failure(f"LibRaw (rawpy) cannot open or develop it: {type(e).__name__}: {e}")
-    if rgb.ndim != 3 or rgb.shape[2] != 3:
-        raise Failure(f"LibRaw developed a {rgb.shape} array, not an RGB image")
+    # A monochrome DNG develops to one grey channel.
+    if rgb.ndim != 3 or rgb.shape[2] not in (1, 3):
+        raise Failure(f"LibRaw developed a {rgb.shape} array, not an RGB or grey image")
     # LibRaw may develop a 2-pixel-smaller image for some CFA layouts; allow a little slack.
     if abs(rgb.shape[0] - want[0]) > 4 or abs(rgb.shape[1] - want[1]) > 4:
         raise Failure(f"developed {rgb.shape[1]}x{rgb.shape[0]}, the file is {want[1]}x{want[0]}")
@@ -102,7 +117,9 @@ def develop(path):
 def check_bars(rgb, n):
     import numpy as np
 
-    h, w, _ = rgb.shape
+    h, w, channels = rgb.shape
+    if channels != 3:
+        raise Failure("a monochrome image has no colour bars")
     bars = []
     for i in range(n):
         x0, x1 = (i * w) // n, ((i + 1) * w) // n
@@ -142,9 +159,9 @@ def check_bars(rgb, n):
 
 
 def save_ppm(rgb, path):
-    h, w, _ = rgb.shape
+    h, w, channels = rgb.shape
     with open(path, "wb") as f:
-        f.write(b"P6\n%d %d\n255\n" % (w, h))
+        f.write(b"%s\n%d %d\n255\n" % (b"P6" if channels == 3 else b"P5", w, h))
         f.write(rgb.tobytes())
 
 
@@ -174,8 +191,8 @@ def main(argv):
         try:
             if not os.path.isfile(path):
                 raise Failure("no such file")
-            exiftool_check(path)
-            rgb, info = develop(path)
+            size = exiftool_check(path)
+            rgb, info = develop(path, size)
             if a.save:
                 stem = os.path.splitext(os.path.basename(path))[0]
                 save_ppm(rgb, os.path.join(a.save, stem + ".ppm"))
