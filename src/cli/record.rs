@@ -95,7 +95,13 @@ pub fn run(a: Args) -> Result<()> {
     let camera = cfg.publish.camera.clone();
     let say: Arc<dyn Fn(&str) + Send + Sync> = Arc::new(|line: &str| eprintln!("pinhole: {line}"));
     let source = V4l2Source::open(&v, &camera, say)?;
-    let StreamFormat::Raw { width, height, .. } = source.stream_format() else {
+    let StreamFormat::Raw {
+        width,
+        height,
+        meta,
+        ..
+    } = source.stream_format()
+    else {
         anyhow::bail!(
             "`{}` is a developed format; `pinhole record` keeps RAW sensor data (pick a Bayer or \
              mono format with --format, see `pinhole cameras --devices`)",
@@ -125,6 +131,23 @@ pub fn run(a: Args) -> Result<()> {
                 WhiteBalance::Manual(g) => Some(g),
                 _ => None,
             },
+            // A media-controller sensor: its name, and the sensor table's colour matrix.
+            sensor: source.sensor().map(str::to_string),
+            color_matrix: meta.color_matrices.first().map(|m| {
+                let x = m.xyz_to_camera;
+                [
+                    x[0][0], x[0][1], x[0][2], x[1][0], x[1][1], x[1][2], x[2][0], x[2][1], x[2][2],
+                ]
+            }),
+            illuminant: meta
+                .color_matrices
+                .first()
+                .map_or(RecorderOptions::default().illuminant, |m| m.illuminant),
+            black_level: meta
+                .black_level
+                .iter()
+                .any(|&b| b > 0.0)
+                .then_some(meta.black_level),
             // Half a second of slack at 30 fps: a disk's fsync stalls are absorbed, not dropped.
             buffers: 16,
             ..RecorderOptions::default()

@@ -128,6 +128,11 @@ if [[ $(rc replay) == 0 ]] && grep -q '"frames_out": *20' "$work/replay.json"; t
 else
     bad "replay: rc $(rc replay): $(cat "$work/replay.json" "$work/replay.err" 2>/dev/null | head -c 600)"
 fi
+if python3 tools/dng/check.py --bars 8 "$work"/rec/frame_*.dng >"$work/dng-check.txt" 2>&1; then
+    ok "exiftool -validate and LibRaw (rawpy) accept the 20 recorded DNGs, bars in order"
+else
+    bad "DNG check of vivid's recording: $(tail -c 1500 "$work/dng-check.txt")"
+fi
 # The full disk: a clean stop with the reason, exit status 1, every finished frame replayed.
 written=$(sed -n 's/.*: \([0-9]*\) frames written.*/\1/p' "$work/full-record.txt" | tail -n 1)
 if [[ $(rc full-record) == 1 && ${written:-0} -ge 1 && ${written:-0} -lt 100 ]] &&

@@ -454,8 +454,11 @@ pub fn pixel_formats_from_code(fd: i32, buf_type: u32, code: u32) -> io::Result<
             d.index = index;
             d.type_ = buf_type;
             d.mbus_code = code;
+            // The bindings' request type is `c_ulong`, 32 bits on 32-bit ARM.
+            #[allow(clippy::unnecessary_cast)]
+            let request = v4l::v4l2::vidioc::VIDIOC_ENUM_FMT as u64;
             // SAFETY: the request's own structure.
-            match unsafe { call(fd, v4l::v4l2::vidioc::VIDIOC_ENUM_FMT as u64, &mut d) } {
+            match unsafe { call(fd, request, &mut d) } {
                 Ok(()) => out.push(d.pixelformat),
                 Err(e) if e.raw_os_error() == Some(libc::EINVAL) => break,
                 Err(e) => return Err(e),

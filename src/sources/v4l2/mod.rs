@@ -86,7 +86,7 @@ struct Connection {
     /// media-controller pipeline) the sensor's and the other sub-devices' on the chain.
     controls: Vec<(i32, ControlDesc)>,
     /// The media-controller pipeline behind the node (kept open: the sub-devices' fds).
-    _pipeline: Option<MediaPipeline>,
+    pipeline: Option<MediaPipeline>,
     expo: ExposureControls,
     /// The driver's numbering has misbehaved on this stream (said once per stream).
     quirk_said: bool,
@@ -270,6 +270,14 @@ impl V4l2Source {
     /// drop counts with.
     pub fn last_driver_sequence(&self) -> Option<u32> {
         self.stall.last_driver_sequence
+    }
+
+    /// The sensor entity a media-controller pipeline streams from (`imx219 10-0010`).
+    pub fn sensor(&self) -> Option<&str> {
+        self.conn
+            .as_ref()
+            .and_then(|c| c.pipeline.as_ref())
+            .map(|p| p.path.sensor.name.as_str())
     }
 
     /// Whether auto exposure runs (and so wants statistics through `feedback`).
@@ -478,7 +486,7 @@ impl V4l2Source {
             node,
             ring,
             controls,
-            _pipeline: pipeline,
+            pipeline,
             expo,
             quirk_said: false,
         };
