@@ -3,8 +3,9 @@
 //! swapped) or a wrong bit depth (the 75% level moved) on either.
 #![allow(dead_code)]
 
-use std::sync::atomic::AtomicBool;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::{Duration, Instant};
 
 use pinhole::config::IspConfig;
 use pinhole::config::WhiteBalance;
@@ -19,14 +20,72 @@ pub fn quiet() -> Arc<dyn Fn(&str) + Send + Sync> {
     Arc::new(|line: &str| eprintln!("source: {line}"))
 }
 
-pub fn next(src: &mut V4l2Source) -> Captured {
-    let stop = AtomicBool::new(false);
-    loop {
-        match src.next_frame(&stop).expect("the stream goes on") {
-            SourceFrame::Frame(c) => return c,
-            SourceFrame::Bad(e) => eprintln!("bad frame: {e}"),
+/// A stop flag that a timer thread turns on at a deadline: `next_frame` then returns `None`
+/// wherever it waits (polling, or looking for a lost camera), so the test fails, not hangs.
+pub struct Deadline {
+    pub stop: Arc<AtomicBool>,
+    done: Arc<AtomicBool>,
+    pub after: Duration,
+    timer: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Deadline {
+    pub fn new(after: Duration) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let done = Arc::new(AtomicBool::new(false));
+        let (s, d) = (Arc::clone(&stop), Arc::clone(&done));
+        let timer = std::thread::spawn(move || {
+            let end = Instant::now() + after;
+            while !d.load(Ordering::Relaxed) {
+                if Instant::now() >= end {
+                    s.store(true, Ordering::Relaxed);
+                    return;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        });
+        Self {
+            stop,
+            done,
+            after,
+            timer: Some(timer),
         }
     }
+}
+
+impl Drop for Deadline {
+    fn drop(&mut self) {
+        self.done.store(true, Ordering::Relaxed);
+        if let Some(t) = self.timer.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The next good frame, failing the test with `what` if none comes before the deadline.
+pub fn next_by(src: &mut V4l2Source, deadline: &Deadline, what: &str) -> Captured {
+    loop {
+        match src.next_frame(&deadline.stop) {
+            Some(SourceFrame::Frame(c)) => return c,
+            Some(SourceFrame::Bad(e)) => eprintln!("bad frame: {e}"),
+            None => panic!(
+                "{what}: no frame within {:?} (source state {:?}: {})",
+                deadline.after,
+                src.status().unwrap().state(),
+                src.status().unwrap().reason()
+            ),
+        }
+    }
+}
+
+/// The next good frame of a stream that is running: 30 s is a hundred times vivid's slowest
+/// frame in a loaded VM, so only a stream that stopped trips it.
+pub fn next(src: &mut V4l2Source) -> Captured {
+    next_by(
+        src,
+        &Deadline::new(Duration::from_secs(30)),
+        "a running stream",
+    )
 }
 
 /// The ISP with every colour stage off: demosaiced values at the sensor's scale, 8-bit out.
