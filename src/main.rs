@@ -34,6 +34,9 @@ enum Command {
     Record(cli::record::Args),
     /// Run a configured pipeline and publish frames over iceoryx2 until stopped.
     Run(cli::run::Args),
+    /// Reload the running daemon's config and wait for its answer (the unit's ExecReload=):
+    /// exit 0 when applied, non-zero with the reason when refused or unanswered.
+    Reload(cli::reload::Args),
     /// Receive frames published by `pinhole run`.
     Subscribe(cli::subscribe::Args),
     /// List the cameras being published on this machine.
@@ -57,6 +60,7 @@ fn main() -> std::process::ExitCode {
         Command::Quality(a) => cli::quality::run(a),
         Command::Record(a) => cli::record::run(a),
         Command::Run(a) => cli::run::run(a),
+        Command::Reload(a) => cli::reload::run(a),
         Command::Subscribe(a) => cli::subscribe::run(a),
         Command::Cameras(a) => cli::cameras::run(a),
         Command::Soak(a) => cli::soak::run(a),

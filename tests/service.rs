@@ -1,7 +1,9 @@
 //! `pinhole run` as a service, without systemd: the notify protocol is checked on a bound
 //! datagram socket given as `NOTIFY_SOCKET` (what systemd does), with several cameras in one
-//! daemon, a reload on SIGHUP, a stalled graph withholding the watchdog ping, a camera that
-//! cannot be opened not holding up the others, and a clean exit on SIGTERM.
+//! daemon, a reload on SIGHUP and through `pinhole reload` (applied or refused, the camera going
+//! on with its old config), one stalled camera restarted while the watchdog pings go on, a hung
+//! band pool withholding them, a camera that cannot be opened failed in READY's STATUS without
+//! holding up the others, and a clean exit on SIGTERM.
 //! (`tools/systemd/vm-test.sh` runs the packaged unit under real systemd in a VM.)
 
 use std::io::{BufRead, BufReader};
@@ -66,6 +68,7 @@ impl Service {
             .arg("--config")
             .arg(config)
             .env("NOTIFY_SOCKET", &sock_path)
+            .env("PINHOLE_RUNTIME_DIR", dir.join("run"))
             .env_remove("JOURNAL_STREAM")
             .stdout(Stdio::null())
             .stderr(Stdio::piped());
@@ -147,6 +150,24 @@ impl Service {
         while let Ok(l) = self.lines.try_recv() {
             self.log.push(l);
         }
+    }
+
+    /// `pinhole reload` for this daemon (its pid file in the test's runtime directory):
+    /// whether it exited 0, and its stdout and stderr.
+    fn reload(&mut self) -> (bool, String) {
+        let out = Command::new(bin())
+            .arg("reload")
+            .env("PINHOLE_RUNTIME_DIR", self._dir.join("run"))
+            .env_remove("MAINPID")
+            .output()
+            .unwrap();
+        self.drain_lines();
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        (out.status.success(), text)
     }
 
     fn signal(&self, sig: i32) {
@@ -305,7 +326,7 @@ fn two_cameras_notify_reload_and_stop() {
     )
     .unwrap();
     svc.signal(libc::SIGHUP);
-    let restarted = svc.line("restarted ([source] changed)");
+    let restarted = svc.line("restarted ([source] changed");
     assert!(
         restarted.contains(&a) && !restarted.contains(&c),
         "{restarted}"
@@ -329,8 +350,8 @@ fn two_cameras_notify_reload_and_stop() {
 }
 
 #[test]
-fn a_stalled_graph_withholds_the_watchdog_and_a_missing_source_does_not() {
-    let dir = tmpdir("stall");
+fn a_missing_recording_is_failed_in_ready_and_the_watchdog_goes_on() {
+    let dir = tmpdir("missing");
     let rec = recording(&dir);
     let (ok, missing) = (
         format!("svcok{}", std::process::id()),
@@ -346,53 +367,207 @@ fn a_stalled_graph_withholds_the_watchdog_and_a_missing_source_does_not() {
         ),
     )
     .unwrap();
-
-    // Without the hook: the camera that cannot be opened is reported, the other one
-    // publishes, READY comes, and the watchdog is pinged (a missing source is not a stall).
-    {
-        let mut svc = Service::start(&dir, &cfg, &[("WATCHDOG_USEC", "1000000")]);
-        let ready = svc.note("READY=1", |n| n.contains("READY=1"));
-        assert!(ready.contains(&format!("{missing}: failed")), "{ready}");
-        svc.line("cannot open the source");
-        let mut sub = connect(&ok);
-        assert!(sub.next_frame(Duration::from_secs(30)).unwrap().is_some());
-        for _ in 0..3 {
-            svc.note("WATCHDOG=1", |n| n == "WATCHDOG=1");
-        }
-        let (status, _) = svc.stop();
-        assert!(status.success());
+    // The camera that cannot be opened is failed, with its reason, in READY's STATUS; it
+    // does not hold READY up; the other publishes and the watchdog is pinged.
+    let mut svc = Service::start(&dir, &cfg, &[("WATCHDOG_USEC", "1000000")]);
+    let ready = svc.note("READY=1", |n| n.contains("READY=1"));
+    assert!(ready.contains("STATUS=2 cameras: "), "{ready}");
+    assert!(ready.contains(&format!("{ok} publishing")), "{ready}");
+    assert!(ready.contains(&format!("{missing} failed: ")), "{ready}");
+    assert!(
+        ready.contains("not-there"),
+        "the reason names the recording: {ready}"
+    );
+    svc.line("cannot open the source");
+    let mut sub = connect(&ok);
+    assert!(sub.next_frame(Duration::from_secs(30)).unwrap().is_some());
+    for _ in 0..3 {
+        svc.note("WATCHDOG=1", |n| n == "WATCHDOG=1");
     }
+    let (status, _) = svc.stop();
+    assert!(status.success());
+}
 
-    // With the hook the graph stops after 5 frames: the daemon says so and stops pinging,
-    // while its status updates go on (the supervisor is alive; it withholds the ping).
+#[test]
+fn one_stalled_camera_is_restarted_while_the_watchdog_and_the_others_go_on() {
+    let dir = tmpdir("stall");
+    let rec = recording(&dir);
+    let (ok, stuck) = (
+        format!("svcgo{}", std::process::id()),
+        format!("svcstuck{}", std::process::id()),
+    );
+    let cfg = dir.join("pinhole.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{DEFAULTS}{}{}",
+            camera_table(&ok, &rec, ""),
+            camera_table(&stuck, &rec, "")
+        ),
+    )
+    .unwrap();
+    // The hook stalls only `stuck`'s first graph, after 5 frames.
     let mut svc = Service::start(
         &dir,
         &cfg,
         &[
             ("WATCHDOG_USEC", "1000000"),
             ("PINHOLE_TEST_STALL_AFTER_FRAMES", "5"),
+            ("PINHOLE_TEST_STALL_CAMERAS", &stuck),
         ],
     );
     svc.note("READY=1", |n| n.contains("READY=1"));
+    let mut sub_ok = connect(&ok);
     let stalled = svc.line("stalled: no frame published");
     assert!(
-        stalled.contains(&ok) && stalled.contains("watchdog"),
+        stalled.contains(&stuck) && !stalled.contains(&ok),
         "{stalled}"
     );
-    // Datagrams sent before the stall was seen may still be queued: drop them.
+    assert!(
+        stalled.contains("restarting this camera's graph"),
+        "{stalled}"
+    );
+    // Datagrams sent before the stall was seen may still be queued: drop them. From here on
+    // the pings must go on, the other camera's frames too.
     std::thread::sleep(Duration::from_millis(300));
     while svc.notes.try_recv().is_ok() {}
-    let mut statuses = 0;
-    while statuses < 4 {
-        let n = svc.note("STATUS=", |n| n.starts_with("STATUS=") || n == "WATCHDOG=1");
-        assert_ne!(n, "WATCHDOG=1", "a stalled daemon pinged the watchdog");
-        statuses += 1;
+    let mut last = 0;
+    for _ in 0..3 {
+        svc.note("WATCHDOG=1 after the stall", |n| n == "WATCHDOG=1");
+        let h = *sub_ok
+            .next_frame(Duration::from_secs(30))
+            .unwrap()
+            .expect("the other camera keeps publishing")
+            .header();
+        assert!(h.sequence > last || last == 0, "its stream went on");
+        last = h.sequence;
     }
+    // The stalled camera's thread opened its graph again, and it publishes.
+    let again = svc.line("publishing again");
+    assert!(again.contains(&stuck), "{again}");
+    let mut sub_stuck = connect(&stuck);
+    assert!(sub_stuck
+        .next_frame(Duration::from_secs(30))
+        .unwrap()
+        .is_some());
     let (status, _) = svc.stop();
-    assert!(
-        status.success(),
-        "a stalled daemon still stops cleanly: {status:?}"
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
+fn a_hung_band_pool_withholds_the_watchdog() {
+    let dir = tmpdir("hang");
+    let rec = recording(&dir);
+    let cam = format!("svchang{}", std::process::id());
+    let cfg = dir.join("pinhole.toml");
+    std::fs::write(&cfg, format!("{DEFAULTS}{}", camera_table(&cam, &rec, ""))).unwrap();
+    let mut svc = Service::start(
+        &dir,
+        &cfg,
+        &[
+            ("WATCHDOG_USEC", "1000000"),
+            ("PINHOLE_TEST_HANG_BANDS_AFTER_FRAMES", "5"),
+        ],
     );
+    svc.note("READY=1", |n| n.contains("READY=1"));
+    svc.note("WATCHDOG=1 before the hang", |n| n == "WATCHDOG=1");
+    let hung = svc.line("the band workers have not answered");
+    assert!(hung.contains("withholding the watchdog"), "{hung}");
+    std::thread::sleep(Duration::from_millis(300));
+    while svc.notes.try_recv().is_ok() {}
+    // The supervisor is alive (STATUS goes on) but does not ping.
+    for _ in 0..4 {
+        let n = svc.note("STATUS=", |n| n.starts_with("STATUS=") || n == "WATCHDOG=1");
+        assert_ne!(
+            n, "WATCHDOG=1",
+            "a daemon with hung band workers pinged the watchdog"
+        );
+    }
+    // Its camera's graph is blocked in the pool: asked to stop, it does not, and is failed.
+    let failed = svc.line("hung: its graph did not stop");
+    assert!(failed.contains(&cam), "{failed}");
+    // SIGTERM still ends the daemon, leaving the hung camera behind.
+    let (status, _) = svc.stop();
+    assert!(status.success(), "{status:?}");
+}
+
+#[test]
+fn pinhole_reload_answers_applied_and_refused_and_the_camera_goes_on() {
+    let dir = tmpdir("reload");
+    let rec = recording(&dir);
+    let cam = format!("svcrl{}", std::process::id());
+    let cfg = dir.join("pinhole.toml");
+    let write = |extra: &str, path: &Path| {
+        std::fs::write(
+            &cfg,
+            format!("{DEFAULTS}{}", camera_table(&cam, path, extra)),
+        )
+        .unwrap()
+    };
+    write("", &rec);
+    let mut svc = Service::start(&dir, &cfg, &[("WATCHDOG_USEC", "2000000")]);
+    svc.note("READY=1", |n| n.contains("READY=1"));
+    let mut sub = connect(&cam);
+    let seq = |sub: &mut Subscriber| {
+        sub.next_frame(Duration::from_secs(30))
+            .unwrap()
+            .expect("the camera publishes")
+            .header()
+            .sequence
+    };
+
+    // Nothing changed: applied.
+    let (ok, text) = svc.reload();
+    assert!(ok, "{text}");
+    assert!(text.contains("applied"), "{text}");
+    svc.note("READY=1 after the first reload", |n| n.contains("READY=1"));
+
+    // A recording that is not there: opened beside the running graph, refused, and the old
+    // stream never stopped (its sequence goes on).
+    let before = seq(&mut sub);
+    write("", &dir.join("gone"));
+    let (ok, text) = svc.reload();
+    assert!(
+        !ok,
+        "a reload to a missing recording was not refused: {text}"
+    );
+    assert!(
+        text.contains("refused") && text.contains("cannot open the new source"),
+        "{text}"
+    );
+    assert!(text.contains(&cam), "{text}");
+    svc.note("READY=1 after the refusal", |n| n.contains("READY=1"));
+    let after = seq(&mut sub);
+    assert!(
+        after > before,
+        "the old stream went on: {before} then {after}"
+    );
+
+    // A size that cannot be published (shared memory for 10^8 frames of history): the new
+    // graph fails before its first frame, and the camera goes back to its old config.
+    write("[camera.publish]\nhistory = 100000000\n", &rec);
+    let (ok, text) = svc.reload();
+    assert!(!ok, "an impossible size was not refused: {text}");
+    assert!(text.contains("failed before its first frame"), "{text}");
+    svc.line("going back to its running config");
+    let mut sub = connect(&cam);
+    assert!(sub.next_frame(Duration::from_secs(30)).unwrap().is_some());
+
+    // A config that does not load.
+    std::fs::write(&cfg, "[isp]\ndemosaic = \"magic\"\n").unwrap();
+    let (ok, text) = svc.reload();
+    assert!(!ok && text.contains("demosaic"), "{text}");
+
+    // A good change that needs a new stream: applied once the new stream publishes.
+    write("rate = 20.0\n", &rec);
+    let (ok, text) = svc.reload();
+    assert!(ok, "{text}");
+    assert!(text.contains("restarted ([source] changed"), "{text}");
+    let mut sub = connect(&cam);
+    assert!(sub.next_frame(Duration::from_secs(30)).unwrap().is_some());
+
+    let (status, _) = svc.stop();
+    assert!(status.success());
 }
 
 /// GET `path` from `addr` over real HTTP; the body.

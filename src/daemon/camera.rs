@@ -3,10 +3,25 @@
 //! daemon sees of it (`CameraShared`) is atomics and small locks, read by the supervisor for
 //! the status line, the watchdog and the metrics.
 //!
-//! A camera that cannot be opened (unplugged, not yet enumerated, a recording not yet there) is
-//! *waiting*: it is tried again every `RETRY_INTERVAL` and that counts as progress for the
-//! watchdog. One camera's failure never touches the others: each has its own threads, queues,
-//! pools and publisher; only the band workers of the heavy stages are shared.
+//! A camera that cannot be opened is *waiting* (a V4L2 device: unplugged, not yet enumerated)
+//! or *failed* (a recording that is not there); either is tried again every `RETRY_INTERVAL`.
+//! One camera's failure never touches the others: each has its own threads, queues, pools and
+//! publisher; only the band workers of the heavy stages are shared.
+//!
+//! A graph that stops making progress (frames went in, none came out for the stall window) is
+//! the supervisor's to notice; it asks this camera's thread to stop that graph and open it
+//! again (`restart_stalled`). A stage that truly hangs cannot be stopped from outside in Rust,
+//! so when the graph does not end within `HUNG_AFTER` the camera is marked *failed* (hung) and
+//! left alone: its threads stay blocked, the other cameras and the watchdog go on, and only a
+//! restart of the service brings it back.
+//!
+//! A reload that needs a new stream is a *trial*: the new config becomes the camera's only once
+//! its graph has published a first frame. A recording, or a V4L2 device other than the running
+//! one, is opened first on a helper thread while the old graph still runs, so a source that
+//! cannot be opened is refused without a gap in the old stream. The same V4L2 device cannot be
+//! configured while it streams: then the old graph is stopped, the new config tried, and on
+//! failure the old config opened again. Either way a refusal keeps the old config and is
+//! answered to the supervisor (`answer`), which reports it in the reload's answer.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicU8, AtomicUsize, Ordering};
@@ -31,6 +46,8 @@ use super::log::{Level, Log};
 
 /// How long a camera that could not be opened waits before it tries again.
 pub const RETRY_INTERVAL: Duration = Duration::from_secs(1);
+/// A graph asked to stop after a stall that has not ended after this long has a hung stage.
+pub const HUNG_AFTER: Duration = Duration::from_secs(5);
 
 /// What the daemon gives every camera.
 #[derive(Clone)]
@@ -39,8 +56,11 @@ pub struct CameraContext {
     pub band_pool: Arc<BandPool>,
     /// Stop after this many frames (`pinhole run --frames`).
     pub frames: Option<u64>,
-    /// The watchdog test hook (`PINHOLE_TEST_STALL_AFTER_FRAMES`).
+    /// The stalled-graph test hook (`PINHOLE_TEST_STALL_AFTER_FRAMES`): the first graph of
+    /// each camera it names (`PINHOLE_TEST_STALL_CAMERAS`, all when unset) stops making
+    /// progress after this many frames.
     pub stall_after_frames: Option<u64>,
+    pub stall_cameras: Option<Vec<String>>,
     /// The `[metrics]` the endpoint was started with (a reload cannot move it).
     pub metrics_config: crate::metrics::MetricsConfig,
 }
@@ -110,8 +130,35 @@ pub struct CameraShared {
     restart: AtomicBool,
     config: Mutex<Config>,
     running: Mutex<Option<Running>>,
-    /// When the state last counted as progress (ns, CLOCK_MONOTONIC) and the frame count then.
-    progress: Mutex<(u64, u64)>,
+    /// The stall tracker: when the graph last made progress (ns, CLOCK_MONOTONIC), and the
+    /// published and entered frame counts then.
+    progress: Mutex<(u64, u64, u64)>,
+    /// A reload's new config for the camera thread to take (see the module doc).
+    pending: Mutex<Option<Switch>>,
+    /// The trial the running graph is: confirmed by its first published frame.
+    trial: Mutex<Option<Trial>>,
+    /// Answers to reload requests: (request id, Ok(what was done) or Err(why refused)).
+    answers: Mutex<Vec<(u64, std::result::Result<String, String>)>>,
+    /// When the supervisor asked a stalled graph to stop (ns), 0 when it did not.
+    stall_stop_ns: AtomicU64,
+    /// The graph did not stop when asked: a hung stage (reason in `reason`).
+    hung: AtomicBool,
+    /// Graphs that were restarted after a stall.
+    pub stall_restarts: AtomicU64,
+}
+
+/// A new config handed to the camera thread by a reload.
+struct Switch {
+    id: u64,
+    config: Config,
+    /// The new source, opened while the old graph still ran.
+    opened: Option<Opened>,
+}
+
+/// The new config being tried: it replaces the camera's config at its first published frame.
+struct Trial {
+    id: u64,
+    config: Config,
 }
 
 /// A camera and its thread.
@@ -139,7 +186,13 @@ impl Camera {
             restart: AtomicBool::new(false),
             config: Mutex::new(config),
             running: Mutex::new(None),
-            progress: Mutex::new((crate::clock::monotonic_ns(), 0)),
+            progress: Mutex::new((crate::clock::monotonic_ns(), 0, 0)),
+            pending: Mutex::new(None),
+            trial: Mutex::new(None),
+            answers: Mutex::new(Vec::new()),
+            stall_stop_ns: AtomicU64::new(0),
+            hung: AtomicBool::new(false),
+            stall_restarts: AtomicU64::new(0),
         });
         let s = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
@@ -166,11 +219,21 @@ impl Camera {
         self.thread.as_ref().is_none_or(|t| t.is_finished())
     }
 
-    pub fn join(mut self) {
+    /// Stops the camera and waits for its thread until `until`; false when it has not ended
+    /// by then (a hung stage: the thread is left behind, blocked, and goes with the process).
+    pub fn join_until(mut self, until: Instant) -> bool {
         self.request_stop();
-        if let Some(t) = self.thread.take() {
-            let _ = t.join();
+        let Some(t) = self.thread.take() else {
+            return true;
+        };
+        while !t.is_finished() {
+            if Instant::now() >= until {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(20));
         }
+        let _ = t.join();
+        true
     }
 }
 
@@ -182,6 +245,8 @@ pub enum Applied {
     Live(String),
     /// The graph (and stream) is started again with the new config.
     Restarted(String),
+    /// The stream is being changed: the answer comes later through `take_answer` (why).
+    Pending(String),
 }
 
 impl CameraShared {
@@ -238,22 +303,39 @@ impl CameraShared {
         }
     }
 
-    /// Seconds since the camera last made progress: a frame published, or a state in which no
-    /// frames are expected (waiting for its device, retrying, ended). The watchdog withholds
-    /// its ping when this grows.
-    pub fn stalled_for(&self, now_ns: u64) -> Duration {
-        let frames = self.counters.frames_out.load(Ordering::Relaxed);
-        let idle_ok = matches!(
-            self.state(),
-            SourceState::Waiting | SourceState::Failed | SourceState::Stopped
-        );
+    /// How long the running graph has been stuck: frames went into it and none was published
+    /// since. Zero when no graph runs (opening, waiting, failed, ended) and while the graph
+    /// only waits for its source: a camera that delivers nothing is its source's to handle
+    /// (a V4L2 source restarts its own stalled stream), not a stalled graph. Frames "in" the
+    /// graph are those entered less those published, dropped or failed (bad frames are
+    /// subtracted too, which may hide a stall that begins with a burst of bad frames).
+    pub fn graph_stalled_for(&self, now_ns: u64) -> Duration {
+        let c = &self.counters;
+        let out = c.frames_out.load(Ordering::Relaxed);
+        let entered = c.frames_in.load(Ordering::Relaxed);
+        let left = out
+            + c.dropped.load(Ordering::Relaxed)
+            + c.failed.load(Ordering::Relaxed)
+            + c.bad.load(Ordering::Relaxed);
+        let running = self.running.lock().map(|r| r.is_some()).unwrap_or(false);
+        let waiting = running && self.state() == SourceState::Waiting;
         let Ok(mut p) = self.progress.lock() else {
             return Duration::ZERO;
         };
-        if idle_ok || frames != p.1 {
-            *p = (now_ns, frames);
+        let idle = entered == p.2 && entered <= left;
+        if !running || waiting || out != p.1 || idle {
+            *p = (now_ns, out, entered);
         }
         Duration::from_nanos(now_ns.saturating_sub(p.0))
+    }
+
+    /// Whether a graph runs and has published since it started (else it is still starting).
+    pub fn has_published(&self) -> bool {
+        let Ok(r) = self.running.lock() else {
+            return false;
+        };
+        r.as_ref()
+            .is_some_and(|r| self.counters.frames_out.load(Ordering::Relaxed) > r.frames_at_start)
     }
 
     /// Starts counting the stall window afresh (after a reload or restart).
@@ -262,7 +344,108 @@ impl CameraShared {
             *p = (
                 crate::clock::monotonic_ns(),
                 self.counters.frames_out.load(Ordering::Relaxed),
+                self.counters.frames_in.load(Ordering::Relaxed),
             );
+        }
+    }
+
+    /// The supervisor found the graph stalled: stop it so that the camera thread opens it
+    /// again. Returns false when a stop was already asked (see `stall_stop_age`).
+    pub fn restart_stalled(&self) -> bool {
+        if self.stall_stop_ns.load(Ordering::Relaxed) != 0 {
+            return false;
+        }
+        self.stall_stop_ns
+            .store(crate::clock::monotonic_ns().max(1), Ordering::Relaxed);
+        self.restart.store(true, Ordering::Relaxed);
+        if let Ok(r) = self.running.lock() {
+            if let Some(r) = r.as_ref() {
+                r.graph_stop.store(true, Ordering::Relaxed);
+            }
+        }
+        true
+    }
+
+    /// How long ago a stalled graph was asked to stop, while it has not ended.
+    pub fn stall_stop_age(&self, now_ns: u64) -> Option<Duration> {
+        match self.stall_stop_ns.load(Ordering::Relaxed) {
+            0 => None,
+            t => Some(Duration::from_nanos(now_ns.saturating_sub(t))),
+        }
+    }
+
+    /// The stalled graph did not end when asked: a stage hangs. The camera is failed until
+    /// the service restarts (or the graph ends after all, which the camera thread notices).
+    pub fn mark_hung(&self, reason: &str) {
+        if !self.hung.swap(true, Ordering::Relaxed) {
+            self.set_state(SourceState::Failed, reason);
+        }
+    }
+
+    pub fn is_hung(&self) -> bool {
+        self.hung.load(Ordering::Relaxed)
+    }
+
+    /// The answer to reload request `id`, once the camera has one.
+    pub fn take_answer(&self, id: u64) -> Option<std::result::Result<String, String>> {
+        let mut a = self.answers.lock().ok()?;
+        let i = a.iter().position(|(i, _)| *i == id)?;
+        Some(a.swap_remove(i).1)
+    }
+
+    fn answer(&self, id: u64, result: std::result::Result<String, String>) {
+        if let Ok(mut a) = self.answers.lock() {
+            a.push((id, result));
+        }
+    }
+
+    /// The supervisor gave up waiting for request `id`: a switch not yet taken is withdrawn, a
+    /// trial running is stopped (the camera thread then goes back to the old config).
+    pub fn abandon(&self, id: u64) {
+        if let Ok(mut p) = self.pending.lock() {
+            if p.as_ref().is_some_and(|s| s.id == id) {
+                *p = None;
+                return;
+            }
+        }
+        let running_trial = self
+            .trial
+            .lock()
+            .map(|t| t.as_ref().is_some_and(|t| t.id == id))
+            .unwrap_or(false);
+        if running_trial {
+            if let Ok(r) = self.running.lock() {
+                if let Some(r) = r.as_ref() {
+                    r.graph_stop.store(true, Ordering::Relaxed);
+                }
+            }
+        }
+    }
+
+    /// The sink's first frame of a graph: a trial running is confirmed, its config kept.
+    fn first_frame_published(&self) {
+        let Ok(mut t) = self.trial.lock() else {
+            return;
+        };
+        if let Some(t) = t.take() {
+            if let Ok(mut c) = self.config.lock() {
+                *c = t.config;
+            }
+            self.answer(t.id, Ok("new stream publishing".into()));
+        }
+    }
+
+    /// Gives the camera thread a new config (and maybe its opened source) and stops the
+    /// running graph so that the thread takes it.
+    fn hand_over(&self, switch: Switch) {
+        if let Ok(mut p) = self.pending.lock() {
+            *p = Some(switch);
+        }
+        self.restart.store(true, Ordering::Relaxed);
+        if let Ok(r) = self.running.lock() {
+            if let Some(r) = r.as_ref() {
+                r.graph_stop.store(true, Ordering::Relaxed);
+            }
         }
     }
 
@@ -300,9 +483,15 @@ impl CameraShared {
     }
 
     /// Applies a new config: in the running graph when it can (ISP settings, controls, a
-    /// calibration), else by starting the camera's graph again. A new config whose plan
-    /// cannot be made is refused (the error), and the running one kept.
-    pub fn reconfigure(&self, new: Config) -> Result<Applied> {
+    /// calibration), else by a new stream (`Applied::Pending`: the answer, applied or refused,
+    /// comes through `take_answer(id)`). A new config whose plan cannot be made is refused
+    /// (the error), and the running one kept.
+    pub fn reconfigure(
+        self: &Arc<Self>,
+        new: Config,
+        id: u64,
+        ctx: &CameraContext,
+    ) -> Result<Applied> {
         let old = self.config();
         if old == new {
             return Ok(Applied::Nothing);
@@ -319,8 +508,47 @@ impl CameraShared {
             }
             Ok(Applied::Restarted(why))
         };
+        let running = self.running.lock().map(|r| r.is_some()).unwrap_or(false);
         if let Some(why) = needs_new_stream(&old, &new) {
-            return restart(why);
+            if !running || self.is_hung() {
+                // Nothing runs that the new config could break: the next attempt uses it.
+                return restart(format!("{why}; not streaming, the next start uses it"));
+            }
+            if can_open_beside(&old, &new) {
+                // Opened on a thread of its own (a recording is preloaded, which takes time)
+                // while the supervisor keeps pinging and the old graph keeps publishing.
+                let shared = Arc::clone(self);
+                let ctx = ctx.clone();
+                let spawned = std::thread::Builder::new()
+                    .name(format!("pinhole-open-{}", self.name))
+                    .spawn(move || match open(&new, &shared.name, &ctx) {
+                        Ok(opened) => shared.hand_over(Switch {
+                            id,
+                            config: new,
+                            opened: Some(opened),
+                        }),
+                        Err(e) => {
+                            shared.answer(id, Err(format!("cannot open the new source: {e}")))
+                        }
+                    });
+                if let Err(e) = spawned {
+                    return Err(crate::error::Error::Invalid(format!(
+                        "cannot start a thread to open the new source: {e}"
+                    )));
+                }
+                return Ok(Applied::Pending(format!(
+                    "{why}, opened beside the running one"
+                )));
+            }
+            self.hand_over(Switch {
+                id,
+                config: new,
+                opened: None,
+            });
+            return Ok(Applied::Pending(format!(
+                "{why}, the device is stopped for it and reopened with the old config if the \
+                 new one fails"
+            )));
         }
         let mut running = self.running.lock().unwrap_or_else(|e| e.into_inner());
         let Some(r) = running.as_mut() else {
@@ -418,6 +646,17 @@ fn needs_new_stream(old: &Config, new: &Config) -> Option<String> {
     .collect::<Vec<_>>()
     .join(", ");
     Some(format!("[{what}] changed"))
+}
+
+/// Whether the new config's source can be opened while the old one streams: a recording
+/// always (files are only read), a V4L2 camera only when it is another device (the running one
+/// refuses a second configuration while it streams).
+fn can_open_beside(old: &Config, new: &Config) -> bool {
+    match (&old.source.v4l2, &new.source.v4l2) {
+        (_, None) => true,
+        (Some(a), Some(b)) => a.device != b.device,
+        (None, Some(_)) => true,
+    }
 }
 
 /// A source opened for a camera, with what a reload needs.
@@ -518,6 +757,8 @@ fn start_watch(
 struct CountingSink {
     inner: Publisher,
     shared: Arc<CameraShared>,
+    /// Whether this graph has published (its first frame confirms a reload's trial).
+    published: bool,
 }
 
 impl FrameSink for CountingSink {
@@ -530,7 +771,12 @@ impl FrameSink for CountingSink {
         self.shared
             .subscribers
             .store(self.inner.subscriber_count(), Ordering::Relaxed);
-        self.inner.commit(info)
+        self.inner.commit(info)?;
+        if !self.published {
+            self.published = true;
+            self.shared.first_frame_published();
+        }
+        Ok(())
     }
 
     fn discard(&mut self) {
@@ -551,16 +797,47 @@ fn runner(shared: Arc<CameraShared>, ctx: CameraContext) {
     let name = shared.name.clone();
     let log = Arc::clone(&ctx.log);
     let mut first = true;
+    let mut stall_hook = ctx.stall_after_frames.filter(|_| {
+        ctx.stall_cameras
+            .as_ref()
+            .is_none_or(|list| list.iter().any(|c| *c == name))
+    });
     while !shared.stop.load(Ordering::Relaxed) {
         shared.restart.store(false, Ordering::Relaxed);
         if !first {
             shared.restarts.fetch_add(1, Ordering::Relaxed);
         }
         first = false;
-        let cfg = shared.config();
+        // A reload's new config, tried; else the camera's own.
+        let switch = shared.pending.lock().ok().and_then(|mut p| p.take());
+        let (cfg, pre_opened, trial_id) = match switch {
+            Some(s) => (s.config, s.opened, Some(s.id)),
+            None => (shared.config(), None, None),
+        };
+        if let (Some(id), Ok(mut t)) = (trial_id, shared.trial.lock()) {
+            *t = Some(Trial {
+                id,
+                config: cfg.clone(),
+            });
+        }
         shared.set_state(SourceState::Starting, "");
-        let opened = match open(&cfg, &name, &ctx) {
+        let opened = match pre_opened {
+            Some(o) => Ok(o),
+            None => open(&cfg, &name, &ctx),
+        };
+        let opened = match opened {
             Ok(o) => o,
+            Err(e) if trial_id.is_some() => {
+                if let Some(t) = shared.trial.lock().ok().and_then(|mut t| t.take()) {
+                    refuse_trial(
+                        &shared,
+                        &log,
+                        t,
+                        &format!("cannot open the new source: {e}"),
+                    );
+                }
+                continue;
+            }
             Err(e) => {
                 let live = cfg.source.v4l2.is_some();
                 let (state, what) = if live {
@@ -587,7 +864,28 @@ fn runner(shared: Arc<CameraShared>, ctx: CameraContext) {
         for n in &opened.plan.notes {
             log.info(Some(&name), &format!("note: {n}"));
         }
-        if let Err(e) = run_graph(&shared, &ctx, &cfg, opened) {
+        let hook = stall_hook
+            .take()
+            .map(|n| n + shared.counters.frames_in.load(Ordering::Relaxed));
+        let result = run_graph(&shared, &ctx, &cfg, opened, hook);
+        // The graph has ended: a stall restart or a hung mark is over.
+        shared.stall_stop_ns.store(0, Ordering::Relaxed);
+        if shared.hung.swap(false, Ordering::Relaxed) {
+            log.info(
+                Some(&name),
+                "the hung graph has ended after all: opening it again",
+            );
+        }
+        // A trial that never published is refused: back to the old config.
+        if let Some(t) = shared.trial.lock().ok().and_then(|mut t| t.take()) {
+            let why = match &result {
+                Err(e) => format!("the new stream failed before its first frame: {e}"),
+                Ok(()) => "the new stream published no frame before it was stopped".to_string(),
+            };
+            refuse_trial(&shared, &log, t, &why);
+            continue;
+        }
+        if let Err(e) = result {
             shared.set_state(SourceState::Failed, &e.to_string());
             log.repeating(
                 Level::Error,
@@ -609,6 +907,16 @@ fn runner(shared: Arc<CameraShared>, ctx: CameraContext) {
         break;
     }
     shared.set_state(SourceState::Stopped, "");
+}
+
+/// The trial running failed: answer the supervisor; the camera's config is still the old one,
+/// which the next turn of the runner opens.
+fn refuse_trial(shared: &CameraShared, log: &Log, t: Trial, why: &str) {
+    log.error(
+        Some(&shared.name),
+        &format!("reload refused for this camera, going back to its running config: {why}"),
+    );
+    shared.answer(t.id, Err(why.to_string()));
 }
 
 /// Sleeps up to `d`, waking early for a stop or restart.
@@ -656,6 +964,7 @@ fn run_graph(
     ctx: &CameraContext,
     cfg: &Config,
     opened: Opened,
+    stall_after_frames: Option<u64>,
 ) -> Result<()> {
     let name = shared.name.clone();
     let log = Arc::clone(&ctx.log);
@@ -736,6 +1045,7 @@ fn run_graph(
         Ok(Box::new(CountingSink {
             inner: p,
             shared: sink_shared,
+            published: false,
         }))
     });
     let report = pipeline::run(
@@ -749,7 +1059,7 @@ fn run_graph(
             replan: Some(replan),
             counters: Some(Arc::clone(&shared.counters)),
             band_pool: Some(Arc::clone(&ctx.band_pool)),
-            stall_after_frames: ctx.stall_after_frames,
+            stall_after_frames,
             metrics: Some(Arc::clone(&shared.metrics)),
         },
         graph_stop,

@@ -11,19 +11,32 @@
 //! workers shared by every camera, sized to the cores (`[daemon] workers`), so eight cameras
 //! do not start eight times as many compute threads as the box has cores.
 //!
-//! The watchdog is pinged only while every camera makes progress: a camera streaming but not
-//! publishing frames for longer than its stall window is a hung graph, and withholding the
-//! ping lets systemd kill and restart the service. A camera waiting for its device, retrying
-//! or ended is progress: an unplugged camera must not get the daemon restarted.
+//! The watchdog means the daemon itself is alive: it is pinged from this loop (a hung loop
+//! pings no more) while the shared band pool answers a cheap probe (one empty band, sent every
+//! `PROBE_INTERVAL`) within `POOL_DEADLINE`. Nothing a single camera does withholds it: a
+//! camera whose source stops delivering is its source's to restart, and a camera whose graph
+//! took frames and published none for its stall window is reported (STATUS, log, metrics
+//! state `stalled`) and its graph restarted by its own thread; a graph that does not even stop
+//! (a stage that truly hangs) marks the camera failed, and the others go on. Killing the whole
+//! service for one camera would take every other camera down with it.
+//!
+//! READY=1 comes once every camera is publishing, waiting for its device, failed (a recording
+//! that is not there: it will not publish without a new config, so it does not hold up the
+//! others) or ended; a camera still starting holds it for at most `READY_GRACE`, then READY
+//! comes anyway with STATUS naming it, so that a slow camera never fails the whole start.
+//!
+//! A reload's answer (applied, or refused and why) goes to the journal, to STATUS and to
+//! `runtime`'s file, which `pinhole reload` (the unit's ExecReload=) waits for.
 
 pub mod camera;
 pub mod config;
 pub mod log;
 pub mod notify;
+pub mod runtime;
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -40,10 +53,24 @@ use notify::Notifier;
 const TICK: Duration = Duration::from_millis(50);
 /// How often STATUS= and the bad-frame summary are refreshed.
 const STATUS_INTERVAL: Duration = Duration::from_secs(1);
-/// A camera publishing nothing for this long (or 4 frame intervals, if longer) has stalled.
+/// A graph publishing nothing for this long (or 4 frame intervals, if longer) while frames
+/// wait in it has stalled.
 const MIN_STALL: Duration = Duration::from_secs(2);
-/// A camera still starting (opening, preloading a recording) after this long has stalled.
+/// A graph that has published nothing since it started (planning, the first frame) after
+/// this long has stalled.
 const START_GRACE: Duration = Duration::from_secs(60);
+/// READY=1 waits at most this long for cameras still starting (under the unit's
+/// TimeoutStartSec=60s, so that systemd never kills a start for one slow camera).
+const READY_GRACE: Duration = Duration::from_secs(45);
+/// How often the band pool is probed, and how long a probe may wait for a worker before the
+/// pool counts as hung. A band of real work takes milliseconds (a second on a slow emulated
+/// VM); five seconds without a worker taking the next queued job is no load, but a hang.
+const PROBE_INTERVAL: Duration = Duration::from_millis(500);
+const POOL_DEADLINE: Duration = Duration::from_secs(5);
+/// How long a stop waits for the cameras' threads (under the unit's TimeoutStopSec=15s).
+const STOP_WAIT: Duration = Duration::from_secs(10);
+/// How long a reload waits for cameras that need a new stream to publish with it.
+const RELOAD_WAIT: Duration = Duration::from_secs(30);
 
 /// How `pinhole run` was asked to run.
 pub struct RunOptions {
@@ -99,10 +126,28 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
     let stall_after_frames = std::env::var("PINHOLE_TEST_STALL_AFTER_FRAMES")
         .ok()
         .and_then(|v| v.trim().parse().ok());
+    let stall_cameras: Option<Vec<String>> = std::env::var("PINHOLE_TEST_STALL_CAMERAS")
+        .ok()
+        .map(|v| v.split(',').map(|c| c.trim().to_string()).collect());
     if let Some(n) = stall_after_frames {
         log.warn(
             None,
-            &format!("test hook: every graph stops making progress after {n} frames"),
+            &format!(
+                "test hook: the first graph of {} stops making progress after {n} frames",
+                match &stall_cameras {
+                    Some(list) => format!("camera(s) {}", list.join(", ")),
+                    None => "every camera".into(),
+                }
+            ),
+        );
+    }
+    let hang_pool_after: Option<u64> = std::env::var("PINHOLE_TEST_HANG_BANDS_AFTER_FRAMES")
+        .ok()
+        .and_then(|v| v.trim().parse().ok());
+    if let Some(n) = hang_pool_after {
+        log.warn(
+            None,
+            &format!("test hook: the band workers hang for good after {n} frames published"),
         );
     }
 
@@ -114,13 +159,30 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
     let hup = Arc::new(AtomicBool::new(false));
     signal_hook::flag::register(signal_hook::consts::SIGHUP, Arc::clone(&hup))
         .map_err(|e| Error::Invalid(format!("installing the SIGHUP handler: {e}")))?;
+    let mut files = match runtime::RuntimeFiles::create() {
+        Ok(f) => Some(f),
+        Err(e) => {
+            log.warn(
+                None,
+                &format!(
+                    "cannot write the runtime directory {} ({e}): `pinhole reload` will not \
+                     get this daemon's answers (set PINHOLE_RUNTIME_DIR to a writable \
+                     directory)",
+                    runtime::dir().display()
+                ),
+            );
+            None
+        }
+    };
 
     let workers = cfg.daemon.worker_threads();
+    let band_pool = Arc::new(BandPool::for_stages(workers));
     let ctx = CameraContext {
         log: Arc::clone(&log),
-        band_pool: Arc::new(BandPool::for_stages(workers)),
+        band_pool: Arc::clone(&band_pool),
         frames: opts.frames,
         stall_after_frames,
+        stall_cameras,
         metrics_config: cfg.metrics.clone(),
     };
     log.info(
@@ -170,13 +232,21 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         cameras.insert(c.name.clone(), cam);
     }
 
+    let probe = PoolProbe::start(&band_pool);
+    let mut sup = Supervisor {
+        notifier: &notifier,
+        log: &log,
+        probe,
+        last_ping: Instant::now() - Duration::from_secs(3600),
+        stalled_logged: BTreeMap::new(),
+        pool_hung_logged: false,
+    };
     let mut outcome = Outcome::default();
     let mut ready = false;
     let mut last_status = Instant::now() - STATUS_INTERVAL;
-    let mut last_ping = Instant::now() - Duration::from_secs(3600);
     let mut bad_seen: BTreeMap<String, u64> = BTreeMap::new();
     let mut published: BTreeMap<String, StatusOut> = BTreeMap::new();
-    let mut stalled_logged: BTreeMap<String, bool> = BTreeMap::new();
+    let mut pool_hung = false;
     let started = Instant::now();
     loop {
         if stop.load(Ordering::Relaxed) {
@@ -185,19 +255,46 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         }
         if hup.swap(false, Ordering::Relaxed) {
             outcome.reloads += 1;
-            reload(&opts, &notifier, &log, &ctx, &metrics, &mut cameras);
+            let generation = files.as_mut().and_then(|f| f.begin().ok());
+            let (applied, message) = reload(&opts, &mut sup, &ctx, &metrics, &mut cameras, &stop);
+            if let Some(f) = &files {
+                if let Err(e) = f.answer(applied, &message) {
+                    log.warn(
+                        None,
+                        &format!(
+                            "cannot write reload {} answer to {}: {e}",
+                            generation.unwrap_or(0),
+                            f.dir().display()
+                        ),
+                    );
+                }
+            }
             // A reload may have been asked during `load` (systemctl reload twice): look again
             // at once, the flag is still set.
         }
-        if !ready
-            && cameras
-                .values()
-                .all(|c| c.shared.state() != SourceState::Starting)
-        {
-            ready = true;
-            let status = status_line(&cameras);
-            log.info(None, &format!("ready: {status}"));
-            let _ = notifier.ready(&status);
+        if !ready {
+            let starting: Vec<&str> = cameras
+                .iter()
+                .filter(|(_, c)| c.shared.state() == SourceState::Starting)
+                .map(|(n, _)| n.as_str())
+                .collect();
+            if starting.is_empty() || started.elapsed() >= READY_GRACE {
+                ready = true;
+                let status = status_line(&cameras);
+                if starting.is_empty() {
+                    log.info(None, &format!("ready: {status}"));
+                } else {
+                    log.warn(
+                        None,
+                        &format!(
+                            "ready after {} s with {} still starting: {status}",
+                            READY_GRACE.as_secs(),
+                            starting.join(", ")
+                        ),
+                    );
+                }
+                let _ = notifier.ready(&status);
+            }
         }
         if last_status.elapsed() >= STATUS_INTERVAL {
             let dt = last_status.elapsed().as_secs_f64();
@@ -208,55 +305,18 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
             log_bad_frames(&log, &cameras, &mut bad_seen);
             publish_status(&log, &cameras, &mut published, dt);
         }
-        for c in cameras.values() {
-            c.shared.metrics.set_state(match c.shared.state() {
-                SourceState::Starting => crate::metrics::CameraState::Starting,
-                SourceState::Streaming => crate::metrics::CameraState::Streaming,
-                SourceState::Waiting => crate::metrics::CameraState::Waiting,
-                SourceState::Failed => crate::metrics::CameraState::Failed,
-                SourceState::Stopped => crate::metrics::CameraState::Stopped,
-            });
-        }
-        // The watchdog: pinged at half its timeout while nothing has stalled.
-        let now_ns = crate::clock::monotonic_ns();
-        let mut stalled = Vec::new();
-        for (name, c) in &cameras {
-            let window = MIN_STALL.max(c.shared.frame_interval() * 4);
-            let idle = c.shared.stalled_for(now_ns);
-            let starting = c.shared.state() == SourceState::Starting;
-            let limit = if starting { START_GRACE } else { window };
-            let is_stalled = idle > limit;
-            let logged = stalled_logged.entry(name.clone()).or_insert(false);
-            if is_stalled {
-                stalled.push(name.clone());
-                if !*logged {
-                    *logged = true;
-                    log.error(
-                        Some(name),
-                        &format!(
-                            "stalled: no frame published for {:.1} s while {}{}",
-                            idle.as_secs_f64(),
-                            c.shared.state().name(),
-                            if notifier.watchdog().is_some() {
-                                "; withholding the watchdog ping so that systemd restarts the \
-                                 service"
-                            } else {
-                                ""
-                            }
-                        ),
-                    );
-                }
-            } else if *logged {
-                *logged = false;
-                log.info(Some(name), "publishing again");
+        if let Some(n) = hang_pool_after {
+            let total: u64 = cameras
+                .values()
+                .map(|c| c.shared.counters.frames_out.load(Ordering::Relaxed))
+                .sum();
+            if !pool_hung && ready && total >= n {
+                pool_hung = true;
+                log.warn(None, "test hook: hanging every band worker now");
+                hang_band_pool(&band_pool);
             }
         }
-        if let Some(w) = notifier.watchdog() {
-            if stalled.is_empty() && last_ping.elapsed() >= w / 2 {
-                let _ = notifier.watchdog_ping();
-                last_ping = Instant::now();
-            }
-        }
+        sup.watch(&cameras);
         if cameras.values().all(Camera::finished) {
             log.info(None, "every camera's source has ended");
             break;
@@ -279,8 +339,16 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
     for c in cameras.values() {
         c.request_stop();
     }
-    for (_, c) in std::mem::take(&mut cameras) {
-        c.join();
+    // A camera with a hung stage never ends: the others are joined, it is left behind, and
+    // the daemon still exits (before systemd's TimeoutStopSec=15s would kill it).
+    let until = Instant::now() + STOP_WAIT;
+    for (name, c) in std::mem::take(&mut cameras) {
+        if !c.join_until(until) {
+            log.error(
+                Some(&name),
+                "did not stop (a hung stage): exiting without waiting for it",
+            );
+        }
     }
     metrics_stop.store(true, Ordering::Relaxed);
     if let Some(h) = server {
@@ -289,8 +357,6 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
     Ok(outcome)
 }
 
-/// Re-reads the config and applies it camera by camera; a config that does not load is
-/// refused whole, and the running one kept.
 /// One error at start, naming the total, when the ipc root's filesystem cannot hold the
 /// shared memory of every camera whose frame size the config tells (see
 /// `camera::publish_options_from_config`; the others are checked by their publishers alone).
@@ -320,14 +386,187 @@ fn check_shm_for_all(cfg: &DaemonConfig) -> Result<()> {
     )
 }
 
+/// The band pool's liveness probe: a thread that runs one empty band through the shared
+/// workers every `PROBE_INTERVAL`. A pool whose workers all hang never runs it, so the time
+/// since the probe was queued grows; the supervisor then stops pinging the watchdog.
+struct PoolProbe {
+    /// When the outstanding probe was queued (ns, CLOCK_MONOTONIC), 0 when none is.
+    asked_ns: Arc<AtomicU64>,
+}
+
+impl PoolProbe {
+    fn start(pool: &Arc<BandPool>) -> Option<Self> {
+        let asked_ns = Arc::new(AtomicU64::new(0));
+        let asked = Arc::clone(&asked_ns);
+        let runner = pool.runner();
+        // Detached: a hung pool keeps it blocked in `run_bands`, and the process exits anyway.
+        std::thread::Builder::new()
+            .name("pinhole-probe".into())
+            .spawn(move || {
+                let mut out = [0u8; 1];
+                let mut scratch = [(); 1];
+                loop {
+                    asked.store(crate::clock::monotonic_ns().max(1), Ordering::Relaxed);
+                    runner.run_bands(&mut out, 1, &mut scratch, &|_, o: &mut [u8], _| {
+                        o[0] = o[0].wrapping_add(1)
+                    });
+                    asked.store(0, Ordering::Relaxed);
+                    std::thread::sleep(PROBE_INTERVAL);
+                }
+            })
+            .ok()
+            .map(|_| Self { asked_ns })
+    }
+
+    /// How long the outstanding probe has waited (zero when it was answered).
+    fn waiting(&self, now_ns: u64) -> Duration {
+        match self.asked_ns.load(Ordering::Relaxed) {
+            0 => Duration::ZERO,
+            t => Duration::from_nanos(now_ns.saturating_sub(t)),
+        }
+    }
+}
+
+/// The band-pool hang test hook: one band per worker that never returns, queued from a thread
+/// of its own (whose `run_bands` waits for them for good).
+fn hang_band_pool(pool: &Arc<BandPool>) {
+    let runner = pool.runner();
+    let n = pool.threads();
+    let _ = std::thread::Builder::new()
+        .name("pinhole-hang".into())
+        .spawn(move || {
+            let mut out = vec![0u8; n * 2];
+            let mut scratch = vec![(); n];
+            runner.run_bands(&mut out, 1, &mut scratch, &|_, _: &mut [u8], _| loop {
+                std::thread::park();
+            });
+        });
+}
+
+/// What watches over the cameras and pings the watchdog, from the main loop and while a
+/// reload waits for its cameras.
+struct Supervisor<'a> {
+    notifier: &'a Notifier,
+    log: &'a Log,
+    probe: Option<PoolProbe>,
+    last_ping: Instant,
+    /// Cameras whose stall has been logged (cleared when they publish again).
+    stalled_logged: BTreeMap<String, bool>,
+    pool_hung_logged: bool,
+}
+
+impl Supervisor<'_> {
+    /// One look: stalled graphs are reported and restarted, graphs that do not stop are
+    /// marked hung, metrics states are set, and the watchdog is pinged at half its timeout
+    /// while the band pool answers.
+    fn watch(&mut self, cameras: &BTreeMap<String, Camera>) {
+        let now_ns = crate::clock::monotonic_ns();
+        self.stalled_logged.retain(|n, _| cameras.contains_key(n));
+        for (name, c) in cameras {
+            let s = &c.shared;
+            let stalled = camera_stalled(s, now_ns);
+            let logged = self.stalled_logged.entry(name.clone()).or_insert(false);
+            if let Some(idle) = stalled {
+                if s.restart_stalled() {
+                    *logged = true;
+                    s.stall_restarts.fetch_add(1, Ordering::Relaxed);
+                    self.log.error(
+                        Some(name),
+                        &format!(
+                            "stalled: no frame published for {:.1} s while frames wait in its \
+                             graph; restarting this camera's graph (the other cameras and the \
+                             watchdog go on)",
+                            idle.as_secs_f64()
+                        ),
+                    );
+                }
+            } else if *logged && s.has_published() && s.stall_stop_age(now_ns).is_none() {
+                *logged = false;
+                self.log.info(Some(name), "publishing again");
+            }
+            if let Some(age) = s.stall_stop_age(now_ns) {
+                if age > camera::HUNG_AFTER && !s.is_hung() {
+                    let why = format!(
+                        "hung: its graph did not stop {} s after it was asked to (a stage \
+                         blocks); this camera stays failed until the service is restarted \
+                         (systemctl restart pinhole)",
+                        camera::HUNG_AFTER.as_secs()
+                    );
+                    self.log.error(Some(name), &why);
+                    s.mark_hung(&why);
+                }
+            }
+            s.metrics.set_state(
+                if stalled.is_some() || s.stall_stop_age(now_ns).is_some() && !s.is_hung() {
+                    crate::metrics::CameraState::Stalled
+                } else {
+                    match s.state() {
+                        SourceState::Starting => crate::metrics::CameraState::Starting,
+                        SourceState::Streaming => crate::metrics::CameraState::Streaming,
+                        SourceState::Waiting => crate::metrics::CameraState::Waiting,
+                        SourceState::Failed => crate::metrics::CameraState::Failed,
+                        SourceState::Stopped => crate::metrics::CameraState::Stopped,
+                    }
+                },
+            );
+        }
+        let pool_wait = self
+            .probe
+            .as_ref()
+            .map_or(Duration::ZERO, |p| p.waiting(now_ns));
+        let pool_ok = pool_wait <= POOL_DEADLINE;
+        if !pool_ok && !self.pool_hung_logged {
+            self.pool_hung_logged = true;
+            self.log.error(
+                None,
+                &format!(
+                    "the band workers have not answered for {:.1} s: they hang{}",
+                    pool_wait.as_secs_f64(),
+                    if self.notifier.watchdog().is_some() {
+                        "; withholding the watchdog ping so that systemd restarts the service"
+                    } else {
+                        ""
+                    }
+                ),
+            );
+        } else if pool_ok && self.pool_hung_logged {
+            self.pool_hung_logged = false;
+            self.log.info(None, "the band workers answer again");
+        }
+        if let Some(w) = self.notifier.watchdog() {
+            if pool_ok && self.last_ping.elapsed() >= w / 2 {
+                let _ = self.notifier.watchdog_ping();
+                self.last_ping = Instant::now();
+            }
+        }
+    }
+}
+
+/// How long `c`'s running graph has been stalled, when longer than its window.
+fn camera_stalled(c: &camera::CameraShared, now_ns: u64) -> Option<Duration> {
+    let idle = c.graph_stalled_for(now_ns);
+    let window = if c.has_published() {
+        MIN_STALL.max(c.frame_interval() * 4)
+    } else {
+        START_GRACE
+    };
+    (idle > window && !c.is_hung()).then_some(idle)
+}
+
+/// Re-reads the config and applies it camera by camera; a config that does not load is
+/// refused whole, and the running one kept. Cameras whose change needs a new stream are
+/// waited for (up to `RELOAD_WAIT`, the watchdog pinged meanwhile). Returns whether everything
+/// was applied, and what was done or refused.
 fn reload(
     opts: &RunOptions,
-    notifier: &Notifier,
-    log: &Arc<Log>,
+    sup: &mut Supervisor<'_>,
     ctx: &CameraContext,
     metrics: &Arc<crate::metrics::Metrics>,
     cameras: &mut BTreeMap<String, Camera>,
-) {
+    stop: &AtomicBool,
+) -> (bool, String) {
+    static REQUEST: AtomicU64 = AtomicU64::new(0);
+    let (notifier, log) = (sup.notifier, sup.log);
     let t0 = Instant::now();
     let _ = notifier.reloading();
     for c in cameras.values() {
@@ -336,15 +575,14 @@ fn reload(
     let cfg = match load(opts) {
         Ok(c) => c,
         Err(e) => {
-            log.error(
-                None,
-                &format!("reload refused, the running config stays: {e}"),
-            );
-            let _ = notifier.ready(&status_line(cameras));
-            return;
+            let msg = format!("the config does not load, the running one stays: {e}");
+            log.error(None, &format!("reload refused: {msg}"));
+            let _ = notifier.ready(&format!("reload refused: {msg}; {}", status_line(cameras)));
+            return (false, msg);
         }
     };
     let mut said = Vec::new();
+    let mut refused = Vec::new();
     if cfg.metrics != ctx.metrics_config {
         said.push("[metrics] changes take effect at the next start".to_string());
     }
@@ -356,26 +594,38 @@ fn reload(
         .collect();
     for name in gone {
         if let Some(c) = cameras.remove(&name) {
-            c.join();
+            if !c.join_until(Instant::now() + camera::HUNG_AFTER) {
+                log.error(Some(&name), "removed, but its hung graph did not stop");
+            }
             metrics.remove_camera(&name);
             said.push(format!("{name}: removed"));
         }
     }
+    let mut waiting: Vec<(String, u64, String)> = Vec::new();
     for c in &cfg.cameras {
         match cameras.get(&c.name) {
-            Some(cam) => match cam.shared.reconfigure(c.config.clone()) {
-                Ok(Applied::Nothing) => {}
-                Ok(Applied::Live(what)) => {
-                    said.push(format!("{}: {what} from the next frame", c.name))
+            Some(cam) => {
+                let id = REQUEST.fetch_add(1, Ordering::Relaxed) + 1;
+                match cam.shared.reconfigure(c.config.clone(), id, ctx) {
+                    Ok(Applied::Nothing) => {}
+                    Ok(Applied::Live(what)) => {
+                        said.push(format!("{}: {what} from the next frame", c.name))
+                    }
+                    Ok(Applied::Restarted(why)) => {
+                        said.push(format!("{}: restarted ({why})", c.name))
+                    }
+                    Ok(Applied::Pending(why)) => waiting.push((c.name.clone(), id, why)),
+                    Err(e) => {
+                        log.error(
+                            Some(&c.name),
+                            &format!(
+                                "reload refused for this camera, its running config stays: {e}"
+                            ),
+                        );
+                        refused.push(format!("{}: {e}", c.name));
+                    }
                 }
-                Ok(Applied::Restarted(why)) => said.push(format!("{}: restarted ({why})", c.name)),
-                Err(e) => {
-                    log.error(
-                        Some(&c.name),
-                        &format!("reload refused for this camera, its running config stays: {e}"),
-                    );
-                }
-            },
+            }
             None => match Camera::start(
                 &c.name,
                 c.config.clone(),
@@ -386,31 +636,86 @@ fn reload(
                     cameras.insert(c.name.clone(), cam);
                     said.push(format!("{}: added", c.name));
                 }
-                Err(e) => log.error(Some(&c.name), &format!("cannot start: {e}")),
+                Err(e) => {
+                    log.error(Some(&c.name), &format!("cannot start: {e}"));
+                    refused.push(format!("{}: cannot start: {e}", c.name));
+                }
             },
         }
     }
-    log.info(
-        None,
-        &format!(
-            "reload applied in {:.1} ms: {}",
-            t0.elapsed().as_secs_f64() * 1e3,
-            if said.is_empty() {
-                "nothing changed".to_string()
+    // Cameras trying a new stream: each answers applied (its first frame) or refused.
+    let deadline = Instant::now() + RELOAD_WAIT;
+    while !waiting.is_empty() {
+        waiting.retain(|(name, id, why)| {
+            let Some(cam) = cameras.get(name) else {
+                return false;
+            };
+            let answer = if stop.load(Ordering::Relaxed) {
+                Some(Err("the daemon is stopping".to_string()))
+            } else if Instant::now() >= deadline {
+                cam.shared.abandon(*id);
+                Some(Err(format!(
+                    "the new stream published nothing within {} s: back to the running config",
+                    RELOAD_WAIT.as_secs()
+                )))
             } else {
-                said.join("; ")
+                cam.shared.take_answer(*id)
+            };
+            match answer {
+                Some(Ok(_)) => {
+                    said.push(format!("{name}: restarted ({why})"));
+                    false
+                }
+                Some(Err(e)) => {
+                    refused.push(format!("{name}: {e}"));
+                    false
+                }
+                None => true,
             }
-        ),
-    );
-    let _ = notifier.ready(&status_line(cameras));
+        });
+        if waiting.is_empty() {
+            break;
+        }
+        sup.watch(cameras);
+        std::thread::sleep(TICK);
+    }
+    let took = t0.elapsed().as_secs_f64() * 1e3;
+    let done = if said.is_empty() {
+        "nothing changed".to_string()
+    } else {
+        said.join("; ")
+    };
+    let (applied, message) = if refused.is_empty() {
+        log.info(None, &format!("reload applied in {took:.1} ms: {done}"));
+        (true, done)
+    } else {
+        let msg = format!(
+            "refused for {} (the running config stays for them); done: {done}",
+            refused.join("; ")
+        );
+        log.error(None, &format!("reload refused in {took:.1} ms: {msg}"));
+        (false, msg)
+    };
+    let _ = notifier.ready(&if applied {
+        status_line(cameras)
+    } else {
+        format!(
+            "reload refused: {}; {}",
+            refused.join("; "),
+            status_line(cameras)
+        )
+    });
+    (applied, message)
 }
 
-/// `cam0: streaming 30.0 fps, 0 dropped; cam1: waiting for the device (...)`
+/// `2 cameras: front publishing, 120 frames, 0 dropped, 1 subscriber(s); replay0 failed:
+/// recording ... not found`
 fn status_line(cameras: &BTreeMap<String, Camera>) -> String {
     if cameras.is_empty() {
         return "no cameras".into();
     }
-    cameras
+    let now_ns = crate::clock::monotonic_ns();
+    let each = cameras
         .iter()
         .map(|(name, c)| {
             let s = &c.shared;
@@ -418,22 +723,30 @@ fn status_line(cameras: &BTreeMap<String, Camera>) -> String {
             let counters = &s.counters;
             let dropped = counters.dropped.load(Ordering::Relaxed)
                 + counters.driver_dropped.load(Ordering::Relaxed);
+            if state != SourceState::Failed && s.stall_stop_age(now_ns).is_some() {
+                return format!("{name} stalled: restarting its graph");
+            }
             match state {
                 SourceState::Streaming => format!(
-                    "{name}: streaming, {} frames, {dropped} dropped, {} subscriber(s)",
+                    "{name} publishing, {} frames, {dropped} dropped, {} subscriber(s)",
                     counters.frames_out.load(Ordering::Relaxed),
                     s.subscribers.load(Ordering::Relaxed)
                 ),
                 SourceState::Waiting | SourceState::Failed => {
                     let reason = s.reason();
-                    let short: String = reason.chars().take(80).collect();
-                    format!("{name}: {} ({short})", state.name())
+                    let short: String = reason.chars().take(160).collect();
+                    format!("{name} {}: {short}", state.name())
                 }
-                other => format!("{name}: {}", other.name()),
+                other => format!("{name} {}", other.name()),
             }
         })
         .collect::<Vec<_>>()
-        .join("; ")
+        .join("; ");
+    format!(
+        "{} camera{}: {each}",
+        cameras.len(),
+        if cameras.len() == 1 { "" } else { "s" }
+    )
 }
 
 /// A camera's `pinhole/<camera>/status` publisher and the count its rate is measured from.

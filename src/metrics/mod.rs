@@ -179,16 +179,19 @@ pub enum CameraState {
     Waiting,
     /// Gave up: the camera will not stream until the config or the hardware changes.
     Failed,
+    /// Its graph took frames and published none for its stall window; being restarted.
+    Stalled,
     /// Stopped on purpose (shutdown, reload).
     Stopped,
 }
 
 impl CameraState {
-    pub const ALL: [CameraState; 5] = [
+    pub const ALL: [CameraState; 6] = [
         Self::Starting,
         Self::Streaming,
         Self::Waiting,
         Self::Failed,
+        Self::Stalled,
         Self::Stopped,
     ];
 
@@ -198,6 +201,7 @@ impl CameraState {
             Self::Streaming => "streaming",
             Self::Waiting => "waiting",
             Self::Failed => "failed",
+            Self::Stalled => "stalled",
             Self::Stopped => "stopped",
         }
     }

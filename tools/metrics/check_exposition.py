@@ -43,7 +43,7 @@ PER_CAMERA = {
     ),
     "pinhole_camera_state": (
         "state",
-        {"starting", "streaming", "waiting", "failed", "stopped"},
+        {"starting", "streaming", "waiting", "failed", "stalled", "stopped"},
     ),
 }
 

@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Static checks of packaging/pinhole.service (or the unit file given) with the host's
 # systemd-analyze: `verify` must print nothing, and `security --offline=yes` must rate the
-# exposure 2.0 or lower. verify wants ExecStart's binary to exist, so when /usr/bin/pinhole is
-# not installed it checks a copy of the unit whose ExecStart names /bin/true instead (nothing
-# else changes). Needs only systemd's tools, not systemd as PID 1.
+# exposure 2.0 or lower. verify wants ExecStart's and ExecReload's binary to exist, so when
+# /usr/bin/pinhole is not installed it checks a copy of the unit whose Exec*= lines name
+# /bin/true instead (nothing else changes). Needs only systemd's tools, not systemd as PID 1.
 #
 # usage: check-unit.sh [UNIT]      (default: packaging/pinhole.service)
 set -euo pipefail
@@ -21,7 +21,7 @@ copy=$tmp/$(basename "$unit")
 if [[ -x /usr/bin/pinhole ]]; then
     cp "$unit" "$copy"
 else
-    sed 's#^ExecStart=/usr/bin/pinhole #ExecStart=/bin/true #' "$unit" >"$copy"
+    sed 's#^\(Exec[A-Za-z]*\)=/usr/bin/pinhole #\1=/bin/true #' "$unit" >"$copy"
 fi
 
 failures=0

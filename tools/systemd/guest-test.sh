@@ -108,6 +108,25 @@ for d in /run/pinhole /run/pinhole/iceoryx2; do
         bad "$d is '$runtime', wanted 2770 pinhole:pinhole"
 done
 
+# --- the camera modules' majors exist before the device policy is made ------------------
+# DeviceAllow=char-video4linux/char-media are resolved from /proc/devices when the unit starts:
+# the unit pulls in modprobe@videodev and modprobe@mc and starts after them.
+after=$(prop After)
+started_at=$(prop ExecMainStartTimestampMonotonic)
+for m in videodev mc; do
+    u=modprobe@$m.service
+    ran=$(systemctl show -P ExecMainStartTimestampMonotonic "$u")
+    if [[ $after == *"$u"* && $(systemctl show -P Wants pinhole.service) == *"$u"* ]] &&
+        ((ran > 0 && ran <= started_at)); then
+        ok "$u: wanted, ordered before pinhole and ran first ($(awk -v a="$ran" -v b="$started_at" 'BEGIN { printf "%.2f s before", (b - a) / 1e6 }'))"
+    else
+        bad "$u: After has it: $([[ $after == *"$u"* ]] && echo yes || echo no), ran at ${ran:-?} us, pinhole started at $started_at us"
+    fi
+done
+majors=$(awk '$2 == "video4linux" || $2 == "media" { printf "%s %s, ", $2, $1 }' /proc/devices)
+[[ $majors == *video4linux* && $majors == *media* ]] && ok "/proc/devices at the start: ${majors%, }" ||
+    bad "/proc/devices lacks video4linux or media: '$majors'"
+
 # --- frames reach a user in group pinhole ------------------------------------------------
 id alice >/dev/null 2>&1 || useradd -G pinhole alice
 subscriber=$(cat "$ctl/subscriber" 2>/dev/null || echo alice)
@@ -169,12 +188,71 @@ else
     bad "subscribe to the camera added by the reload: $(tail -n 8 "$ctl/subscribe-added.txt")"
 fi
 
-# --- a stalled pipeline is killed by the watchdog and restarted -----------------------------
+# --- a refused reload fails `systemctl reload`; the running config stays -----------------
+# ExecReload=pinhole reload waits for the daemon's answer and exits non-zero on a refusal.
+cp "$config" "$ctl/good.toml"
+refused() { # refused WHAT: systemctl reload must fail, the same process go on with replay1
+    local c pid said
+    c=$(cursor)
+    pid=$(prop MainPID)
+    if systemctl reload pinhole.service 2>"$ctl/reload-refused.txt"; then
+        bad "systemctl reload returned 0 for $1"
+        return
+    fi
+    said=$(journal_since "$c" | grep -E 'reload [0-9]+ refused|reload refused' | tail -n 1 | sed 's/^[^]]*\] [^ ]* [^ ]*: //' | cut -c1-220)
+    if [[ $(prop MainPID) == "$pid" ]] && is_active && [[ -n $said ]] &&
+        camera=replay1 subscribe "$ctl/subscribe-refused.txt"; then
+        ok "systemctl reload failed ($(tr '\n' ' ' <"$ctl/reload-refused.txt" | cut -c1-80)) for $1; same process, replay1 still publishes; the daemon said: $said"
+    else
+        bad "after the refused reload ($1): pid $pid -> $(prop MainPID), $(prop ActiveState), said '$said': $(tail -n 3 "$ctl/subscribe-refused.txt" 2>/dev/null)"
+    fi
+}
+printf '[isp]\ndemosaic = "magic"\n' >>"$config"
+refused "a config that does not load"
+cp "$ctl/light.toml" "$config"
+sed 's#"/srv/pinhole-test/small"#"/srv/pinhole-test/missing"#' "$ctl/reload-add.toml" >>"$config"
+refused "replay1 pointed at a missing recording"
+cp "$ctl/good.toml" "$config"
+if out=$(systemctl reload pinhole.service 2>&1); then
+    ok "systemctl reload of the good config again returns 0"
+else
+    bad "systemctl reload of the good config failed: $out"
+fi
+
+# --- one stalled camera does not stop the watchdog ----------------------------------------
+# replay1's first graph stops making progress after 30 frames: the daemon restarts that graph,
+# replay0 goes on, and the watchdog (3 s) is still pinged: no restart of the service.
 restarts0=$(prop NRestarts)
 c=$(cursor)
 dropin stall <<'EOF'
 [Service]
-Environment=PINHOLE_TEST_STALL_AFTER_FRAMES=30
+Environment=PINHOLE_TEST_STALL_AFTER_FRAMES=30 PINHOLE_TEST_STALL_CAMERAS=replay1
+WatchdogSec=3s
+EOF
+systemctl restart pinhole.service
+pid=$(prop MainPID)
+again() { journalctl -u pinhole.service --no-pager -o cat --after-cursor="$c" CAMERA=replay1 | grep -q 'publishing again'; }
+if wait_for 120 again; then
+    # Two watchdog periods more: a withheld ping would have had the service killed by then.
+    sleep 6
+    st=$(journalctl -u pinhole.service --no-pager -o cat --after-cursor="$c" CAMERA=replay1 | grep -m 1 'stalled:' | cut -c1-160)
+    if [[ $(prop NRestarts) == "$restarts0" && $(prop MainPID) == "$pid" ]] && is_active &&
+        ! journal_since "$c" | grep -q 'Watchdog timeout' && subscribe "$ctl/subscribe-stall.txt"; then
+        ok "one stalled camera: reported and restarted, no watchdog kill (NRestarts $restarts0), replay0 publishes; replay1 said: $st"
+    else
+        bad "one stalled camera: NRestarts $restarts0 -> $(prop NRestarts), pid $pid -> $(prop MainPID): $(journal_since "$c" | tail -n 10)"
+    fi
+else
+    bad "replay1 never published again after its stall: $(journal_since "$c" | tail -n 15)"
+fi
+undrop stall
+
+# --- a hung daemon (its band workers) is killed by the watchdog and restarted ---------------
+restarts0=$(prop NRestarts)
+c=$(cursor)
+dropin hang <<'EOF'
+[Service]
+Environment=PINHOLE_TEST_HANG_BANDS_AFTER_FRAMES=30
 WatchdogSec=3s
 EOF
 systemctl restart pinhole.service
@@ -188,21 +266,21 @@ if wait_for 180 restarted && is_active; then
         t_wd=$(sed -n 's/^\[ *\([0-9.]*\)\].*/\1/p' <<<"$wd")
         # ActiveEnterTimestampMonotonic: when the restarted service became active (READY).
         t_up=$(awk -v us="$(prop ActiveEnterTimestampMonotonic)" 'BEGIN { printf "%.2f", us / 1e6 }')
-        # The daemon's own "stalled: no frame published for ..." line, logged when it stops
-        # pinging (a stall window of at least 2 s after the last frame).
-        st=$(grep -m 1 'stalled:' <<<"$log")
+        # The daemon's own "the band workers have not answered ..." line, logged when it
+        # stops pinging (a probe unanswered for 5 s).
+        st=$(grep -m 1 'band workers have not answered' <<<"$log")
         t_st=$(sed -n 's/^\[ *\([0-9.]*\)\].*/\1/p' <<<"$st")
         ok "watchdog: ${wd#*\]: }; NRestarts $restarts0 -> $(prop NRestarts)"
         [[ -n $st ]] && info "the daemon said: ${st#*\]: }"
-        info "time: restart with the stall hook to watchdog kill $(awk -v a="$t_start" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s (30 frames, then WatchdogSec=3s)"
-        info "time: stall reported -> watchdog kill $(awk -v a="${t_st:-nan}" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s, watchdog kill -> active again $(awk -v a="$t_wd" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s (RestartSec=2s + start to READY), stall reported -> active again $(awk -v a="${t_st:-nan}" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s"
+        info "time: restart with the stall hook to watchdog kill $(awk -v a="$t_start" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s (30 frames, the 5 s probe deadline, then WatchdogSec=3s)"
+        info "time: hang reported -> watchdog kill $(awk -v a="${t_st:-nan}" -v b="$t_wd" 'BEGIN { printf "%.1f", b - a }') s, watchdog kill -> active again $(awk -v a="$t_wd" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s (RestartSec=2s + start to READY), hang reported -> active again $(awk -v a="${t_st:-nan}" -v b="$t_up" 'BEGIN { printf "%.1f", b - a }') s"
     else
         bad "restarted, but no 'Watchdog timeout' in the journal: $log"
     fi
 else
     bad "no watchdog restart within 180 s: NRestarts $(prop NRestarts), $(prop ActiveState): $(journal_since "$c" | tail -n 15)"
 fi
-undrop stall
+undrop hang
 systemctl restart pinhole.service
 wait_for 60 up && ok "active again without the stall hook" || bad "not active after removing the stall hook"
 
