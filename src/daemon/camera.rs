@@ -800,7 +800,7 @@ fn runner(shared: Arc<CameraShared>, ctx: CameraContext) {
     let mut stall_hook = ctx.stall_after_frames.filter(|_| {
         ctx.stall_cameras
             .as_ref()
-            .is_none_or(|list| list.iter().any(|c| *c == name))
+            .is_none_or(|list| list.contains(&name))
     });
     while !shared.stop.load(Ordering::Relaxed) {
         shared.restart.store(false, Ordering::Relaxed);
