@@ -510,8 +510,10 @@ impl CameraShared {
         };
         let running = self.running.lock().map(|r| r.is_some()).unwrap_or(false);
         if let Some(why) = needs_new_stream(&old, &new) {
-            if !running || self.is_hung() {
-                // Nothing runs that the new config could break: the next attempt uses it.
+            if !running || self.is_hung() || self.state() == SourceState::Waiting {
+                // Nothing publishes that the new config could break (a camera waiting for its
+                // device must not have the reload refused because it is unplugged): the next
+                // attempt uses it.
                 return restart(format!("{why}; not streaming, the next start uses it"));
             }
             if can_open_beside(&old, &new) {
@@ -679,6 +681,14 @@ fn open(cfg: &Config, name: &str, ctx: &CameraContext) -> Result<Opened> {
             "not set: name a recording to replay or configure [source.v4l2]",
         )
     })?;
+    // Said plainly: this is what STATUS= shows for the camera.
+    if !path.exists() {
+        return Err(crate::error::Error::Invalid(format!(
+            "recording {} not found (source.path): record one with `pinhole record` or fix \
+             the path",
+            path.display()
+        )));
+    }
     let prepared = crate::app::prepare_replay(cfg, &path, ctx.frames)?;
     Ok(Opened {
         plan: prepared.plan,
