@@ -1,9 +1,12 @@
 #!/usr/bin/env bash
 # pinhole.service under a real systemd: boots Debian 12 (systemd 252 as PID 1) in qemu (TCG),
 # installs the .deb with dpkg inside, and runs tools/systemd/guest-test.sh there: the unit reaches
-# READY, a user in group pinhole reads frames, `systemctl reload` is applied, a stalled pipeline
-# is killed by the watchdog and restarted, the sandbox kills nothing and a stop is clean,
-# systemd-analyze verify/security pass against the installed unit. Run as root (debootstrap,
+# READY (after modprobe@videodev/mc), a user in group pinhole reads frames, `systemctl reload` is
+# applied and returns 0, a refused one (a config that does not load, a camera pointed at a
+# missing recording) returns non-zero with the old config still running, one stalled camera is
+# restarted without a watchdog kill, hung band workers get the daemon killed by the watchdog and
+# restarted, the sandbox kills nothing and a stop is clean, systemd-analyze verify/security pass
+# against the installed unit. Run as root (debootstrap,
 # file ownership in the image) from anywhere in the repository.
 #
 # usage: vm-test.sh [--deb FILE] [--timeout S] [--smp N] [--mem M] [--console] [--keep]
