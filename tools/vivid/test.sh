@@ -77,6 +77,8 @@ set -u
 w=$work
 cd \$w
 pinhole cameras --devices >devices.txt 2>&1; echo \$? >devices.rc
+# vivid's on-screen text would cover the bars the DNG check looks for (the setting stays).
+v4l2-ctl -d /dev/video0 -c osd_text_mode=2
 pinhole record --device /dev/video0 --format RG12 --size 320x180 --fps 15 --frames 20 -o rec >record.txt 2>&1; echo \$? >record.rc
 pinhole replay rec --json >replay.json 2>replay.err; echo \$? >replay.rc
 # A disk that fills mid-recording: a 600 KiB tmpfs holds a handful of frames.
