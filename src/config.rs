@@ -230,6 +230,9 @@ pub struct V4l2Config {
     /// several (`"Sensor B"`, `"imx219 10-0010"`; a prefix of the name is enough). Default: the
     /// one the enabled links lead to, else the first found.
     pub sensor: Option<String>,
+    /// The sensor's colour matrix, XYZ (D65) to camera RGB, nine numbers row by row (DNG's
+    /// ColorMatrix1): overrides the sensor table's, and gives an unknown sensor one.
+    pub color_matrix: Option<Vec<f32>>,
     /// RAW sensors with 16-bit containers (RG10, RG12, Y10, ...): where the sample sits in
     /// the word. `lsb` is V4L2's definition; `msb` is what NVIDIA Jetson's VI writes (sample in
     /// the high bits, low bits a copy), read shifted down to the sensor's bit depth.
@@ -266,6 +269,7 @@ impl Default for V4l2Config {
             gain_unity: None,
             auto_exposure: true,
             sensor: None,
+            color_matrix: None,
             sample_alignment: SampleAlignment::Lsb,
             stall_frames: 10,
         }
@@ -345,6 +349,14 @@ impl V4l2Config {
         if let Some(g) = self.gain_unity {
             if !(g.is_finite() && g > 0.0) {
                 return Err(Error::config("source.v4l2.gain_unity", "must be positive"));
+            }
+        }
+        if let Some(m) = &self.color_matrix {
+            if m.len() != 9 || !m.iter().all(|v| v.is_finite()) {
+                return Err(Error::config(
+                    "source.v4l2.color_matrix",
+                    "give nine numbers, XYZ (D65) to camera row by row (DNG's ColorMatrix1)",
+                ));
             }
         }
         if self.stall_frames > 10_000 {

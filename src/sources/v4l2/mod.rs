@@ -429,7 +429,11 @@ impl V4l2Source {
                 &SensorOverride {
                     black_level: (self.cfg.black_level > 0.0).then_some(self.cfg.black_level),
                     gain_law: self.cfg.gain_unity.map(GainLaw::linear),
-                    color_matrix: None,
+                    color_matrix: self
+                        .cfg
+                        .color_matrix
+                        .as_deref()
+                        .and_then(|m| <[f32; 9]>::try_from(m).ok()),
                 },
             )
         });
@@ -439,7 +443,7 @@ impl V4l2Source {
         let fmt = device::stream_format(&pix, &self.camera, black)?;
         let mut fmt = align_samples(fmt, self.cfg.sample_alignment);
         if let (Some(l), StreamFormat::Raw { meta, .. }) = (&laws, &mut fmt) {
-            if l.model.is_some() {
+            if l.model.is_some() || self.cfg.color_matrix.is_some() {
                 meta.color_matrices = vec![l.frame_color_matrix()];
             }
         }
