@@ -24,11 +24,7 @@ const RAW0: &str = "/dev/video0";
 const SENSOR_A: &str = "/dev/v4l-subdev0";
 
 fn in_vm() -> bool {
-    if std::env::var_os("PINHOLE_VIMC").is_some() {
-        return true;
-    }
-    eprintln!("not run: needs the vimc driver (tools/vivid/vimc-test.sh runs it in a VM)");
-    false
+    live_common::in_vm("PINHOLE_VIMC", "vimc", "tools/vivid/vimc-test.sh")
 }
 
 /// vimc's state after loading: the sensor at RGB888 and the node at RGB24, which cannot

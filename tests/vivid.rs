@@ -31,11 +31,7 @@ const SINGLE: &str = "platform:vivid-000/vivid-000-vid-cap";
 const MULTI: &str = "platform:vivid-001/vivid-001-vid-cap";
 
 fn in_vm() -> bool {
-    if std::env::var_os("PINHOLE_VIVID").is_some() {
-        return true;
-    }
-    eprintln!("not run: needs the vivid driver (tools/vivid/test.sh runs it in a VM)");
-    false
+    live_common::in_vm("PINHOLE_VIVID", "vivid", "tools/vivid/test.sh")
 }
 
 /// A camera config that also puts back every control a test changes (vivid keeps them).

@@ -16,6 +16,16 @@ use pinhole::sources::buffer::StreamFormat;
 use pinhole::sources::v4l2::V4l2Source;
 use pinhole::sources::{Captured, FrameSource, Pixels, SourceFrame};
 
+/// Whether the VM script that loads `driver` runs this binary (it sets `var`); elsewhere the
+/// tests say they were not run and return.
+pub fn in_vm(var: &str, driver: &str, script: &str) -> bool {
+    if std::env::var_os(var).is_some() {
+        return true;
+    }
+    eprintln!("not run: needs the {driver} driver ({script} runs it in a VM)");
+    false
+}
+
 pub fn quiet() -> Arc<dyn Fn(&str) + Send + Sync> {
     Arc::new(|line: &str| eprintln!("source: {line}"))
 }

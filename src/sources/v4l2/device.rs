@@ -41,13 +41,18 @@ fn node_name(path: &Path) -> Option<String> {
 
 /// `/dev/video*`, in numeric order.
 fn video_nodes() -> Vec<PathBuf> {
+    dev_nodes("video")
+}
+
+/// `/dev/<prefix>N` nodes, in numeric order.
+pub fn dev_nodes(prefix: &str) -> Vec<PathBuf> {
     let mut nodes: Vec<(u32, PathBuf)> = std::fs::read_dir("/dev")
         .into_iter()
         .flatten()
         .flatten()
         .filter_map(|e| {
             let name = e.file_name().into_string().ok()?;
-            let n = name.strip_prefix("video")?.parse::<u32>().ok()?;
+            let n = name.strip_prefix(prefix)?.parse::<u32>().ok()?;
             Some((n, e.path()))
         })
         .collect();

@@ -473,18 +473,7 @@ pub fn pixel_formats_from_code(fd: i32, buf_type: u32, code: u32) -> io::Result<
 
 /// `/dev/media*`, in numeric order.
 pub fn media_nodes() -> Vec<PathBuf> {
-    let mut nodes: Vec<(u32, PathBuf)> = std::fs::read_dir("/dev")
-        .into_iter()
-        .flatten()
-        .flatten()
-        .filter_map(|e| {
-            let name = e.file_name().into_string().ok()?;
-            let n = name.strip_prefix("media")?.parse::<u32>().ok()?;
-            Some((n, e.path()))
-        })
-        .collect();
-    nodes.sort();
-    nodes.into_iter().map(|(_, p)| p).collect()
+    super::device::dev_nodes("media")
 }
 
 /// A char device's (major, minor).

@@ -741,14 +741,7 @@ impl V4l2Source {
             sleep_unless(stop, RESCAN);
         }
         self.last_try = Some(Instant::now());
-        let node = match &self.id {
-            Some(id) => device::find_by_id(id),
-            None => self
-                .cfg
-                .device
-                .as_deref()
-                .and_then(|p| device::open(p).ok()),
-        };
+        let node = self.find_node();
         let Some(node) = node else { return };
         match self.start(node, false) {
             Ok(c) => {
@@ -829,18 +822,23 @@ impl V4l2Source {
 
     /// Closes the stalled camera and opens it again, as a reconnect does; if it is not there
     /// or not usable, the source goes on looking for it as after a loss.
-    fn reopen_stalled(&mut self) {
-        if let Some(c) = self.conn.take() {
-            c.ring.stop();
-        }
-        let node = match &self.id {
+    /// The camera's node now: by its stable id once it has been opened, else by path.
+    fn find_node(&self) -> Option<Node> {
+        match &self.id {
             Some(id) => device::find_by_id(id),
             None => self
                 .cfg
                 .device
                 .as_deref()
                 .and_then(|p| device::open(p).ok()),
-        };
+        }
+    }
+
+    fn reopen_stalled(&mut self) {
+        if let Some(c) = self.conn.take() {
+            c.ring.stop();
+        }
+        let node = self.find_node();
         let Some(node) = node else {
             self.lose("the stalled camera is gone".into());
             return;
