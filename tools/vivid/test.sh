@@ -101,6 +101,21 @@ echo 'this is = not toml [' >>reload.toml
 kill -HUP \$pid
 sleep 1
 wait \$pid; echo \$? >reload.rc
+# A reload that needs a new stream on the same device: a format vivid does not have is
+# refused by \`pinhole reload\` (exit status non-zero) and the camera goes on with its running
+# config; a format it has is applied on a new stream.
+cp raw.toml stream.toml
+sed -i 's/camera = "raw"/camera = "stream"/' stream.toml
+pinhole run --config stream.toml --frames 600 >run-stream.txt 2>&1 &
+pid=\$!
+sleep 3
+sed -i 's/format = "RG10"/format = "MJPG"/' stream.toml
+pinhole reload --pid \$pid >reload-bad.txt 2>&1; echo \$? >reload-bad.rc
+pinhole subscribe stream --count 3 --save sub-stream-old >sub-stream-old.txt 2>&1; echo \$? >sub-stream-old.rc
+sed -i 's/format = "MJPG"/format = "RG12"/' stream.toml
+pinhole reload --pid \$pid >reload-good.txt 2>&1; echo \$? >reload-good.rc
+pinhole subscribe stream --count 3 --save sub-stream-new >sub-stream-new.txt 2>&1; echo \$? >sub-stream-new.rc
+kill \$pid; wait \$pid
 for cam in raw yuyv nv12; do
     pinhole run --config \$cam.toml --frames 150 >run-\$cam.txt 2>&1 &
     sleep 4
@@ -161,6 +176,12 @@ if [[ $(rc reload) == 0 ]] && grep -q 'brightness: 50' "$work/reload-brightness.
     ok "SIGHUP applied a changed control while streaming and refused a broken config, the run went on"
 else
     bad "reload: rc $(rc reload): $(cat "$work/reload-brightness.txt" "$work/run-reload.txt" 2>/dev/null | head -c 800)"
+fi
+if [[ $(rc reload-bad) != 0 && $(rc sub-stream-old) == 0 && $(rc reload-good) == 0 && $(rc sub-stream-new) == 0 ]] &&
+    grep -qi 'refused' "$work/reload-bad.txt"; then
+    ok "reload on the same device: MJPG refused ($(head -c 200 "$work/reload-bad.txt" | tr '\n' ' ')), frames went on; RG12 applied on a new stream"
+else
+    bad "same-device reload: bad rc $(rc reload-bad), good rc $(rc reload-good), subscribe $(rc sub-stream-old)/$(rc sub-stream-new): $(cat "$work/reload-bad.txt" "$work/reload-good.txt" "$work/run-stream.txt" 2>/dev/null | head -c 1500)"
 fi
 echo "---- run reports"
 cat "$work"/run-*.txt 2>/dev/null | grep -E 'graph ended|camera ' || true
