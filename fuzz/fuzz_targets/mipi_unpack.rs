@@ -6,12 +6,16 @@
 use libfuzzer_sys::fuzz_target;
 use pinhole::frame::{BayerPattern, Packing, RawImage, RawMeta, SampleLayout, Samples};
 
-const PACKINGS: [Packing; 5] = [
+const PACKINGS: [Packing; 8] = [
     Packing::U8,
     Packing::U16Le,
     Packing::Mipi10,
     Packing::Mipi12,
     Packing::Mipi14,
+    // 16-bit words with the sample in the high bits (Jetson VI's RAW10/12).
+    Packing::U16LeMsb { bits: 10 },
+    Packing::U16LeMsb { bits: 12 },
+    Packing::U16LeMsb { bits: 14 },
 ];
 
 /// Samples read one by one per input (the rest is covered by whole rows).
