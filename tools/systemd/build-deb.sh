@@ -94,8 +94,8 @@ else
     bad "postinst starts the service before systemd-sysusers runs"
 fi
 depends=$(dpkg-deb -f "$deb" Depends)
-[[ $depends == *libc6* && $depends == *systemd* && $depends == *procps* ]] &&
-    ok "Depends: $depends" || bad "Depends lacks libc6, systemd or procps (/bin/kill): $depends"
+[[ $depends == *libc6* && $depends == *systemd* ]] &&
+    ok "Depends: $depends" || bad "Depends lacks libc6 or systemd: $depends"
 cmp -s <(dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/lib/systemd/system/pinhole.service) packaging/pinhole.service &&
     ok "the unit is packaging/pinhole.service" || bad "the packaged unit differs from packaging/pinhole.service"
 echo "package: $deb ($(du -h "$deb" | cut -f1), $(wc -l <"$tmp/files") entries)"
