@@ -290,6 +290,9 @@ pub enum BusKind {
     /// Developed formats a sensor or bridge may send (RGB888, YUYV): the video node turns them
     /// into a V4L2 pixel format pinhole converts without the RAW stages.
     Developed,
+    /// Named for listings only, never chosen: compressed Bayer (A-law, DPCM) and bus-specific
+    /// serialisations of RGB.
+    Other,
 }
 
 /// A media-bus format code (`MEDIA_BUS_FMT_*`).
@@ -338,7 +341,23 @@ pub const BUS_FORMATS: &[BusFormat] = &[
     bus(0x202e, "Y16_1X16", mono(16)),
     bus(0x100a, "RGB888_1X24", BusKind::Developed),
     bus(0x1013, "BGR888_1X24", BusKind::Developed),
-    bus(0x1016, "RGB888_1X32_PADHI", BusKind::Developed),
+    bus(0x100f, "RGB888_1X32_PADHI", BusKind::Developed),
+    bus(0x1014, "GBR888_1X24", BusKind::Other),
+    bus(0x101b, "BGR888_3X8", BusKind::Other),
+    bus(0x101c, "RGB888_3X8", BusKind::Other),
+    bus(0x100b, "RGB888_2X12_BE", BusKind::Other),
+    bus(0x100c, "RGB888_2X12_LE", BusKind::Other),
+    bus(0x1011, "RGB888_1X7X4_SPWG", BusKind::Other),
+    bus(0x1012, "RGB888_1X7X4_JEIDA", BusKind::Other),
+    bus(0x100d, "ARGB8888_1X32", BusKind::Other),
+    bus(0x3015, "SBGGR10_ALAW8_1X8", BusKind::Other),
+    bus(0x3016, "SGBRG10_ALAW8_1X8", BusKind::Other),
+    bus(0x3017, "SGRBG10_ALAW8_1X8", BusKind::Other),
+    bus(0x3018, "SRGGB10_ALAW8_1X8", BusKind::Other),
+    bus(0x300b, "SBGGR10_DPCM8_1X8", BusKind::Other),
+    bus(0x300c, "SGBRG10_DPCM8_1X8", BusKind::Other),
+    bus(0x3009, "SGRBG10_DPCM8_1X8", BusKind::Other),
+    bus(0x300d, "SRGGB10_DPCM8_1X8", BusKind::Other),
     bus(0x2006, "UYVY8_2X8", BusKind::Developed),
     bus(0x2008, "YUYV8_2X8", BusKind::Developed),
     bus(0x200f, "UYVY8_1X16", BusKind::Developed),
@@ -351,6 +370,18 @@ const fn bus(code: u32, name: &'static str, kind: BusKind) -> BusFormat {
 
 pub fn bus_format(code: u32) -> Option<&'static BusFormat> {
     BUS_FORMATS.iter().find(|b| b.code == code)
+}
+
+/// Whether two bus codes are both RAW or both developed: an entity whose source pad is in
+/// the same family as its sink passes the stream through (a CSI-2 receiver sends on the
+/// Bayer order and depth it receives, whatever its pad said before); one whose families
+/// differ converts (a debayer) and keeps its own code. Unknown codes are no family.
+pub fn same_family(a: u32, b: u32) -> bool {
+    matches!(
+        (bus_format(a).map(|f| f.kind), bus_format(b).map(|f| f.kind)),
+        (Some(BusKind::Raw(..)), Some(BusKind::Raw(..)))
+            | (Some(BusKind::Developed), Some(BusKind::Developed))
+    )
 }
 
 /// A bus code by name, with or without `MEDIA_BUS_FMT_` (`SRGGB10_1X10`), for config and
@@ -551,6 +582,12 @@ mod tests {
             pixel_formats_for(0x100a).is_empty(),
             "RGB888 is no RAW format"
         );
+        // A receiver left at 8-bit BGGR passes 10-bit RGGB on; a debayer (Bayer in, RGB888
+        // out) keeps its own code.
+        assert!(same_family(0x3001, 0x300f));
+        assert!(!same_family(0x100a, 0x300f));
+        assert!(!same_family(0x3015, 0x300f), "A-law Bayer is not read");
+        assert_eq!(bus_name(0x100f), "RGB888_1X32_PADHI");
     }
 
     #[test]

@@ -333,7 +333,7 @@ impl MediaPipeline {
                     })
                     .collect(),
                 (BusKind::Raw(..), None) => mc::pixel_formats_for(o.code),
-                (BusKind::Developed, None) => Vec::new(),
+                (BusKind::Developed | BusKind::Other, None) => Vec::new(),
             };
             pairs.extend(fourccs.into_iter().map(|f| (o.code, f)));
         }
@@ -493,9 +493,7 @@ impl MediaPipeline {
             // A pass-through entity (a CSI-2 receiver) must send what it receives; one that
             // converts (a debayer) keeps its own code but takes the size.
             let want = PadFormat {
-                code: if mc::bus_format(now.code).map(|b| b.kind)
-                    == mc::bus_format(f.code).map(|b| b.kind)
-                {
+                code: if mc::same_family(now.code, f.code) {
                     f.code
                 } else {
                     now.code
