@@ -326,6 +326,7 @@ fn scrape_while_frames_flow() {
         ("pinhole_capture_to_publish_seconds", "histogram"),
         ("pinhole_subscribers", "gauge"),
         ("pinhole_reconnects_total", "counter"),
+        ("pinhole_stream_restarts_total", "counter"),
         ("pinhole_camera_up", "gauge"),
         ("pinhole_camera_state", "gauge"),
     ] {

@@ -284,6 +284,19 @@ impl CameraShared {
             .unwrap_or(0)
     }
 
+    /// Times the live source restarted a stream that stopped delivering.
+    pub fn stream_restarts(&self) -> u64 {
+        self.running
+            .lock()
+            .ok()
+            .and_then(|r| {
+                r.as_ref()
+                    .and_then(|r| r.source_status.as_ref())
+                    .map(|s| s.restarts.load(Ordering::Relaxed))
+            })
+            .unwrap_or(0)
+    }
+
     pub fn reason(&self) -> String {
         if let Ok(r) = self.running.lock() {
             if let Some(st) = r.as_ref().and_then(|r| r.source_status.as_ref()) {

@@ -755,6 +755,8 @@ struct StatusOut {
     frames: u64,
     /// The source's reconnect count last seen (it restarts at 0 with a new source).
     reconnects: u64,
+    /// The same for the source's stream restarts.
+    stream_restarts: u64,
 }
 
 /// Refreshes every camera's status service (`pinhole cameras` reads it).
@@ -778,6 +780,7 @@ fn publish_status(
             },
             frames,
             reconnects: 0,
+            stream_restarts: 0,
         });
         let fps = if dt > 0.0 {
             frames.saturating_sub(entry.frames) as f64 / dt
@@ -812,6 +815,11 @@ fn publish_status(
             m.reconnect();
         }
         entry.reconnects = reconnects;
+        let restarts = s.stream_restarts();
+        for _ in entry.stream_restarts.min(restarts)..restarts {
+            m.stream_restart();
+        }
+        entry.stream_restarts = restarts;
     }
 }
 

@@ -262,6 +262,7 @@ struct Families {
     latency: HistogramFamily<CameraLabel>,
     subscribers: Family<CameraLabel, Gauge>,
     reconnects: Family<CameraLabel, Counter>,
+    stream_restarts: Family<CameraLabel, Counter>,
     up: Family<CameraLabel, Gauge>,
     state: Family<StateLabels, Gauge>,
 }
@@ -290,6 +291,7 @@ impl Metrics {
             latency: Family::new_with_constructor(latency_histogram),
             subscribers: Family::default(),
             reconnects: Family::default(),
+            stream_restarts: Family::default(),
             up: Family::default(),
             state: Family::default(),
         };
@@ -344,6 +346,11 @@ impl Metrics {
             f.reconnects.clone(),
         );
         registry.register(
+            "stream_restarts",
+            "Times the camera's source restarted a stream that stopped delivering",
+            f.stream_restarts.clone(),
+        );
+        registry.register(
             "camera_up",
             "1 while the camera is streaming, else 0",
             f.up.clone(),
@@ -391,6 +398,7 @@ impl Metrics {
         f.latency.remove(&one);
         f.subscribers.remove(&one);
         f.reconnects.remove(&one);
+        f.stream_restarts.remove(&one);
         f.up.remove(&one);
         for reason in DropReason::ALL {
             f.dropped.remove(&ReasonLabels {
@@ -447,6 +455,7 @@ pub struct CameraMetrics {
     latency: Histogram,
     subscribers: Gauge,
     reconnects: Counter,
+    stream_restarts: Counter,
     up: Gauge,
     state: [Gauge; CameraState::ALL.len()],
 }
@@ -482,6 +491,7 @@ impl CameraMetrics {
             latency: f.latency.get_or_create_owned(&one),
             subscribers: f.subscribers.get_or_create_owned(&one),
             reconnects: f.reconnects.get_or_create_owned(&one),
+            stream_restarts: f.stream_restarts.get_or_create_owned(&one),
             up: f.up.get_or_create_owned(&one),
             state: CameraState::ALL.map(|state| {
                 f.state.get_or_create_owned(&StateLabels {
@@ -529,6 +539,11 @@ impl CameraMetrics {
     /// The camera came back after it was lost.
     pub fn reconnect(&self) {
         self.reconnects.inc();
+    }
+
+    /// The source restarted a stream that stopped delivering.
+    pub fn stream_restart(&self) {
+        self.stream_restarts.inc();
     }
 
     /// A scrape that races this call may see the old and the new state both at 1 (or neither)

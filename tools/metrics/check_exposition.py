@@ -29,6 +29,7 @@ FAMILIES = {
     "pinhole_capture_to_publish_seconds": "histogram",
     "pinhole_subscribers": "gauge",
     "pinhole_reconnects": "counter",
+    "pinhole_stream_restarts": "counter",
     "pinhole_camera_up": "gauge",
     "pinhole_camera_state": "gauge",
 }

@@ -317,7 +317,8 @@ impl MediaPipeline {
         let current = media::get_pad_format(self.sensor().fd(), self.sensor_pad()).ok();
         let mut pairs: Vec<(u32, u32)> = Vec::new(); // (bus code, fourcc)
         for o in &offer {
-            let Some(b) = mc::bus_format(o.code) else {
+            // Compressed Bayer and bus serialisations are listed, never chosen.
+            let Some(b) = mc::bus_format(o.code).filter(|b| b.kind != BusKind::Other) else {
                 continue;
             };
             let from_node = media::pixel_formats_from_code(video_fd, buf_type, o.code)
@@ -636,7 +637,17 @@ impl MediaPipeline {
                 let node = t
                     .devnode_of_entity(e.id)
                     .and_then(|(a, b)| media::devnode_path(a, b));
-                let sd = self.subdev_of(e.id);
+                // Every sub-device's pads, also those off the chain (read only: G_FMT).
+                let other = match (self.subdev_of(e.id), &node) {
+                    (None, Some(n)) if e.function != mc::FUNCTION_IO_V4L => {
+                        media::open_node(n).ok()
+                    }
+                    _ => None,
+                };
+                let fd = self
+                    .subdev_of(e.id)
+                    .map(Subdev::fd)
+                    .or(other.as_ref().map(AsRawFd::as_raw_fd));
                 let mut pads: Vec<(u32, u32, Option<PadFormat>)> = t
                     .pads
                     .iter()
@@ -645,7 +656,7 @@ impl MediaPipeline {
                         (
                             p.index,
                             p.flags,
-                            sd.and_then(|s| media::get_pad_format(s.fd(), p.index).ok()),
+                            fd.and_then(|fd| media::get_pad_format(fd, p.index).ok()),
                         )
                     })
                     .collect();
