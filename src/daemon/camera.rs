@@ -273,26 +273,23 @@ impl CameraShared {
 
     /// Times the live source found its device again after losing it.
     pub fn reconnects(&self) -> u64 {
-        self.running
-            .lock()
-            .ok()
-            .and_then(|r| {
-                r.as_ref()
-                    .and_then(|r| r.source_status.as_ref())
-                    .map(|s| s.reconnects.load(Ordering::Relaxed))
-            })
-            .unwrap_or(0)
+        self.source_count(|s| &s.reconnects)
     }
 
     /// Times the live source restarted a stream that stopped delivering.
     pub fn stream_restarts(&self) -> u64 {
+        self.source_count(|s| &s.restarts)
+    }
+
+    /// One of the running source's counters (0 without a live source).
+    fn source_count(&self, which: impl Fn(&SourceStatus) -> &AtomicU64) -> u64 {
         self.running
             .lock()
             .ok()
             .and_then(|r| {
                 r.as_ref()
                     .and_then(|r| r.source_status.as_ref())
-                    .map(|s| s.restarts.load(Ordering::Relaxed))
+                    .map(|s| which(s).load(Ordering::Relaxed))
             })
             .unwrap_or(0)
     }
