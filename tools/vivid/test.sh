@@ -14,21 +14,13 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 repo=$(cd "$here/../.." && pwd)
 cd "$repo"
 
-failures=0
-ok() { printf 'ok   - %s\n' "$*"; }
-bad() {
-    printf 'FAIL - %s\n' "$*"
-    failures=$((failures + 1))
-}
+# shellcheck source=checks.sh
+. "$here/checks.sh"
 
 echo "== building with --features v4l2"
 cargo build --features v4l2 --bin pinhole
-cargo test --features v4l2 --test vivid --no-run --message-format=json >target/vivid-build.json
-test_bin=$(sed -n 's/.*"executable":"\([^"]*vivid-[0-9a-f]*\)".*/\1/p' target/vivid-build.json | tail -n 1)
-[[ -x $test_bin ]] || { echo "no vivid test binary built"; exit 1; }
-cargo test --features v4l2 --test vivid_alloc --no-run --message-format=json >target/vivid-alloc-build.json
-alloc_bin=$(sed -n 's/.*"executable":"\([^"]*vivid_alloc-[0-9a-f]*\)".*/\1/p' target/vivid-alloc-build.json | tail -n 1)
-[[ -x $alloc_bin ]] || { echo "no vivid_alloc test binary built"; exit 1; }
+test_bin=$(test_binary vivid)
+alloc_bin=$(test_binary vivid_alloc)
 
 "$here/prepare.sh" -q
 
@@ -186,9 +178,4 @@ fi
 echo "---- run reports"
 cat "$work"/run-*.txt 2>/dev/null | grep -E 'graph ended|camera ' || true
 
-if [[ $failures == 0 ]]; then
-    echo "vivid: all checks passed"
-else
-    echo "vivid: $failures check(s) failed"
-    exit 1
-fi
+finish vivid

@@ -15,18 +15,12 @@ here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
 repo=$(cd "$here/../.." && pwd)
 cd "$repo"
 
-failures=0
-ok() { printf 'ok   - %s\n' "$*"; }
-bad() {
-    printf 'FAIL - %s\n' "$*"
-    failures=$((failures + 1))
-}
+# shellcheck source=checks.sh
+. "$here/checks.sh"
 
 echo "== building with --features v4l2"
 cargo build --features v4l2 --bin pinhole
-cargo test --features v4l2 --test vimc --no-run --message-format=json >target/vimc-build.json
-test_bin=$(sed -n 's/.*"executable":"\([^"]*vimc-[0-9a-f]*\)".*/\1/p' target/vimc-build.json | tail -n 1)
-[[ -x $test_bin ]] || { echo "no vimc test binary built"; exit 1; }
+test_bin=$(test_binary vimc)
 
 "$here/prepare.sh" -q --vimc
 
@@ -119,9 +113,4 @@ if [[ -f tools/dng/check.py && ${#dngs[@]} -gt 0 ]]; then
     fi
 fi
 
-if [[ $failures == 0 ]]; then
-    echo "vimc: all checks passed"
-else
-    echo "vimc: $failures check(s) failed"
-    exit 1
-fi
+finish vimc
