@@ -11,7 +11,7 @@ mod live_common;
 use std::os::fd::AsRawFd;
 use std::path::Path;
 
-use live_common::{check_bars, check_bars_order, develop, next, quiet};
+use live_common::{check_bars, check_bars_order, develop, next, quiet, settled};
 use pinhole::config::{ControlValue, V4l2Config};
 use pinhole::frame::SampleLayout;
 use pinhole::sources::buffer::StreamFormat;
@@ -123,10 +123,7 @@ fn every_bayer_format_streams_from_the_default_state_with_the_bars_in_order() {
             mc::bus_name(pad.code)
         );
         assert_eq!((pad.width, pad.height), (640, 480));
-        let mut c = next(&mut src);
-        for _ in 0..2 {
-            c = next(&mut src);
-        }
+        let c = settled(&mut src);
         check_bars(&develop(&src, &c), &format!("vimc {name}"));
     }
 }
@@ -152,10 +149,7 @@ fn without_a_format_the_deepest_raw_format_is_chosen_at_the_sensors_size() {
         meta.bits_per_sample, 12,
         "vimc's deepest Bayer format is 12-bit"
     );
-    let mut c = next(&mut src);
-    for _ in 0..2 {
-        c = next(&mut src);
-    }
+    let c = settled(&mut src);
     check_bars(&develop(&src, &c), "vimc default");
 }
 
@@ -193,10 +187,7 @@ fn sensor_controls_are_set_read_back_and_a_flip_mirrors_the_bars() {
         *layout,
         SampleLayout::Cfa(pinhole::frame::BayerPattern::Rggb)
     );
-    let mut c = next(&mut src);
-    for _ in 0..2 {
-        c = next(&mut src);
-    }
+    let c = settled(&mut src);
     check_bars_order(&develop(&src, &c), "vimc hflip", true);
     // A change while streaming reaches the sub-device too.
     src.controls()

@@ -25,7 +25,7 @@ use pinhole::sources::v4l2::{device, ioctl, V4l2Source};
 use pinhole::sources::{Captured, FrameSource, Pixels};
 
 mod live_common;
-use live_common::{check_bars, develop, next, next_by, plain_isp, quiet, Deadline};
+use live_common::{check_bars, develop, next, next_by, plain_isp, quiet, settled, Deadline};
 
 const SINGLE: &str = "platform:vivid-000/vivid-000-vid-cap";
 const MULTI: &str = "platform:vivid-001/vivid-001-vid-cap";
@@ -113,11 +113,7 @@ fn every_bayer_depth_and_order_develops_to_the_colour_bars_on_both_node_kinds() 
                 quiet(),
             )
             .unwrap_or_else(|e| panic!("{id} {name}: {e}"));
-            // The first frames may predate the format change in some drivers: take the third.
-            let mut c = next(&mut src);
-            for _ in 0..2 {
-                c = next(&mut src);
-            }
+            let c = settled(&mut src);
             check_bars(&develop(&src, &c), &format!("{id} {name}"));
         }
     }

@@ -98,6 +98,14 @@ pub fn next(src: &mut V4l2Source) -> Captured {
     )
 }
 
+/// The third frame of a stream just started: the first ones may predate the format change in
+/// some drivers.
+pub fn settled(src: &mut V4l2Source) -> Captured {
+    let _ = next(src);
+    let _ = next(src);
+    next(src)
+}
+
 /// The ISP with every colour stage off: demosaiced values at the sensor's scale, 8-bit out.
 pub fn plain_isp() -> IspConfig {
     let mut isp = IspConfig {
