@@ -209,6 +209,23 @@ fn camera_table(name: &str, rec: &Path, extra: &str) -> String {
     )
 }
 
+/// A camera name no other test process uses (the iceoryx2 services are machine-wide).
+fn unique(tag: &str) -> String {
+    format!("{tag}{}", std::process::id())
+}
+
+/// Writes `dir/pinhole.toml`: the defaults, `top` (more sections), then a `[[camera]]` table
+/// per (name, recording, extra keys).
+fn write_config(dir: &Path, top: &str, cameras: &[(&str, &Path, &str)]) -> PathBuf {
+    let cfg = dir.join("pinhole.toml");
+    let tables: String = cameras
+        .iter()
+        .map(|(name, rec, extra)| camera_table(name, rec, extra))
+        .collect();
+    std::fs::write(&cfg, format!("{DEFAULTS}{top}{tables}")).unwrap();
+    cfg
+}
+
 const DEFAULTS: &str = "[source]\npacing = \"fixed\"\nrate = 30.0\nloop = true\n\
                         [isp]\ndemosaic = \"bilinear\"\n[graph]\nthreads = 1\n";
 
@@ -216,11 +233,7 @@ const DEFAULTS: &str = "[source]\npacing = \"fixed\"\nrate = 30.0\nloop = true\n
 fn two_cameras_notify_reload_and_stop() {
     let dir = tmpdir("multi");
     let rec = recording(&dir);
-    let (a, b, c) = (
-        format!("svca{}", std::process::id()),
-        format!("svcb{}", std::process::id()),
-        format!("svcc{}", std::process::id()),
-    );
+    let (a, b, c) = (unique("svca"), unique("svcb"), unique("svcc"));
     let cfg = dir.join("pinhole.toml");
     let wb = |gains: &str| format!("[camera.isp]\nwhite_balance = {gains}\n");
     std::fs::write(
@@ -353,20 +366,12 @@ fn two_cameras_notify_reload_and_stop() {
 fn a_missing_recording_is_failed_in_ready_and_the_watchdog_goes_on() {
     let dir = tmpdir("missing");
     let rec = recording(&dir);
-    let (ok, missing) = (
-        format!("svcok{}", std::process::id()),
-        format!("svcmiss{}", std::process::id()),
+    let (ok, missing) = (unique("svcok"), unique("svcmiss"));
+    let cfg = write_config(
+        &dir,
+        "",
+        &[(&ok, &rec, ""), (&missing, &dir.join("not-there"), "")],
     );
-    let cfg = dir.join("pinhole.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "{DEFAULTS}{}{}",
-            camera_table(&ok, &rec, ""),
-            camera_table(&missing, &dir.join("not-there"), "")
-        ),
-    )
-    .unwrap();
     // The camera that cannot be opened is failed, with its reason, in READY's STATUS; it
     // does not hold READY up; the other publishes and the watchdog is pinged.
     let mut svc = Service::start(&dir, &cfg, &[("WATCHDOG_USEC", "1000000")]);
@@ -392,20 +397,8 @@ fn a_missing_recording_is_failed_in_ready_and_the_watchdog_goes_on() {
 fn one_stalled_camera_is_restarted_while_the_watchdog_and_the_others_go_on() {
     let dir = tmpdir("stall");
     let rec = recording(&dir);
-    let (ok, stuck) = (
-        format!("svcgo{}", std::process::id()),
-        format!("svcstuck{}", std::process::id()),
-    );
-    let cfg = dir.join("pinhole.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "{DEFAULTS}{}{}",
-            camera_table(&ok, &rec, ""),
-            camera_table(&stuck, &rec, "")
-        ),
-    )
-    .unwrap();
+    let (ok, stuck) = (unique("svcgo"), unique("svcstuck"));
+    let cfg = write_config(&dir, "", &[(&ok, &rec, ""), (&stuck, &rec, "")]);
     // The hook stalls only `stuck`'s first graph, after 5 frames.
     let mut svc = Service::start(
         &dir,
@@ -458,7 +451,7 @@ fn one_stalled_camera_is_restarted_while_the_watchdog_and_the_others_go_on() {
 fn a_hung_band_pool_withholds_the_watchdog() {
     let dir = tmpdir("hang");
     let rec = recording(&dir);
-    let cam = format!("svchang{}", std::process::id());
+    let cam = unique("svchang");
     let cfg = dir.join("pinhole.toml");
     std::fs::write(&cfg, format!("{DEFAULTS}{}", camera_table(&cam, &rec, ""))).unwrap();
     let mut svc = Service::start(
@@ -495,7 +488,7 @@ fn a_hung_band_pool_withholds_the_watchdog() {
 fn pinhole_reload_answers_applied_and_refused_and_the_camera_goes_on() {
     let dir = tmpdir("reload");
     let rec = recording(&dir);
-    let cam = format!("svcrl{}", std::process::id());
+    let cam = unique("svcrl");
     let cfg = dir.join("pinhole.toml");
     let write = |extra: &str, path: &Path| {
         std::fs::write(
@@ -596,20 +589,12 @@ fn sample(text: &str, series: &str) -> Option<f64> {
 fn metrics_and_cameras_show_both_cameras_while_frames_flow() {
     let dir = tmpdir("metrics");
     let rec = recording(&dir);
-    let (a, b) = (
-        format!("svcma{}", std::process::id()),
-        format!("svcmb{}", std::process::id()),
+    let (a, b) = (unique("svcma"), unique("svcmb"));
+    let cfg = write_config(
+        &dir,
+        "[metrics]\nlisten = \"127.0.0.1:0\"\n",
+        &[(&a, &rec, ""), (&b, &rec, "")],
     );
-    let cfg = dir.join("pinhole.toml");
-    std::fs::write(
-        &cfg,
-        format!(
-            "{DEFAULTS}[metrics]\nlisten = \"127.0.0.1:0\"\n{}{}",
-            camera_table(&a, &rec, ""),
-            camera_table(&b, &rec, "")
-        ),
-    )
-    .unwrap();
     let mut svc = Service::start(&dir, &cfg, &[]);
     let line = svc.line("metrics on http://");
     let addr = line
