@@ -24,7 +24,7 @@ pub const MAX_PLANES: usize = 8;
 ///
 /// # Safety
 /// Only for types for which every field is valid as zero bytes.
-unsafe trait Plain {}
+pub(super) unsafe trait Plain {}
 
 // SAFETY: each of these bindgen structs is integers, integer arrays, unions of those and raw
 // pointers; zero is a valid value of every field (a null pointer included).
@@ -57,7 +57,7 @@ unsafe impl Plain for v4l2_ext_controls {}
 unsafe impl<T: Plain, const N: usize> Plain for [T; N] {}
 
 /// An all-zero V4L2 argument, to fill in before the ioctl.
-fn zeroed<T: Plain>() -> T {
+pub(super) fn zeroed<T: Plain>() -> T {
     // SAFETY: `T: Plain` promises all-zero bytes are a valid `T`.
     unsafe { mem::zeroed() }
 }
@@ -76,7 +76,7 @@ unsafe fn call<T>(fd: c_int, request: vidioc::_IOC_TYPE, arg: &mut T) -> io::Res
     }
 }
 
-fn text(bytes: &[u8]) -> String {
+pub(super) fn text(bytes: &[u8]) -> String {
     let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
     String::from_utf8_lossy(&bytes[..end]).trim().to_string()
 }

@@ -15,6 +15,7 @@ use std::os::fd::AsRawFd;
 use std::os::unix::fs::{FileTypeExt, MetadataExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 
+use super::ioctl::{text, zeroed, Plain};
 use crate::sources::mc::{Entity, Interface, Link, Pad, Topology};
 
 const fn iowr(kind: u8, nr: u8, size: usize) -> u64 {
@@ -170,6 +171,26 @@ const _: () = assert!(mem::size_of::<SubdevFormat>() == 88);
 const _: () = assert!(mem::size_of::<SubdevMbusCodeEnum>() == 48);
 const _: () = assert!(mem::size_of::<SubdevFrameSizeEnum>() == 64);
 
+// SAFETY: each of these is integers and integer arrays only (the topology's array pointers
+// are u64 addresses, not references): all-zero bytes are a valid value.
+unsafe impl Plain for MediaDeviceInfo {}
+// SAFETY: as above.
+unsafe impl Plain for V2Entity {}
+// SAFETY: as above.
+unsafe impl Plain for V2Interface {}
+// SAFETY: as above.
+unsafe impl Plain for V2Pad {}
+// SAFETY: as above.
+unsafe impl Plain for V2Link {}
+// SAFETY: as above.
+unsafe impl Plain for V2Topology {}
+// SAFETY: as above.
+unsafe impl Plain for SubdevFormat {}
+// SAFETY: as above.
+unsafe impl Plain for SubdevMbusCodeEnum {}
+// SAFETY: as above.
+unsafe impl Plain for SubdevFrameSizeEnum {}
+
 const MEDIA_IOC_DEVICE_INFO: u64 = iowr(b'|', 0x00, mem::size_of::<MediaDeviceInfo>());
 const MEDIA_IOC_SETUP_LINK: u64 = iowr(b'|', 0x03, mem::size_of::<LinkDesc>());
 const MEDIA_IOC_G_TOPOLOGY: u64 = iowr(b'|', 0x04, mem::size_of::<V2Topology>());
@@ -198,11 +219,6 @@ unsafe fn call<T>(fd: i32, request: u64, arg: &mut T) -> io::Result<()> {
     }
 }
 
-fn text(bytes: &[u8]) -> String {
-    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
-    String::from_utf8_lossy(&bytes[..end]).trim().to_string()
-}
-
 /// Opens a media or sub-device node read-write, refusing anything that is not a character
 /// device (a path in a config could name a file or a symlink planted elsewhere).
 pub fn open_node(path: &Path) -> io::Result<File> {
@@ -229,8 +245,7 @@ pub struct MediaInfo {
 }
 
 pub fn device_info(fd: i32) -> io::Result<MediaInfo> {
-    // SAFETY: plain data; all-zero is a valid value.
-    let mut i: MediaDeviceInfo = unsafe { mem::zeroed() };
+    let mut i: MediaDeviceInfo = zeroed();
     // SAFETY: the request's own structure.
     unsafe { call(fd, MEDIA_IOC_DEVICE_INFO, &mut i)? };
     Ok(MediaInfo {
@@ -248,8 +263,8 @@ const MAX_OBJECTS: u32 = 4096;
 /// many objects there are; a graph that changed in between (hot-plug) is read again.
 pub fn topology(fd: i32) -> io::Result<Topology> {
     for _ in 0..4 {
-        // SAFETY: plain data; null pointers with zero counts ask for the counts only.
-        let mut t: V2Topology = unsafe { mem::zeroed() };
+        // Null pointers with zero counts ask for the counts only.
+        let mut t: V2Topology = zeroed();
         // SAFETY: the request's own structure.
         unsafe { call(fd, MEDIA_IOC_G_TOPOLOGY, &mut t)? };
         let (ne, ni, np, nl) = (t.num_entities, t.num_interfaces, t.num_pads, t.num_links);
@@ -260,11 +275,10 @@ pub fn topology(fd: i32) -> io::Result<Topology> {
             ));
         }
         let version = t.topology_version;
-        // SAFETY (all four): plain data, overwritten by the kernel.
-        let mut ents: Vec<V2Entity> = vec![unsafe { mem::zeroed() }; ne as usize];
-        let mut intfs: Vec<V2Interface> = vec![unsafe { mem::zeroed() }; ni as usize];
-        let mut pads: Vec<V2Pad> = vec![unsafe { mem::zeroed() }; np as usize];
-        let mut links: Vec<V2Link> = vec![unsafe { mem::zeroed() }; nl as usize];
+        let mut ents: Vec<V2Entity> = vec![zeroed(); ne as usize];
+        let mut intfs: Vec<V2Interface> = vec![zeroed(); ni as usize];
+        let mut pads: Vec<V2Pad> = vec![zeroed(); np as usize];
+        let mut links: Vec<V2Link> = vec![zeroed(); nl as usize];
         t.ptr_entities = ents.as_mut_ptr() as u64;
         t.ptr_interfaces = intfs.as_mut_ptr() as u64;
         t.ptr_pads = pads.as_mut_ptr() as u64;
@@ -356,8 +370,7 @@ pub struct PadFormat {
 }
 
 pub fn get_pad_format(fd: i32, pad: u32) -> io::Result<PadFormat> {
-    // SAFETY: plain data.
-    let mut f: SubdevFormat = unsafe { mem::zeroed() };
+    let mut f: SubdevFormat = zeroed();
     f.which = ACTIVE;
     f.pad = pad;
     // SAFETY: the request's own structure.
@@ -373,8 +386,7 @@ pub fn get_pad_format(fd: i32, pad: u32) -> io::Result<PadFormat> {
 /// other fields (field order, colour space) are taken from the pad's current format so a
 /// driver that checks them sees what it reported.
 pub fn set_pad_format(fd: i32, pad: u32, want: PadFormat) -> io::Result<PadFormat> {
-    // SAFETY: plain data.
-    let mut f: SubdevFormat = unsafe { mem::zeroed() };
+    let mut f: SubdevFormat = zeroed();
     f.which = ACTIVE;
     f.pad = pad;
     // SAFETY: the request's own structure.
@@ -398,8 +410,7 @@ const MAX_ENUM: u32 = 256;
 pub fn enum_codes(fd: i32, pad: u32) -> io::Result<Vec<u32>> {
     let mut out = Vec::new();
     for index in 0..MAX_ENUM {
-        // SAFETY: plain data.
-        let mut e: SubdevMbusCodeEnum = unsafe { mem::zeroed() };
+        let mut e: SubdevMbusCodeEnum = zeroed();
         e.pad = pad;
         e.index = index;
         e.which = ACTIVE;
@@ -423,8 +434,7 @@ pub struct SizeRange {
 pub fn enum_sizes(fd: i32, pad: u32, code: u32) -> io::Result<Vec<SizeRange>> {
     let mut out = Vec::new();
     for index in 0..MAX_ENUM {
-        // SAFETY: plain data.
-        let mut e: SubdevFrameSizeEnum = unsafe { mem::zeroed() };
+        let mut e: SubdevFrameSizeEnum = zeroed();
         e.index = index;
         e.pad = pad;
         e.code = code;
@@ -449,8 +459,7 @@ pub fn pixel_formats_from_code(fd: i32, buf_type: u32, code: u32) -> io::Result<
     let list = |code: u32| -> io::Result<Vec<u32>> {
         let mut out = Vec::new();
         for index in 0..MAX_ENUM {
-            // SAFETY: plain data.
-            let mut d: v4l::v4l_sys::v4l2_fmtdesc = unsafe { mem::zeroed() };
+            let mut d: v4l::v4l_sys::v4l2_fmtdesc = zeroed();
             d.index = index;
             d.type_ = buf_type;
             d.mbus_code = code;
