@@ -48,6 +48,9 @@ pub enum Error {
     )]
     DaemonGone { camera: String },
     /// Daemon and library disagree on the shared-memory layout.
+    #[error("camera `{camera}`: {held} frames are still held, the most a subscriber may keep; release one (frame.release(), the end of a `with` block, or dropping its arrays) before taking the next")]
+    FramesHeld { camera: String, held: usize },
+
     #[error("camera `{camera}`: the daemon publishes layout version {daemon}, this library reads version {library}; rebuild the subscriber against the daemon's pinhole version")]
     VersionMismatch {
         camera: String,

@@ -304,8 +304,8 @@ fn zero_copy_and_bounded_segment() {
     // The data segment is allocated once, inside the stated budget.
     let segment = std::fs::metadata(&loan_loc.file).unwrap().len() as usize;
     let frame_bytes = (W * H * 3) as usize;
-    // 2 subscribers x (2 buffered + 1 borrowed) + 1 loan
-    assert!(segment >= 7 * frame_bytes, "segment {segment} B");
+    // 2 subscribers x (2 buffered + 2 borrowed) + 1 loan
+    assert!(segment >= 9 * frame_bytes, "segment {segment} B");
     assert!(
         segment <= p.shm_budget_bytes(),
         "segment {segment} B > budget {}",
@@ -398,6 +398,45 @@ fn slow_reader_sees_gaps_publisher_never_blocks() {
         "frame 0 was lost before the first read, uncounted"
     );
     assert_eq!(p.stats().frames_sent, 500);
+}
+
+/// The bindings' frames: two may be held at once, a third is refused with a clear error until
+/// one is released, and a held frame stays readable after its subscriber is gone.
+#[test]
+fn held_frames_are_bounded_and_outlive_their_subscriber() {
+    let cam = camera("held");
+    let mut p = Publisher::new(&cam, &opts(4, 1)).unwrap();
+    let mut sub = Subscriber::connect(&cam).unwrap();
+    for seq in 0..4 {
+        publish(&mut p, seq);
+    }
+    let a = sub.next_held(Duration::from_secs(10)).unwrap().unwrap();
+    let b = sub.next_held(Duration::from_secs(10)).unwrap().unwrap();
+    assert_eq!(sub.held_frames(), 2);
+    match sub.next_held(Duration::from_secs(1)) {
+        Err(Error::FramesHeld { held: 2, .. }) => {}
+        other => panic!("a third held frame: {:?}", other.map(|f| f.is_some())),
+    }
+    assert!(matches!(
+        sub.next_frame(Duration::ZERO),
+        Err(Error::FramesHeld { .. })
+    ));
+    let msg = sub.try_next_held().err().unwrap().to_string();
+    assert!(msg.contains("release one"), "{msg}");
+    assert_eq!(
+        (a.header().sequence, fnv(a.pixels())),
+        (0, expected_hash(0))
+    );
+    drop(a);
+    let c = sub.next_held(Duration::from_secs(10)).unwrap().unwrap();
+    assert_eq!(c.header().sequence, 2);
+    // The publisher goes on over held frames: they are the subscriber's, not overwritten.
+    for seq in 4..40 {
+        publish(&mut p, seq);
+    }
+    drop(sub);
+    assert_eq!(fnv(b.pixels()), expected_hash(1));
+    assert_eq!(fnv(c.pixels()), expected_hash(2));
 }
 
 #[test]

@@ -42,8 +42,8 @@ pub use publisher::{
 };
 pub use status::{read_status, CameraStatus, StatusPublisher};
 pub use subscriber::{
-    list_cameras, CameraEntry, Frame, SubscribeOptions, Subscriber, LIVENESS_INTERVAL,
-    RECONNECT_INTERVAL,
+    list_cameras, CameraEntry, Frame, HeldFrame, SharedFrame, SubscribeOptions, Subscriber,
+    LIVENESS_INTERVAL, RECONNECT_INTERVAL,
 };
 
 use std::path::PathBuf;

@@ -33,9 +33,11 @@ use super::{
 };
 use crate::error::{Error, Result};
 
-/// Samples one subscriber may hold at once. `Subscriber::next_frame` borrows the subscriber
-/// mutably for the frame's lifetime, so one is all a subscriber can ever hold.
-pub const MAX_BORROWED_PER_SUBSCRIBER: usize = 1;
+/// Samples one subscriber may hold at once. Two, so that a binding's `frame = sub.next()` loop
+/// (where the previous frame is released only after `next` returns the new one) never runs
+/// out; `Subscriber` refuses a third with `Error::FramesHeld` (the publisher sizes its segment
+/// for this many per subscriber).
+pub const MAX_BORROWED_PER_SUBSCRIBER: usize = 2;
 /// Loans the publisher has in flight: the graph loans, writes, commits, one frame at a time.
 pub(super) const MAX_LOANS: usize = 1;
 /// Largest frame accepted (a 12 MP RGB8 frame is 36 MB; this leaves room for 8K x 8K / 4).

@@ -19,6 +19,7 @@ use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as Sta
 use iceoryx2::service::static_config::StaticConfig;
 
 use super::header::{sequence_gap, CameraInfoMsg, CameraInfoWire, FrameHeader, LAYOUT_VERSION};
+use super::publisher::MAX_BORROWED_PER_SUBSCRIBER;
 use super::{
     attr_key, camera_info_service_name, create_node, frames_service_name, monotonic_ns,
     service_name, validate_camera_name, Ipc, CAMERA_ATTRIBUTE, VERSION_ATTRIBUTE,
@@ -148,23 +149,56 @@ pub struct Subscriber {
     fresh_link: bool,
     last_liveness_check: Instant,
     next_attempt: Instant,
+    /// One strong count per `HeldFrame` alive (besides this one).
+    held: std::sync::Arc<()>,
 }
 
-/// One received frame, read in place in shared memory.
-pub struct Frame<'a> {
+/// One received frame, read in place in shared memory: what `Frame` and `HeldFrame` show.
+pub struct SharedFrame {
     sample: Sample<Ipc, [u8], FrameHeader>,
     gap: u64,
     received_monotonic_ns: u64,
     first_after_reconnect: bool,
+}
+
+/// A frame borrowed from its `Subscriber` until dropped: the Rust API, where the borrow checker
+/// keeps the subscriber from taking another while this one is read.
+pub struct Frame<'a> {
+    shared: SharedFrame,
     _subscriber: PhantomData<&'a mut Subscriber>,
 }
 
-impl Frame<'_> {
+impl std::ops::Deref for Frame<'_> {
+    type Target = SharedFrame;
+    fn deref(&self) -> &SharedFrame {
+        &self.shared
+    }
+}
+
+/// A frame that lives apart from its `Subscriber`, for the language bindings (Python, C),
+/// where no borrow checker ties a frame to its subscriber. It keeps its sample, and the
+/// mapping of the daemon's segment, alive until dropped, also across a reconnection; the
+/// subscriber refuses to take more than `MAX_BORROWED_PER_SUBSCRIBER` at once
+/// (`Error::FramesHeld`), which is what the publisher sized its segment for.
+pub struct HeldFrame {
+    shared: SharedFrame,
+    _slot: std::sync::Arc<()>,
+}
+
+impl std::ops::Deref for HeldFrame {
+    type Target = SharedFrame;
+    fn deref(&self) -> &SharedFrame {
+        &self.shared
+    }
+}
+
+impl SharedFrame {
     pub fn header(&self) -> &FrameHeader {
         self.sample.user_header()
     }
 
-    /// The pixels, `header().stride` bytes per row, in the publisher's shared memory.
+    /// The pixels, `header().stride` bytes per row, in the publisher's shared memory (mapped
+    /// read-only: only the daemon writes frames).
     pub fn pixels(&self) -> &[u8] {
         self.sample.payload()
     }
@@ -418,6 +452,7 @@ impl Subscriber {
             fresh_link: false,
             last_liveness_check: now,
             next_attempt: now,
+            held: std::sync::Arc::new(()),
         };
         // The daemon hands its camera_info history to new subscribers within milliseconds
         // (it services connections on every frame and every few ms while idle); waiting for
@@ -594,15 +629,38 @@ impl Subscriber {
         }
     }
 
-    fn wrap(&mut self, sample: FrameSample, gap: u64) -> Frame<'_> {
+    fn shared(&mut self, sample: FrameSample, gap: u64) -> SharedFrame {
         let first_after_reconnect = std::mem::take(&mut self.fresh_link);
-        Frame {
+        SharedFrame {
             sample,
             gap,
             received_monotonic_ns: monotonic_ns(),
             first_after_reconnect,
+        }
+    }
+
+    fn wrap(&mut self, sample: FrameSample, gap: u64) -> Frame<'_> {
+        Frame {
+            shared: self.shared(sample, gap),
             _subscriber: PhantomData,
         }
+    }
+
+    /// `HeldFrame`s alive now.
+    pub fn held_frames(&self) -> usize {
+        std::sync::Arc::strong_count(&self.held) - 1
+    }
+
+    /// Refuses to take a sample when the subscriber already holds all it may.
+    fn check_slots(&self) -> Result<()> {
+        let held = self.held_frames();
+        if held >= MAX_BORROWED_PER_SUBSCRIBER {
+            return Err(Error::FramesHeld {
+                camera: self.camera.clone(),
+                held,
+            });
+        }
+        Ok(())
     }
 
     /// Whether a frame is queued (cheap: for busy polling before `try_next_frame`).
@@ -621,11 +679,43 @@ impl Subscriber {
     /// The next frame if one is queued, without waiting (for busy polling). Checks the
     /// publisher every `LIVENESS_INTERVAL` without frames, and reconnects like `next_frame`.
     pub fn try_next_frame(&mut self) -> Result<Option<Frame<'_>>> {
+        match self.try_next_sample()? {
+            Some((s, gap)) => Ok(Some(self.wrap(s, gap))),
+            None => Ok(None),
+        }
+    }
+
+    /// `try_next_frame` for a frame that outlives this borrow (see `HeldFrame`).
+    pub fn try_next_held(&mut self) -> Result<Option<HeldFrame>> {
+        match self.try_next_sample()? {
+            Some((s, gap)) => Ok(Some(self.hold(s, gap))),
+            None => Ok(None),
+        }
+    }
+
+    /// `next_frame` for a frame that outlives this borrow (see `HeldFrame`): fails with
+    /// `FramesHeld` while `MAX_BORROWED_PER_SUBSCRIBER` are alive.
+    pub fn next_held(&mut self, timeout: Duration) -> Result<Option<HeldFrame>> {
+        match self.next_sample(timeout)? {
+            Some((s, gap)) => Ok(Some(self.hold(s, gap))),
+            None => Ok(None),
+        }
+    }
+
+    fn hold(&mut self, sample: FrameSample, gap: u64) -> HeldFrame {
+        HeldFrame {
+            shared: self.shared(sample, gap),
+            _slot: self.held.clone(),
+        }
+    }
+
+    fn try_next_sample(&mut self) -> Result<Option<(FrameSample, u64)>> {
+        self.check_slots()?;
         if self.link.is_none() && !self.try_reconnect()? {
             return Ok(None);
         }
         match self.receive_sample()? {
-            Some((s, gap)) => Ok(Some(self.wrap(s, gap))),
+            Some(taken) => Ok(Some(taken)),
             None => {
                 self.check_liveness(false)?;
                 Ok(None)
@@ -638,6 +728,14 @@ impl Subscriber {
     /// `LIVENESS_INTERVAL` without frames, or at the first frame of a restarted daemon);
     /// with `SubscribeOptions::reconnect` the calls after that wait for the daemon to come back.
     pub fn next_frame(&mut self, timeout: Duration) -> Result<Option<Frame<'_>>> {
+        match self.next_sample(timeout)? {
+            Some((s, gap)) => Ok(Some(self.wrap(s, gap))),
+            None => Ok(None),
+        }
+    }
+
+    fn next_sample(&mut self, timeout: Duration) -> Result<Option<(FrameSample, u64)>> {
+        self.check_slots()?;
         let deadline = Instant::now() + timeout;
         let mut checked_info = false;
         loop {
@@ -656,7 +754,7 @@ impl Subscriber {
                 if !checked_info {
                     self.poll_camera_info()?;
                 }
-                return Ok(Some(self.wrap(sample, gap)));
+                return Ok(Some((sample, gap)));
             }
             if !checked_info {
                 self.poll_camera_info()?;
