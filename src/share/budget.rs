@@ -151,10 +151,11 @@ mod tests {
         let o = PublishOptions::for_frame(1280, 720);
         let chunk = frame_chunk(1280 * 720 * 3);
         assert!(chunk >= 1280 * 720 * 3 + std::mem::size_of::<FrameHeader>());
-        // 4 subscribers x (2 queued + 1 held) + no history + 1 loan.
+        // 4 subscribers x (2 queued + 2 held) + no history + 1 loan.
+        assert_eq!(MAX_BORROWED_PER_SUBSCRIBER, 2);
         assert_eq!(
             shm_budget(&o),
-            13 * chunk + info_bytes(4) + SHM_OVERHEAD_BYTES
+            17 * chunk + info_bytes(4) + SHM_OVERHEAD_BYTES
         );
         let more = PublishOptions {
             history: 2,
@@ -190,11 +191,11 @@ mod tests {
             subscriber_buffer: 16,
             history: 16,
         };
-        // 32 x 17 + 17 samples of 256 MiB: beyond any tmpfs this test runs on.
+        // 32 x 18 + 17 samples of 256 MiB: beyond any tmpfs this test runs on.
         let err = check_shm("cam0", &o).unwrap_err().to_string();
         assert!(err.contains("camera `cam0` needs"), "{err}");
         assert!(
-            err.contains("32 subscribers x (16 queued + 1 held), history 16"),
+            err.contains("32 subscribers x (16 queued + 2 held), history 16"),
             "{err}"
         );
     }
