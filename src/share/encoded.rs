@@ -227,7 +227,7 @@ mod encoder {
     use crate::error::{Error, Result};
     use crate::graph::sinks::encode_into;
     use crate::share::header::FrameHeader;
-    use crate::share::{create_node, monotonic_ns, service_name, Subscriber};
+    use crate::share::{create_publisher_node, monotonic_ns, service_name, Subscriber};
 
     /// What the daemon's encoder thread does.
     #[derive(Clone, Debug)]
@@ -289,7 +289,7 @@ mod encoder {
                 Err(e) => return Err(e),
             }
         };
-        let node = create_node(&encoded_service_name(&opts.camera, opts.codec))?;
+        let node = create_publisher_node(&encoded_service_name(&opts.camera, opts.codec))?;
         let name = service_name(&encoded_service_name(&opts.camera, opts.codec))?;
         let service = node
             .service_builder(&name)

@@ -36,16 +36,19 @@ use std::path::{Path as StdPath, PathBuf};
 use iceoryx2::config::Config;
 use iceoryx2::prelude::{Path, SemanticString, ZeroCopySend};
 use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+use iceoryx2_cal::event::common::EventImpl;
 use iceoryx2_cal::event::event_state::counting_bit_set::RelocatableCountingBitSet;
-use iceoryx2_cal::event::trigger::unix_datagram_socket::GenericUnixDatagramSocketTrigger;
 use iceoryx2_cal::event::trigger::State;
+use iceoryx2_cal::shared_memory::common::details::AllocatorDetails;
 use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
 use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
+use iceoryx2_cal::zero_copy_connection::common::details::SharedManagementData;
 use iceoryx2_cal::{
-    arc_sync_policy, bag, dynamic_storage, hash, monitoring, reactor, resizable_shared_memory,
-    serialize, shared_memory, static_storage, zero_copy_connection,
+    arc_sync_policy, bag, hash, reactor, resizable_shared_memory, serialize, shared_memory,
+    zero_copy_connection,
 };
 
+use super::storage;
 use crate::error::{Error, Result};
 
 /// Environment variable that moves the root path.
@@ -58,30 +61,43 @@ pub const PACKAGED_ROOT: &str = "/run/pinhole/iceoryx2";
 #[derive(Debug, Clone)]
 pub struct FileService {}
 
+/// Event state of `FileService`'s events.
+type EventBits = RelocatableCountingBitSet;
+type EventStorage = storage::Storage<State<EventBits, ()>, storage::Shared>;
+type PayloadSegment<A> = shared_memory::common::details::Memory<
+    A,
+    storage::Storage<AllocatorDetails<A>, storage::Payload>,
+>;
+
 impl iceoryx2::service::Service for FileService {
-    type StaticStorage = static_storage::file::Storage;
+    type StaticStorage = storage::StaticFile;
     type ConfigSerializer = serialize::recommended::Recommended;
     type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
-        dynamic_storage::file::Storage<T>;
+        storage::Storage<T, storage::Shared>;
     type Bag = bag::recommended::Recommended;
     type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
-        dynamic_storage::file::Storage<T>;
+        storage::Storage<T, storage::Shared>;
     type ServiceNameHasher = hash::recommended::Recommended;
-    type SharedMemory = shared_memory::file::Memory<PoolAllocator>;
+    type SharedMemory = PayloadSegment<PoolAllocator>;
     type ResizableSharedMemory =
         resizable_shared_memory::dynamic::DynamicMemory<PoolAllocator, Self::SharedMemory>;
-    type Connection = zero_copy_connection::file::Connection;
-    type Event = GenericUnixDatagramSocketTrigger<
-        RelocatableCountingBitSet,
-        dynamic_storage::file::Storage<State<RelocatableCountingBitSet, ()>>,
+    type Connection = zero_copy_connection::common::details::Connection<
+        storage::Storage<SharedManagementData, storage::Shared>,
     >;
-    type Monitoring = monitoring::recommended::Ipc;
+    type Event = EventImpl<
+        EventBits,
+        (),
+        EventStorage,
+        storage::Handle<EventBits, EventStorage>,
+        storage::Waiter<EventBits, EventStorage>,
+    >;
+    type Monitoring = storage::Monitoring;
     type Reactor = reactor::recommended::Ipc;
     type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
         arc_sync_policy::mutex_protected::MutexProtected<T>;
     type BlackboardMgmt<T: Send + Sync + Debug + ZeroCopySend + 'static> =
-        dynamic_storage::file::Storage<T>;
-    type BlackboardPayload = shared_memory::file::Memory<BumpAllocator>;
+        storage::Storage<T, storage::Shared>;
+    type BlackboardPayload = PayloadSegment<BumpAllocator>;
     type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
 }
 
@@ -105,7 +121,7 @@ pub struct IpcRoot {
     pub source: RootSource,
 }
 
-fn euid() -> u32 {
+pub(super) fn euid() -> u32 {
     // SAFETY: geteuid has no preconditions and cannot fail.
     unsafe { libc::geteuid() }
 }
@@ -146,6 +162,67 @@ pub fn root(what: &str) -> Result<IpcRoot> {
     }
     check(&path, source, what)?;
     Ok(IpcRoot { path, source })
+}
+
+/// `services/` under the root: only publishers create services, so readers get no write.
+const SERVICES_MODE: u32 = 0o2750;
+/// `nodes/` under the root: every process registers its node there; sticky, so nobody removes
+/// another's files.
+const NODES_MODE: u32 = 0o3770;
+
+/// A publisher's part before its node exists: the directories iceoryx2 would otherwise make
+/// with its stock modes (owner-only, so the daemon's group could not get in, or made by a
+/// reader, who would then own them), and the sticky bit on a root shared with a group, so that
+/// a reader cannot remove or replace the daemon's files there (share::storage).
+pub(crate) fn prepare_for_publishing(root: &IpcRoot) -> Result<()> {
+    let shown = root.path.display();
+    let meta = std::fs::metadata(&root.path)
+        .map_err(|e| Error::Share(format!("iceoryx2 directory {shown}: {e}")))?;
+    let mode = meta.permissions().mode() & 0o7777;
+    if meta.uid() == euid() && mode & 0o070 != 0 && mode & 0o1000 == 0 {
+        std::fs::set_permissions(&root.path, std::fs::Permissions::from_mode(mode | 0o1000))
+            .map_err(|e| {
+                Error::Share(format!(
+                    "iceoryx2 directory {shown}: cannot make it sticky ({e}); `chmod +t {shown}`"
+                ))
+            })?;
+    }
+    for (name, mode) in [("services", SERVICES_MODE), ("nodes", NODES_MODE)] {
+        let dir = root.path.join(name);
+        match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => {
+                return Err(Error::Share(format!(
+                    "cannot create {}: {e}",
+                    dir.display()
+                )))
+            }
+        }
+        let meta = std::fs::symlink_metadata(&dir)
+            .map_err(|e| Error::Share(format!("{}: {e}", dir.display())))?;
+        if !meta.file_type().is_dir() || meta.uid() != euid() {
+            return Err(Error::Share(format!(
+                "{} is not a directory of this user's (it belongs to {}): somebody made it \
+                 before the daemon; stop the daemon, remove it and start again",
+                dir.display(),
+                user_name(meta.uid())
+            )));
+        }
+        if meta.permissions().mode() & 0o7777 != mode {
+            std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(mode))
+                .map_err(|e| Error::Share(format!("chmod {mode:o} {}: {e}", dir.display())))?;
+        }
+    }
+    Ok(())
+}
+
+/// Whether a publisher has prepared the root (`prepare_for_publishing`): a reader must not
+/// make `services/` or `nodes/` itself, or it would own what the daemon needs.
+pub(crate) fn prepared(root: &IpcRoot) -> bool {
+    ["services", "nodes"]
+        .iter()
+        .all(|d| std::fs::symlink_metadata(root.path.join(d)).is_ok_and(|m| m.is_dir()))
 }
 
 /// Whether something is at `path`; a parent this user may not search counts as "yes", so the
@@ -262,6 +339,34 @@ fn group_name(gid: u32) -> String {
 /// `~/.config/iceoryx2/` or `/etc/iceoryx2/` can move one participant somewhere else.
 pub fn config(what: &str) -> Result<Config> {
     config_for(&root(what)?)
+}
+
+/// The configuration of a reader: refused (`NoSuchCamera`) while no publisher has prepared
+/// the root.
+pub(crate) fn reader_config(what: &str) -> Result<Config> {
+    let root = root(what)?;
+    if !prepared(&root) {
+        // `what` is a service name (`pinhole/<camera>/frames`) or a description.
+        let camera = what
+            .strip_prefix("pinhole/")
+            .and_then(|rest| rest.split('/').next())
+            .unwrap_or(what);
+        return Err(Error::NoSuchCamera {
+            camera: camera.to_owned(),
+            available: format!(
+                "no pinhole daemon has published in {} yet",
+                root.path.display()
+            ),
+        });
+    }
+    config_for(&root)
+}
+
+/// The configuration of a publisher, after `prepare_for_publishing`.
+pub(crate) fn publisher_config(what: &str) -> Result<Config> {
+    let root = root(what)?;
+    prepare_for_publishing(&root)?;
+    config_for(&root)
 }
 
 pub fn config_for(root: &IpcRoot) -> Result<Config> {

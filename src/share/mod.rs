@@ -29,6 +29,7 @@ mod header;
 pub mod ipc;
 mod publisher;
 pub mod status;
+mod storage;
 mod subscriber;
 
 pub use budget::{check_shm, check_shm_budget, shm_budget, shm_dir, shm_free};
@@ -107,9 +108,17 @@ pub(crate) fn attr_value(value: &str) -> Result<iceoryx2::service::attribute::At
 /// steal an application's signals. `what` names the service the caller is after, for the
 /// error a user outside the daemon's group gets.
 pub(crate) fn create_node(what: &str) -> Result<Node<Ipc>> {
-    let config = ipc::config(what)?;
+    node_with(&ipc::reader_config(what)?)
+}
+
+/// `create_node` for a publisher, which prepares pinhole's iceoryx2 directory first.
+pub(crate) fn create_publisher_node(what: &str) -> Result<Node<Ipc>> {
+    node_with(&ipc::publisher_config(what)?)
+}
+
+fn node_with(config: &iceoryx2::config::Config) -> Result<Node<Ipc>> {
     let node = NodeBuilder::new()
-        .config(&config)
+        .config(config)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<Ipc>()
         .map_err(|e| Error::Share(format!("cannot create an iceoryx2 node: {e:?}")))?;

@@ -28,8 +28,8 @@ use iceoryx2::service::port_factory::{event, publish_subscribe};
 
 use super::header::{CameraInfoMsg, CameraInfoWire, FrameHeader, LAYOUT_VERSION};
 use super::{
-    attr_key, attr_value, camera_info_service_name, create_node, frames_service_name, monotonic_ns,
-    service_name, validate_camera_name, Ipc, CAMERA_ATTRIBUTE, VERSION_ATTRIBUTE,
+    attr_key, attr_value, camera_info_service_name, create_publisher_node, frames_service_name,
+    monotonic_ns, service_name, validate_camera_name, Ipc, CAMERA_ATTRIBUTE, VERSION_ATTRIBUTE,
 };
 use crate::error::{Error, Result};
 
@@ -160,7 +160,7 @@ impl Publisher {
         // holding the ipc root would be created and then fault (SIGBUS) when a frame first
         // touches the missing pages.
         super::budget::check_shm(camera, opts)?;
-        let node = create_node(&frames_service_name(camera))?;
+        let node = create_publisher_node(&frames_service_name(camera))?;
         let version = LAYOUT_VERSION.to_string();
         let (version_key, version_value) = (attr_key(VERSION_ATTRIBUTE)?, attr_value(&version)?);
         let (camera_key, camera_value) = (attr_key(CAMERA_ATTRIBUTE)?, attr_value(camera)?);

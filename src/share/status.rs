@@ -8,7 +8,7 @@
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 
-use super::{create_node, service_name, validate_camera_name, Ipc};
+use super::{create_node, create_publisher_node, service_name, validate_camera_name, Ipc};
 use crate::error::{Error, Result};
 
 /// Bytes of the state name and of the reason.
@@ -159,7 +159,7 @@ pub struct StatusPublisher {
 impl StatusPublisher {
     pub fn new(camera: &str) -> Result<Self> {
         validate_camera_name(camera)?;
-        let node = create_node(&status_service_name(camera))?;
+        let node = create_publisher_node(&status_service_name(camera))?;
         let service = open_service(&node, camera, true)?;
         let publisher = service
             .publisher_builder()

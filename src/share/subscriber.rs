@@ -8,6 +8,7 @@ use std::marker::PhantomData;
 use std::time::{Duration, Instant};
 
 use iceoryx2::identifiers::UniquePublisherId;
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::subscriber::Subscriber as IoxSubscriber;
 use iceoryx2::prelude::*;
@@ -52,7 +53,12 @@ fn attribute(config: &StaticConfig, key: &str) -> Option<String> {
 
 /// Cameras whose frames services exist, sorted by name.
 pub fn list_cameras() -> Result<Vec<CameraEntry>> {
-    let node = create_node("the camera list")?;
+    let node = match create_node("the camera list") {
+        Ok(node) => node,
+        // No daemon has published here yet.
+        Err(Error::NoSuchCamera { .. }) => return Ok(Vec::new()),
+        Err(e) => return Err(e),
+    };
     let mut names = Vec::new();
     Ipc::list(node.config(), |details| {
         let cfg = &details.static_details;
@@ -279,27 +285,41 @@ fn no_such_camera(camera: &str, describe: bool) -> Error {
     }
 }
 
-/// The id of a live publisher of `service`, after removing dead processes' ports (a SIGKILLed
-/// daemon leaves its publisher registered until someone does).
+/// The id of a live publisher of `service`. A SIGKILLed daemon leaves its publisher
+/// registered until someone removes it, and a reader may not be able to: the daemon's files
+/// are the daemon's (share::storage), so its cleanup stops half-way and the next daemon
+/// finishes it. So a publisher counts as live while the process of its node does, as
+/// iceoryx2's node monitor tells, whatever the registry still says.
 fn live_publisher(
     node: &Node<Ipc>,
     service: &publish_subscribe::PortFactory<Ipc, [u8], FrameHeader>,
     wanted: Option<UniquePublisherId>,
 ) -> Option<UniquePublisherId> {
-    let find = || {
-        let mut found = None;
+    let listed = || {
+        let mut found = Vec::new();
         service.dynamic_config().list_publishers(|p| {
             if wanted.is_none_or(|w| w == p.publisher_id) {
-                found = Some(p.publisher_id);
-                return CallbackProgression::Stop;
+                found.push((p.publisher_id, p.node_id));
             }
             CallbackProgression::Continue
         });
         found
     };
-    find()?;
+    if listed().is_empty() {
+        return None;
+    }
     let _ = node.try_cleanup_dead_nodes();
-    find()
+    let mut dead = Vec::new();
+    let _ = Node::<Ipc>::list(node.config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(*view.id());
+        }
+        CallbackProgression::Continue
+    });
+    listed()
+        .into_iter()
+        .find(|(_, node_id)| !dead.contains(node_id))
+        .map(|(id, _)| id)
 }
 
 impl Link {
