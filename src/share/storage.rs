@@ -809,3 +809,117 @@ impl monitoring::Monitoring for Monitoring {
     type Cleaner = <FileLockMonitoring as monitoring::Monitoring>::Cleaner;
     type Builder = MonitoringBuilderImpl;
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2_cal::static_storage::StaticStorageBuilder as _;
+
+    fn tempdir(tag: &str) -> PathBuf {
+        let p = std::env::temp_dir().join(format!("pinhole-storage-{tag}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir(&p).unwrap();
+        p
+    }
+
+    fn hint(dir: &StdPath) -> Path {
+        let mut text = dir.as_os_str().as_bytes().to_vec();
+        text.push(b'/');
+        Path::new(&text).unwrap()
+    }
+
+    fn mode(p: &StdPath) -> u32 {
+        std::fs::symlink_metadata(p).unwrap().permissions().mode() & 0o7777
+    }
+
+    fn create<M: Mode>(dir: &StdPath, name: &str) -> (Storage<u64, M>, PathBuf) {
+        let cfg = DynamicConfig::<u64>::default().path_hint(&hint(dir));
+        let name = FileName::new(name.as_bytes()).unwrap();
+        let path = std_path(&cfg.path_for(&name));
+        let s = <StorageBuilder<'_, u64, M> as NamedConceptBuilder<Storage<u64, M>>>::new(&name)
+            .config(&cfg)
+            .initializer(|v, _| {
+                v.write(7);
+                true
+            })
+            .create()
+            .unwrap();
+        (s, path)
+    }
+
+    fn open<M: Mode>(
+        dir: &StdPath,
+        name: &str,
+    ) -> Result<Storage<u64, M>, DynamicStorageOpenError> {
+        let cfg = DynamicConfig::<u64>::default().path_hint(&hint(dir));
+        let name = FileName::new(name.as_bytes()).unwrap();
+        <StorageBuilder<'_, u64, M> as NamedConceptBuilder<Storage<u64, M>>>::new(&name)
+            .config(&cfg)
+            .open(AccessMode::Read)
+    }
+
+    #[test]
+    fn each_kind_of_storage_gets_its_mode() {
+        let dir = tempdir("modes");
+        let (payload, p) = create::<Payload>(&dir, "payload");
+        assert_eq!(mode(&p), PAYLOAD_MODE);
+        let (shared, q) = create::<Shared>(&dir, "shared");
+        assert_eq!(mode(&q), SHARED_MODE);
+        assert_eq!(*open::<Payload>(&dir, "payload").unwrap().get(), 7);
+        drop((payload, shared));
+
+        let cfg = StaticConfig::default().path_hint(&hint(&dir));
+        let name = FileName::new(b"description").unwrap();
+        let file = <StaticFileBuilder as NamedConceptBuilder<StaticFile>>::new(&name)
+            .config(&cfg)
+            .create(b"hello")
+            .unwrap();
+        assert_eq!(mode(&std_path(&cfg.path_for(&name))), STATIC_MODE);
+        drop(file);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_link_is_never_opened() {
+        let dir = tempdir("link");
+        let (victim, path) = create::<Shared>(&dir, "victim");
+        // A link named like a storage another process is about to open, pointing at a real
+        // one: refused, although the target is a valid storage.
+        let cfg = DynamicConfig::<u64>::default().path_hint(&hint(&dir));
+        let planted = std_path(&cfg.path_for(&FileName::new(b"planted").unwrap()));
+        std::os::unix::fs::symlink(&path, &planted).unwrap();
+        assert_eq!(
+            open::<Shared>(&dir, "planted").err(),
+            Some(DynamicStorageOpenError::InternalError)
+        );
+        assert_eq!(*open::<Shared>(&dir, "victim").unwrap().get(), 7);
+
+        // A storage whose path is swapped for another file after it was mapped is refused by
+        // the mapping check.
+        let other = std_path(&cfg.path_for(&FileName::new(b"other").unwrap()));
+        std::fs::copy(&path, &other).unwrap();
+        let target = Target { path: path.clone() };
+        let opened = open::<Shared>(&dir, "victim").unwrap();
+        assert!(target.is_mapped_at(opened.get() as *const u64 as usize));
+        std::fs::rename(&other, &path).unwrap();
+        assert!(!target.is_mapped_at(opened.get() as *const u64 as usize));
+        drop((opened, victim));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn only_sockets_are_notified() {
+        let dir = tempdir("socket");
+        let file = dir.join("not-a-socket");
+        std::fs::write(&file, b"x").unwrap();
+        assert!(inspect(&file, Kind::Socket).is_err());
+        let link = dir.join("link");
+        std::os::unix::fs::symlink(&file, &link).unwrap();
+        assert!(inspect(&link, Kind::Regular).is_err());
+        assert_eq!(inspect(&dir.join("missing"), Kind::Regular), Ok(None));
+        let sock = dir.join("sock");
+        let _listener = std::os::unix::net::UnixDatagram::bind(&sock).unwrap();
+        assert!(matches!(inspect(&sock, Kind::Socket), Ok(Some(_))));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
