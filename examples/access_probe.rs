@@ -11,6 +11,14 @@
 //! `/dev/shm/pinhole-<uid>`); prints `SQUATTED what` per success and `SQUATTING` at the end,
 //! then holds everything until killed.
 //!
+//! `access_probe attack CAMERA DIR`: what a reader (a member of the daemon's group) might try
+//! against the daemon's files: write, truncate, map writable, remove or replace its payload
+//! segments, create services, publish a camera, and plant links in place of its own connection
+//! files and event socket, which the daemon opens (the targets are copies in DIR); prints
+//! `REFUSED what` or `ALLOWED what` per attempt and `PLANTED link -> target` per link, then
+//! waits 3 s for the daemon to open them and prints `NOTIFIED THROUGH LINK` if the daemon's
+//! notifier followed the socket link.
+//!
 //! Exit status: 0 done, 3 refused (the message on stderr starts with `REFUSED:`), 1 other.
 use std::time::{Duration, Instant};
 
@@ -138,6 +146,176 @@ fn squat(camera: &str, dirs: &[String]) -> ! {
     }
 }
 
+/// One attempt of `attack`: `Ok` is a breach.
+fn attempt(what: &str, result: std::io::Result<()>) {
+    match result {
+        Ok(()) => println!("ALLOWED {what}"),
+        Err(e) => println!("REFUSED {what}: {e}"),
+    }
+}
+
+fn c_path(p: &std::path::Path) -> std::ffi::CString {
+    std::ffi::CString::new(p.as_os_str().as_encoded_bytes()).expect("no NUL in a path")
+}
+
+fn attack(camera: &str, dir: &str) -> Result<(), Error> {
+    use iceoryx2::prelude::*;
+    use pinhole::share::ipc::{self, FileService};
+    use std::os::unix::fs::MetadataExt;
+    let root = ipc::root("the attack")?.path;
+    let me = unsafe { libc::geteuid() };
+    let daemon_files: Vec<std::path::PathBuf> = std::fs::read_dir(&root)
+        .map_err(|e| Error::Share(e.to_string()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().is_some_and(|x| x == "data"))
+        .collect();
+    if daemon_files.is_empty() {
+        return Err(Error::Share(format!(
+            "no payload segment in {}",
+            root.display()
+        )));
+    }
+    for seg in &daemon_files {
+        let name = seg.file_name().unwrap().to_string_lossy().into_owned();
+        attempt(
+            &format!("open {name} for writing (write a frame)"),
+            std::fs::OpenOptions::new().write(true).open(seg).map(drop),
+        );
+        let c = c_path(seg);
+        // SAFETY: `c` is a valid path; truncate only reads it.
+        let rc = unsafe { libc::truncate(c.as_ptr(), 0) };
+        attempt(
+            &format!("truncate {name}"),
+            if rc == 0 {
+                Ok(())
+            } else {
+                Err(std::io::Error::last_os_error())
+            },
+        );
+        let mapped = std::fs::File::open(seg).and_then(|f| {
+            use std::os::fd::AsRawFd;
+            // SAFETY: a fresh mapping of a file we hold open; unmapped at once if it is made.
+            let p = unsafe {
+                libc::mmap(
+                    std::ptr::null_mut(),
+                    4096,
+                    libc::PROT_READ | libc::PROT_WRITE,
+                    libc::MAP_SHARED,
+                    f.as_raw_fd(),
+                    0,
+                )
+            };
+            if p == libc::MAP_FAILED {
+                return Err(std::io::Error::last_os_error());
+            }
+            // SAFETY: `p` is the 4096-byte mapping made above.
+            unsafe { libc::munmap(p, 4096) };
+            Ok(())
+        });
+        attempt(&format!("map {name} writable"), mapped);
+        attempt(&format!("remove {name}"), std::fs::remove_file(seg));
+        let link = root.join(format!("attack-{}.link", std::process::id()));
+        let planted = std::os::unix::fs::symlink(format!("{dir}/fake.data"), &link)
+            .and_then(|()| std::fs::rename(&link, seg));
+        let _ = std::fs::remove_file(&link);
+        attempt(&format!("replace {name} with a link"), planted);
+    }
+    let services = root.join("services");
+    attempt(
+        "create a file in services/",
+        std::fs::write(services.join("iox2_attack.service"), b"x"),
+    );
+    attempt(
+        "plant a link in services/",
+        std::os::unix::fs::symlink("/etc/passwd", services.join("iox2_attack2.service")),
+    );
+    match Publisher::new(
+        &format!("{camera}-fake"),
+        &PublishOptions::for_frame(W as usize, H as usize),
+    ) {
+        Ok(_) => println!("ALLOWED publish a camera"),
+        Err(e) => println!("REFUSED publish a camera: {e}"),
+    }
+
+    // Links in place of the reader's own files that the daemon opens: the connection of a new
+    // subscriber port and the socket of a new listener.
+    let frames = pinhole::share::frames_service_name(camera);
+    let config = ipc::config(&frames)?;
+    let fail = |e: &dyn std::fmt::Debug| Error::Share(format!("{e:?}"));
+    let node = NodeBuilder::new()
+        .config(&config)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<FileService>()
+        .map_err(|e| fail(&e))?;
+    let name = ServiceName::new(&frames).map_err(|e| fail(&e))?;
+    let ours = |root: &std::path::Path| -> Vec<std::path::PathBuf> {
+        std::fs::read_dir(root)
+            .map(|d| {
+                d.flatten()
+                    .filter(|e| e.metadata().is_ok_and(|m| m.uid() == me))
+                    .map(|e| e.path())
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    let before = ours(&root);
+    let events = node
+        .service_builder(&name)
+        .event()
+        .open()
+        .map_err(|e| fail(&e))?;
+    let sink_path = std::path::Path::new(dir).join("sink.sock");
+    let _ = std::fs::remove_file(&sink_path);
+    let sink = std::os::unix::net::UnixDatagram::bind(&sink_path)
+        .map_err(|e| Error::Share(e.to_string()))?;
+    sink.set_read_timeout(Some(Duration::from_secs(3)))
+        .map_err(|e| Error::Share(e.to_string()))?;
+    // The targets are open to everybody, so a daemon that followed a link would succeed.
+    let open_to_all = |p: &std::path::Path| {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(p, std::fs::Permissions::from_mode(0o666))
+            .map_err(|e| Error::Share(e.to_string()))
+    };
+    open_to_all(&sink_path)?;
+    let service = node
+        .service_builder(&name)
+        .publish_subscribe::<[u8]>()
+        .user_header::<FrameHeader>()
+        .open()
+        .map_err(|e| fail(&e))?;
+    let subscriber = service
+        .subscriber_builder()
+        .create()
+        .map_err(|e| fail(&e))?;
+    let listener = events.listener_builder().create().map_err(|e| fail(&e))?;
+    for file in ours(&root).into_iter().filter(|p| !before.contains(p)) {
+        let is_socket = file.extension().is_some_and(|x| x == "event");
+        let target = std::path::Path::new(dir).join(file.file_name().unwrap());
+        if is_socket {
+            let _ = std::fs::remove_file(&target);
+            std::os::unix::fs::symlink(&sink_path, &target)
+                .map_err(|e| Error::Share(e.to_string()))?;
+        } else {
+            std::fs::copy(&file, &target).map_err(|e| Error::Share(e.to_string()))?;
+            open_to_all(&target)?;
+        }
+        let tmp = root.join(format!("attack-{}.tmp", std::process::id()));
+        let link_to = if is_socket { &sink_path } else { &target };
+        std::os::unix::fs::symlink(link_to, &tmp).map_err(|e| Error::Share(e.to_string()))?;
+        std::fs::rename(&tmp, &file).map_err(|e| Error::Share(e.to_string()))?;
+        println!("PLANTED {} -> {}", file.display(), link_to.display());
+    }
+    let mut buf = [0u8; 64];
+    match sink.recv(&mut buf) {
+        Ok(_) => println!("NOTIFIED THROUGH LINK"),
+        Err(_) => println!("NOT NOTIFIED THROUGH LINK"),
+    }
+    drop((listener, subscriber, service, events, node));
+    println!("DONE");
+    Ok(())
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let camera = args.get(1).cloned().unwrap_or_else(|| "cam0".into());
@@ -149,8 +327,9 @@ fn main() {
         }
         Some("publish") => publish(&camera),
         Some("squat") => squat(&camera, &args[2..]),
+        Some("attack") => attack(&camera, args.get(2).map_or("/tmp", String::as_str)),
         _ => {
-            eprintln!("usage: access_probe subscribe|publish|squat CAMERA [...]");
+            eprintln!("usage: access_probe subscribe|publish|squat|attack CAMERA [...]");
             std::process::exit(2)
         }
     };

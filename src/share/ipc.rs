@@ -7,17 +7,19 @@
 //! owner-only) and its dynamic state and payload as POSIX shared-memory objects in `/dev/shm`
 //! (0600), every mode applied with `fchmod` after creation, so neither a umask nor a setgid
 //! directory can widen them: a process of another user cannot even register a node. Its only
-//! switch is the build feature `dev_permissions`, which makes everything 0666 / 0777. In
-//! `/dev/shm` that would let every local user read frames and write fake ones (its names are
-//! listable and predictable), and anyone could pre-create the names a daemon is about to use.
-//! So `FileService` is the same iceoryx2 service with every concept that stock puts in
-//! `/dev/shm` (dynamic storage, payload segments, connections, event state) backed by files
-//! under the root path instead, built with `dev_permissions`: then every iceoryx2 resource sits
-//! in one directory, and that directory's mode is the only access check (notes/access.md has
-//! the details). The packaged daemon's directory is `/run/pinhole/iceoryx2`, owner and group
-//! `pinhole`, mode 2770 (setgid, so files of every member get group `pinhole`): the daemon's
-//! group can read frames (iceoryx2 subscribers need write access too, to register and to hand
-//! samples back), everybody else gets a clear "add the user to group `pinhole`" and cannot
+//! switch is the build feature `dev_permissions`, which makes everything 0666 / 0777, in every
+//! program that links us. In `/dev/shm` that would let every local user read frames and write
+//! fake ones (its names are listable and predictable), and anyone could pre-create the names a
+//! daemon is about to use. So `FileService` is the same iceoryx2 service with every concept
+//! that stock puts in `/dev/shm` (dynamic storage, payload segments, connections, event state)
+//! backed by files under the root path instead, each given the mode a group-shared directory
+//! needs by `share::storage`: every iceoryx2 resource sits in one directory, whose mode
+//! decides who gets in (notes/access.md has the details). The packaged daemon's directory is
+//! `/run/pinhole/iceoryx2`, owner and group `pinhole`, mode 2770 (setgid, so files of every
+//! member get group `pinhole`; the daemon adds the sticky bit): the daemon's group can read
+//! frames (iceoryx2 subscribers need write access to some files, to register and to hand
+//! samples back, but not to the frames), everybody else gets a clear "add the user to group
+//! `pinhole`" and cannot
 //! create, open or squat anything in it.
 //!
 //! The root path, first match wins:
@@ -179,6 +181,7 @@ pub(crate) fn prepare_for_publishing(root: &IpcRoot) -> Result<()> {
     let meta = std::fs::metadata(&root.path)
         .map_err(|e| Error::Share(format!("iceoryx2 directory {shown}: {e}")))?;
     let mode = meta.permissions().mode() & 0o7777;
+    let root_owner = meta.uid();
     if meta.uid() == euid() && mode & 0o070 != 0 && mode & 0o1000 == 0 {
         std::fs::set_permissions(&root.path, std::fs::Permissions::from_mode(mode | 0o1000))
             .map_err(|e| {
@@ -201,6 +204,13 @@ pub(crate) fn prepare_for_publishing(root: &IpcRoot) -> Result<()> {
         }
         let meta = std::fs::symlink_metadata(&dir)
             .map_err(|e| Error::Share(format!("{}: {e}", dir.display())))?;
+        if meta.file_type().is_dir() && meta.uid() != euid() && meta.uid() == root_owner {
+            return Err(Error::AccessDenied(format!(
+                "only user `{}` (the daemon's) may publish in {shown}; members of its group \
+                 may subscribe, not publish",
+                user_name(meta.uid())
+            )));
+        }
         if !meta.file_type().is_dir() || meta.uid() != euid() {
             return Err(Error::Share(format!(
                 "{} is not a directory of this user's (it belongs to {}): somebody made it \

@@ -813,7 +813,6 @@ impl monitoring::Monitoring for Monitoring {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use iceoryx2_cal::static_storage::StaticStorageBuilder as _;
 
     fn tempdir(tag: &str) -> PathBuf {
         let p = std::env::temp_dir().join(format!("pinhole-storage-{tag}-{}", std::process::id()));

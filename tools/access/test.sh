@@ -5,7 +5,8 @@
 # (/run/pinhole/iceoryx2, pinhole:pinhole 2770, nothing configured anywhere); `alice` (in group
 # pinhole) reads frames and camera_info; `mallory` (not in it) is refused with a clear message,
 # cannot publish fake frames, and squatting everything she can before the daemon starts does not
-# stop it. Then the daemon is SIGKILLed under a reconnecting `pinhole subscribe` of alice's, and
+# stop it; alice, inside the group, can neither alter the daemon's frames and files nor make
+# it open a link she planted (share::storage). Then the daemon is SIGKILLed under a reconnecting `pinhole subscribe` of alice's, and
 # finally the fallback without /run/pinhole (each user's own /dev/shm/pinhole-<uid>) is covered.
 #
 # Run as root (CI does). It works in a private mount namespace with its own /run, /tmp and
@@ -188,6 +189,28 @@ check "pinhole cameras tells mallory which group" grep -q "group \`pinhole\`" "$
 check "pinhole subscribe and cameras fail for mallory" test "$rc_cli$rc_cameras" != 00
 check "alice still gets the daemon's frames (not mallory's 0xEE)" \
     bash -c "runuser -u alice -- '$probe' subscribe cam0 3 30 | grep -q '^FRAMES 3 '"
+
+step "alice (in the group) attacks the daemon's files"
+install -d -o alice -m 0755 "$work/attack"
+"${as_alice[@]}" "$probe" attack cam0 "$work/attack" >"$work/attack.log" 2>&1 || true
+sed 's/^/    | /' "$work/attack.log"
+check "the attack ran to its end" grep -q "^DONE" "$work/attack.log"
+check "nothing alice tried was allowed" bash -c "! grep -q '^ALLOWED' '$work/attack.log'"
+check "alice cannot write a frame" grep -q "^REFUSED open .* for writing (write a frame)" "$work/attack.log"
+check "alice cannot truncate a segment" grep -q "^REFUSED truncate " "$work/attack.log"
+check "alice cannot map a segment writable" grep -q "^REFUSED map .* writable" "$work/attack.log"
+check "alice cannot remove or replace a segment" \
+    bash -c "grep -q '^REFUSED remove ' '$work/attack.log' && grep -q '^REFUSED replace .* with a link' '$work/attack.log'"
+check "alice cannot create services or publish" \
+    bash -c "grep -q '^REFUSED create a file in services/' '$work/attack.log' && grep -q '^REFUSED publish a camera: only user \`pinhole\`' '$work/attack.log'"
+check "alice planted links in place of her connection and her socket" \
+    bash -c "grep -q '^PLANTED .*\\.connection -> ' '$work/attack.log' && grep -q '^PLANTED .*\\.event -> ' '$work/attack.log'"
+check "the daemon's notifier did not follow the socket link" grep -q "^NOT NOTIFIED THROUGH LINK" "$work/attack.log"
+check "the daemon mapped none of the link targets" bash -c "! grep -q '$work/attack' /proc/$daemon/maps"
+check "the daemon goes on" kill -0 "$daemon"
+check "alice's reader still gets frames" \
+    bash -c "runuser -u alice -- '$probe' subscribe cam0 3 30 | grep -q '^FRAMES 3 '"
+check "the daemon did not panic" bash -c "! grep -qi panick '$work/daemon1.log'"
 
 step "daemon SIGKILLed and restarted under alice's pinhole subscribe"
 "${as_alice[@]}" "$bin" subscribe cam0 --count 60 --timeout 60 >"$work/alice-reconnect.log" 2>&1 &
