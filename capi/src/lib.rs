@@ -138,6 +138,15 @@ fn set_error(message: &str) {
     LAST_ERROR.with(|e| *e.borrow_mut() = text);
 }
 
+/// Forgets this thread's message (no allocation when there is none: every call does this).
+fn clear_error() {
+    LAST_ERROR.with(|e| {
+        if !e.borrow().is_empty() {
+            *e.borrow_mut() = CString::default();
+        }
+    });
+}
+
 fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
     let what = payload
         .downcast_ref::<&str>()
@@ -150,7 +159,7 @@ fn panic_message(payload: &(dyn std::any::Any + Send)) -> String {
 /// Runs the body of a status-returning entry point: clears this thread's message, catches a
 /// panic, turns a failure into its code and message.
 fn guard(body: impl FnOnce() -> Result<pinhole_status, Failure>) -> c_int {
-    set_error("");
+    clear_error();
     match catch_unwind(AssertUnwindSafe(body)) {
         Ok(Ok(status)) => status as c_int,
         Ok(Err(Failure(code, message))) => {

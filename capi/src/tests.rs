@@ -141,3 +141,19 @@ fn status_names_and_versions() {
     let v = unsafe { CStr::from_ptr(pinhole_library_version()) };
     assert_eq!(v.to_str().unwrap(), env!("CARGO_PKG_VERSION"));
 }
+
+#[test]
+fn the_pkg_config_file_has_this_version() {
+    let pc =
+        std::fs::read_to_string(repo().join("packaging/pinhole.pc")).expect("packaging/pinhole.pc");
+    let version = pc.lines().find_map(|l| l.strip_prefix("Version: "));
+    assert_eq!(
+        version,
+        Some(env!("CARGO_PKG_VERSION")),
+        "packaging/pinhole.pc: Version"
+    );
+    assert!(
+        pc.contains("Libs: -L${libdir} -lpinhole"),
+        "packaging/pinhole.pc: Libs"
+    );
+}

@@ -448,6 +448,15 @@ fn c_and_cpp_programs_against_a_daemon() {
 #[ignore]
 fn bench_1080p_c_against_rust() {
     let env = Env::new("b");
+    let status = Command::new(env!("CARGO"))
+        .args(["build", "-q", "-p", "pinhole-capi", "--example", "overhead"])
+        .current_dir(&env.repo)
+        .status()
+        .unwrap();
+    assert!(
+        status.success(),
+        "cargo build -p pinhole-capi --example overhead"
+    );
     let c = env.compile("capi/tests/c/pinhole_test.c", "c_test", false, false);
     let _daemon = env.daemon("synth-1080p-bggr10", "none", "daemon.log");
     env.wait_for_frames(&c);

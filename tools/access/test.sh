@@ -7,6 +7,8 @@
 # cannot publish fake frames, and squatting everything she can before the daemon starts does not
 # stop it. Then the daemon is SIGKILLed under a reconnecting `pinhole subscribe` of alice's, and
 # finally the fallback without /run/pinhole (each user's own /dev/shm/pinhole-<uid>) is covered.
+# The C and C++ bindings' test programs (capi/tests) run as alice and mallory too: equal bytes
+# to examples/dump_frames, through a SIGKILL and restart, refused with the group's name.
 #
 # Run as root (CI does). It works in a private mount namespace with its own /run, /tmp and
 # /dev/shm, so it neither sees nor leaves anything on the machine; the users it adds (marked
@@ -25,6 +27,16 @@ if [[ -z ${PINHOLE_ACCESS_INNER:-} ]]; then
     step() { printf '\n--- %s\n' "$1"; }
     step "build pinhole and examples/access_probe"
     cargo build --bin pinhole --example access_probe
+    step "build examples/dump_frames, libpinhole (capi) and the C and C++ test programs"
+    cargo build --example dump_frames
+    cargo build -p pinhole-capi
+    mkdir -p target/access-capi
+    install -m 644 target/debug/libpinhole.so target/access-capi/
+    # rpath $ORIGIN: the programs find the libpinhole.so installed next to them.
+    cc -std=c11 -O2 -Wall -Wextra -Werror -Iinclude capi/tests/c/pinhole_test.c \
+        -Ltarget/access-capi -lpinhole -lpthread -Wl,-rpath,'$ORIGIN' -o target/access-capi/capi_c
+    c++ -std=c++17 -O2 -Wall -Wextra -Werror -Iinclude capi/tests/cpp/pinhole_test.cpp \
+        -Ltarget/access-capi -lpinhole -Wl,-rpath,'$ORIGIN' -o target/access-capi/capi_cpp
     if ! unshare --mount --propagation private true 2>/dev/null; then
         echo "tools/access/test.sh: needs a private mount namespace (unshare --mount, CAP_SYS_ADMIN)" \
             "so it can give the test its own /run, /tmp and /dev/shm; not run" >&2
@@ -92,7 +104,9 @@ pinhole_uid=$(id -u pinhole)
 
 work=$(mktemp -d /tmp/pinhole-access.XXXXXX)
 chmod 755 "$work"
-install -m 755 target/debug/pinhole target/debug/examples/access_probe "$work/"
+install -m 755 target/debug/pinhole target/debug/examples/access_probe target/debug/examples/dump_frames \
+    target/access-capi/capi_c target/access-capi/capi_cpp "$work/"
+install -m 644 target/access-capi/libpinhole.so "$work/"
 cp -r recordings/synth-720p-rggb12 "$work/rec"
 chmod -R a+rX "$work/rec"
 cat >"$work/daemon.toml" <<EOF
@@ -161,6 +175,69 @@ echo "    daemon's files (the directory's mode is the only gate):"
 find /run/pinhole/iceoryx2 -maxdepth 2 | head -12 | xargs ls -ld | sed 's/^/    | /'
 check "daemon keeps nothing in /dev/shm" test -z "$(find /dev/shm -user pinhole)"
 check "daemon keeps nothing in /tmp" test -z "$(find /tmp -user pinhole)"
+
+step "C and C++ bindings (capi/tests/c, capi/tests/cpp): alice reads, mallory is refused"
+# Equal bytes and camera model to examples/dump_frames run as alice, for the same sequences;
+# then reading on through a SIGKILL and restart of the daemon (which later steps keep using).
+for d in capi-rust capi-c capi-cpp; do install -d -o alice -m 755 "$work/$d"; done
+"${as_alice[@]}" "$work/dump_frames" cam0 100000 "$work/capi-rust" >"$work/capi-rust.log" 2>&1 &
+capi_ref=$!
+pids+=("$capi_ref")
+check "alice's dump_frames is receiving" wait_for "$work/capi-rust.log" "^FRAME "
+check "alice: the C program reads 5 frames" \
+    bash -c "runuser -u alice -- '$work/capi_c' dump cam0 5 '$work/capi-c' >'$work/capi-c.log' 2>&1"
+check "alice: the C++ program reads 5 frames" \
+    bash -c "runuser -u alice -- '$work/capi_cpp' dump cam0 5 '$work/capi-cpp' >'$work/capi-cpp.log' 2>&1"
+kill -9 "$capi_ref" 2>/dev/null || true
+wait "$capi_ref" 2>/dev/null || true
+same_frames() { # same_frames DIR LOG: every frame in LOG that dump_frames also got is byte-equal
+    local first seq n=0
+    first=$(awk '/^FRAME /{print $2; exit}' "$work/capi-rust.log")
+    for seq in $(awk '/^FRAME /{print $2}' "$work/$2"); do
+        ((seq < first)) && continue
+        grep -q "^FRAME $seq " "$work/capi-rust.log" || { echo "    frame $seq: not received by dump_frames"; return 1; }
+        cmp -s "$work/capi-rust/$seq.rgb" "$work/$1/$seq.rgb" || { echo "    frame $seq differs"; return 1; }
+        n=$((n + 1))
+    done
+    echo "    $1: $n frames equal to dump_frames'"
+    ((n >= 3))
+}
+same_model() { # same_model DIR: camera_info.txt equal to dump_frames' (numbers as doubles)
+    awk 'NR == FNR { ref[$1] = $0; next }
+        { split(ref[$1], r, " "); if (length(r) != NF) bad = 1
+          for (i = 2; i <= NF; i++) if (($1 ~ /^[KDRP]$/) ? (r[i] + 0 != $i + 0) : (r[i] != $i)) bad = 1 }
+        END { exit bad }' "$work/capi-rust/camera_info.txt" "$work/$1/camera_info.txt"
+}
+check "C frames are dump_frames' bytes" same_frames capi-c capi-c.log
+check "C++ frames are dump_frames' bytes" same_frames capi-cpp capi-cpp.log
+check "C camera model is dump_frames'" same_model capi-c
+check "C++ camera model is dump_frames'" same_model capi-cpp
+"${as_alice[@]}" "$work/capi_c" reconnect cam0 3 >"$work/capi-c-reconnect.log" 2>&1 &
+capi_c=$!
+"${as_alice[@]}" "$work/capi_cpp" reconnect cam0 3 >"$work/capi-cpp-reconnect.log" 2>&1 &
+capi_cpp=$!
+pids+=("$capi_c" "$capi_cpp")
+check "alice's C reader is receiving" wait_for "$work/capi-c-reconnect.log" "^READY"
+check "alice's C++ reader is receiving" wait_for "$work/capi-cpp-reconnect.log" "^READY"
+kill -9 "$daemon"
+wait "$daemon" 2>/dev/null || true
+check "the C reader sees the daemon gone" wait_for "$work/capi-c-reconnect.log" "^GONE"
+check "the C++ reader sees the daemon gone" wait_for "$work/capi-cpp-reconnect.log" "^GONE"
+start_daemon "$work/daemon1b.log"
+check "the C reader reads the restarted daemon's frames" wait "$capi_c"
+check "the C++ reader reads the restarted daemon's frames" wait "$capi_cpp"
+grep -hE "^(GONE|BACK|RECONNECTED|FAIL)" "$work/capi-c-reconnect.log" "$work/capi-cpp-reconnect.log" | sed 's/^/    | /'
+set +e
+"${as_mallory[@]}" "$work/capi_c" denied cam0 >"$work/capi-m-c.log" 2>&1
+rc_capi_c=$?
+"${as_mallory[@]}" "$work/capi_cpp" denied cam0 >"$work/capi-m-cpp.log" 2>&1
+rc_capi_cpp=$?
+set -e
+sed 's/^/    | /' "$work/capi-m-c.log" "$work/capi-m-cpp.log"
+check "mallory's C program gets PINHOLE_ERR_ACCESS_DENIED naming group pinhole" \
+    bash -c "test $rc_capi_c = 0 && grep -q 'ACCESS_DENIED.*group \`pinhole\`' '$work/capi-m-c.log'"
+check "mallory's C++ program gets PINHOLE_ERR_ACCESS_DENIED naming group pinhole" \
+    bash -c "test $rc_capi_cpp = 0 && grep -q 'ACCESS_DENIED.*group \`pinhole\`' '$work/capi-m-cpp.log'"
 
 step "mallory (not in group pinhole)"
 set +e

@@ -41,6 +41,9 @@ if [[ -z $deb ]]; then
         cargo install cargo-deb --version 3.8.0 --locked
     fi
     profile=${PINHOLE_DEB_PROFILE:-release}
+    # cargo deb builds the default member only; the C library it packages is the capi crate's.
+    echo "== cargo build -p pinhole-capi --profile $profile (libpinhole.so, libpinhole.a)"
+    cargo build -p pinhole-capi --profile "$profile" >&2
     echo "== cargo deb --strip --profile $profile (--features v4l2; the debug info stays out of the package)"
     # Through a file, not `tee /dev/stderr`: opening /dev/stderr anew truncates a log file that
     # stderr is redirected to (CI's own log lost everything before this step that way).
@@ -67,7 +70,9 @@ for f in /usr/bin/pinhole /usr/lib/systemd/system/pinhole.service /usr/lib/sysus
     /etc/pinhole/pinhole.toml /usr/share/pinhole/recordings/synth-720p-rggb12/recording.toml \
     /usr/share/pinhole/recordings/synth-720p-rggb12/frame_000.dng \
     /usr/share/pinhole/recordings/synth-720p-rggb12/camera_info.yaml \
-    /usr/share/doc/pinhole/pinhole.toml.example; do
+    /usr/share/doc/pinhole/pinhole.toml.example \
+    /usr/lib/libpinhole.so /usr/lib/libpinhole.a /usr/include/pinhole.h /usr/include/pinhole.hpp \
+    /usr/lib/pkgconfig/pinhole.pc; do
     grep -qxF "$f" "$tmp/files" && ok "has $f" || bad "missing $f"
 done
 # Every frame the packaged recording lists is in the package.
@@ -93,6 +98,16 @@ if [[ $(grep -n 'systemd-sysusers' "$post" | head -n 1 | cut -d: -f1) -lt $(grep
 else
     bad "postinst starts the service before systemd-sysusers runs"
 fi
+# The packaged C library still has its symbols (a stripped libpinhole.a links nothing), and
+# the packaged header is the committed one.
+dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/lib/libpinhole.a >"$tmp/libpinhole.a"
+nm "$tmp/libpinhole.a" 2>/dev/null | grep -q ' T pinhole_subscriber_open$' &&
+    ok "libpinhole.a defines pinhole_subscriber_open" || bad "libpinhole.a lacks pinhole_subscriber_open"
+dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/lib/libpinhole.so >"$tmp/libpinhole.so"
+nm -D --defined-only "$tmp/libpinhole.so" | grep -q ' T pinhole_subscriber_next$' &&
+    ok "libpinhole.so exports pinhole_subscriber_next" || bad "libpinhole.so lacks pinhole_subscriber_next"
+cmp -s <(dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/include/pinhole.h) include/pinhole.h &&
+    ok "usr/include/pinhole.h is include/pinhole.h" || bad "the packaged pinhole.h differs from include/pinhole.h"
 depends=$(dpkg-deb -f "$deb" Depends)
 [[ $depends == *libc6* && $depends == *systemd* ]] &&
     ok "Depends: $depends" || bad "Depends lacks libc6 or systemd: $depends"
