@@ -443,7 +443,8 @@ fn c_and_cpp_programs_against_a_daemon() {
 }
 
 /// The per-frame cost of next + reading every pixel at 1080p, C against the Rust subscriber,
-/// against one daemon in one run. A measurement, not a test (no threshold).
+/// against one daemon in one run (alternating rounds). A measurement, not a test (no
+/// threshold). PINHOLE_BENCH_FRAMES frames per round (default 60).
 #[test]
 #[ignore]
 fn bench_1080p_c_against_rust() {
@@ -462,8 +463,15 @@ fn bench_1080p_c_against_rust() {
     env.wait_for_frames(&c);
     let count = std::env::var("PINHOLE_BENCH_FRAMES").unwrap_or_else(|_| "60".into());
     let rust = env.out.join("examples/overhead");
-    let c_run = env.spawn(&c, &["bench", "cam0", &count], "c-bench.log");
-    let rust_run = env.spawn(&rust, &["cam0", &count], "rust-bench.log");
-    println!("{}", c_run.finish().trim_end());
-    println!("{}", rust_run.finish().trim_end());
+    // Alternating rounds, one reader at a time, so that neither gets the quieter machine.
+    for round in 0..2 {
+        let c_run = env.spawn(
+            &c,
+            &["bench", "cam0", &count],
+            &format!("c-bench{round}.log"),
+        );
+        println!("round {round}: {}", c_run.finish().trim_end());
+        let rust_run = env.spawn(&rust, &["cam0", &count], &format!("rust-bench{round}.log"));
+        println!("round {round}: {}", rust_run.finish().trim_end());
+    }
 }
