@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # shellcheck disable=SC2015 # "A && ok || bad": ok never fails
 # Build the Debian package with cargo-deb (release build, --features v4l2 as Cargo.toml's
-# [package.metadata.deb] says) and check what is in it: the files, the conffile, the maintainer
-# scripts and what they do. Installs cargo-deb first when it is missing (`cargo install`).
+# [package.metadata.deb] says), after the C library of the capi crate, and check what is in it:
+# the files, the conffile, the maintainer scripts and what they do, the C library's symbols and
+# that the packaged examples build with its headers, library and pkg-config file. Installs
+# cargo-deb first when it is missing (`cargo install`).
 #
 # usage: build-deb.sh [--print-path] [--no-build DEB]
 #   --print-path   print only the .deb's path on stdout (the build's and the checks' output go
@@ -101,13 +103,35 @@ fi
 # The packaged C library still has its symbols (a stripped libpinhole.a links nothing), and
 # the packaged header is the committed one.
 dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/lib/libpinhole.a >"$tmp/libpinhole.a"
-nm "$tmp/libpinhole.a" 2>/dev/null | grep -q ' T pinhole_subscriber_open$' &&
+# Through files: `nm | grep -q` fails under pipefail when grep stops reading early.
+nm "$tmp/libpinhole.a" >"$tmp/a.syms" 2>/dev/null || true
+grep -q ' T pinhole_subscriber_open$' "$tmp/a.syms" &&
     ok "libpinhole.a defines pinhole_subscriber_open" || bad "libpinhole.a lacks pinhole_subscriber_open"
 dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/lib/libpinhole.so >"$tmp/libpinhole.so"
-nm -D --defined-only "$tmp/libpinhole.so" | grep -q ' T pinhole_subscriber_next$' &&
+nm -D --defined-only "$tmp/libpinhole.so" >"$tmp/so.syms" 2>/dev/null || true
+grep -q ' T pinhole_subscriber_next$' "$tmp/so.syms" &&
     ok "libpinhole.so exports pinhole_subscriber_next" || bad "libpinhole.so lacks pinhole_subscriber_next"
 cmp -s <(dpkg-deb --fsys-tarfile "$deb" | tar -xO ./usr/include/pinhole.h) include/pinhole.h &&
     ok "usr/include/pinhole.h is include/pinhole.h" || bad "the packaged pinhole.h differs from include/pinhole.h"
+# The packaged C and C++ examples build against the package alone, through its pinhole.pc.
+if command -v cc >/dev/null && command -v c++ >/dev/null && command -v pkg-config >/dev/null; then
+    dpkg-deb -x "$deb" "$tmp/root"
+    pc() {
+        PKG_CONFIG_SYSROOT_DIR="$tmp/root" PKG_CONFIG_LIBDIR="$tmp/root/usr/lib/pkgconfig" \
+            PKG_CONFIG_ALLOW_SYSTEM_CFLAGS=1 PKG_CONFIG_ALLOW_SYSTEM_LIBS=1 pkg-config "$@" pinhole
+    }
+    doc=$tmp/root/usr/share/doc/pinhole/examples
+    # shellcheck disable=SC2046 # pkg-config's flags are words
+    cc -std=c11 "$doc/c/subscribe.c" $(pc --cflags --libs) -o "$tmp/subscribe-c" 2>"$tmp/cc.log" &&
+        ok "examples/c/subscribe.c builds with \$(pkg-config --cflags --libs pinhole) ($(pc --modversion))" ||
+        bad "examples/c/subscribe.c does not build against the package: $(head -3 "$tmp/cc.log")"
+    # shellcheck disable=SC2046
+    c++ -std=c++17 "$doc/cpp/subscribe.cpp" $(pc --cflags --libs) -o "$tmp/subscribe-cpp" 2>"$tmp/cxx.log" &&
+        ok "examples/cpp/subscribe.cpp builds with pkg-config" ||
+        bad "examples/cpp/subscribe.cpp does not build against the package: $(head -3 "$tmp/cxx.log")"
+else
+    echo "skip - cc, c++ or pkg-config missing: the packaged examples were not built"
+fi
 depends=$(dpkg-deb -f "$deb" Depends)
 [[ $depends == *libc6* && $depends == *systemd* ]] &&
     ok "Depends: $depends" || bad "Depends lacks libc6 or systemd: $depends"
