@@ -377,6 +377,24 @@ fn c_and_cpp_programs_against_a_daemon() {
     reference.kill9();
     let ref_text = reference.text();
     for (name, text) in &outputs {
+        if *name != "cpp" {
+            // The C program read its pixels in place, in a read-only mapping of a file under
+            // the IPC root.
+            let shm = text
+                .lines()
+                .find(|l| l.starts_with("SHM "))
+                .unwrap_or_default();
+            let ipc = env.ipc.canonicalize().unwrap();
+            assert!(
+                shm.contains(ipc.to_str().unwrap()),
+                "{name}: pixels not in shared memory: `{shm}`"
+            );
+            assert!(
+                shm.starts_with("SHM r-"),
+                "{name}: pixels in a writable mapping: `{shm}`"
+            );
+            println!("{name}: pixels read in place: {shm}");
+        }
         let seqs = frames(text);
         assert_eq!(seqs.len(), 5, "{name}: {text}");
         let compared = assert_same_frames(&dir("rust"), &frames(&ref_text), &dir(name), &seqs);

@@ -105,6 +105,28 @@ static void check_frame(const pinhole_frame *f) {
     CHECK(pinhole_frame_data(f) != NULL, "data");
 }
 
+/* The mapping of this process that holds `p` (from /proc/self/maps): its permissions and file.
+ * 0 when found. */
+static int mapping_of(const void *p, char perms[8], char path[4096]) {
+    FILE *maps = fopen("/proc/self/maps", "r");
+    if (maps == NULL) {
+        return -1;
+    }
+    char line[4352];
+    int found = -1;
+    while (found != 0 && fgets(line, sizeof line, maps) != NULL) {
+        unsigned long start, end;
+        char file[4096] = "";
+        if (sscanf(line, "%lx-%lx %7s %*s %*s %*s %4095s", &start, &end, perms, file) >= 3 &&
+            (uintptr_t)p >= start && (uintptr_t)p < end) {
+            snprintf(path, 4096, "%s", file);
+            found = 0;
+        }
+    }
+    fclose(maps);
+    return found;
+}
+
 static int dump(const char *camera, long count, const char *dir) {
     mkdir(dir, 0755);
     pinhole_subscriber *s = NULL;
@@ -125,6 +147,12 @@ static int dump(const char *camera, long count, const char *dir) {
         CHECK(out != NULL, "open %s", path);
         CHECK(fwrite(pinhole_frame_data(f), 1, pinhole_frame_size(f), out) == pinhole_frame_size(f), "write");
         fclose(out);
+        if (got == 0) {
+            /* Zero-copy: the pixels are in a mapping of the daemon's shared-memory file. */
+            char perms[8] = "", file[4096] = "";
+            CHECK(mapping_of(pinhole_frame_data(f), perms, file) == 0, "no mapping holds the pixels");
+            printf("SHM %s %s\n", perms, file);
+        }
         printf("FRAME %llu %llu\n", (unsigned long long)pinhole_frame_sequence(f),
                (unsigned long long)pinhole_frame_timestamp_ns(f));
         fflush(stdout);
