@@ -19,209 +19,363 @@
 #include <stdint.h>
 #include <stdbool.h>
 
-// `LAYOUT_VERSION` of the frame header and camera model this header describes. A program can
-// compare it with `pinhole_layout_version()` (the library it runs with).
+/**
+ * `LAYOUT_VERSION` of the frame header and camera model this header describes. A program can
+ * compare it with `pinhole_layout_version()` (the library it runs with).
+ */
 #define PINHOLE_LAYOUT_VERSION 2
 
-// Frames one subscriber may hold at once; taking one more fails with `PINHOLE_ERR_FRAMES_HELD`.
+/**
+ * Frames one subscriber may hold at once; taking one more fails with `PINHOLE_ERR_FRAMES_HELD`.
+ */
 #define PINHOLE_MAX_HELD_FRAMES 2
 
-// Capacity of `pinhole_camera_model.d`.
+/**
+ * Capacity of `pinhole_camera_model.d`.
+ */
 #define PINHOLE_MAX_DISTORTION_COEFFS 16
 
-// Capacity of `pinhole_camera_model.model` (bytes, not NUL-terminated when full).
+/**
+ * Capacity of `pinhole_camera_model.model` (bytes, not NUL-terminated when full).
+ */
 #define PINHOLE_MAX_MODEL_NAME 64
 
-// Longest camera name (bytes).
+/**
+ * Longest camera name (bytes).
+ */
 #define PINHOLE_MAX_CAMERA_NAME 64
 
-// `pinhole_header.format`: 8-bit R, G, B interleaved.
+/**
+ * `pinhole_header.format`: 8-bit R, G, B interleaved.
+ */
 #define PINHOLE_FORMAT_RGB8 1
 
-// `pinhole_header.format` of a JPEG-encoded frame.
+/**
+ * `pinhole_header.format` of a JPEG-encoded frame.
+ */
 #define PINHOLE_FORMAT_JPEG 2
 
-// `pinhole_header.format` of a PNG-encoded frame.
+/**
+ * `pinhole_header.format` of a PNG-encoded frame.
+ */
 #define PINHOLE_FORMAT_PNG 3
 
-// `pinhole_header.flags`: the first frame after the camera came back.
+/**
+ * `pinhole_header.flags`: the first frame after the camera came back.
+ */
 #define PINHOLE_FLAG_RESUMED 1
 
-// `pinhole_subscriber_open_with` flag: after `PINHOLE_ERR_DAEMON_GONE`, keep looking for the
-// daemon and deliver its frames when it is back (without it, DAEMON_GONE is final).
+/**
+ * `pinhole_subscriber_open_with` flag: after `PINHOLE_ERR_DAEMON_GONE`, keep looking for the
+ * daemon and deliver its frames when it is back (without it, DAEMON_GONE is final).
+ */
 #define PINHOLE_OPEN_RECONNECT 1
 
-// Which encoded stream (`output.encode` in the daemon's config).
+/**
+ * What a call returns: 0 success, 1 nothing there (yet), negative an error.
+ * `pinhole_last_error()` has the message of an error.
+ */
+typedef enum pinhole_status {
+  PINHOLE_OK = 0,
+  /**
+   * No frame within the timeout (`pinhole_subscriber_next`), none queued
+   * (`pinhole_subscriber_try_next`), no camera model published yet, no status published.
+   */
+  PINHOLE_TIMEOUT = 1,
+  /**
+   * A null pointer, a camera name that is not 1-64 of A-Z a-z 0-9 _ - ., unknown flags.
+   */
+  PINHOLE_ERR_INVALID_ARGUMENT = -1,
+  /**
+   * Nobody publishes this camera (the message lists those that are published).
+   */
+  PINHOLE_ERR_NO_SUCH_CAMERA = -2,
+  /**
+   * This user may not read the daemon's frames; the message names the group to join.
+   */
+  PINHOLE_ERR_ACCESS_DENIED = -3,
+  /**
+   * The camera's daemon stopped or died. Final, unless opened with `PINHOLE_OPEN_RECONNECT`:
+   * then the next calls wait for it to come back.
+   */
+  PINHOLE_ERR_DAEMON_GONE = -4,
+  /**
+   * The daemon publishes another layout version than this library reads.
+   */
+  PINHOLE_ERR_VERSION_MISMATCH = -5,
+  /**
+   * The subscriber already holds `PINHOLE_MAX_HELD_FRAMES` frames: release one first.
+   */
+  PINHOLE_ERR_FRAMES_HELD = -6,
+  /**
+   * A caller's array is too small; the count it needs was written back.
+   */
+  PINHOLE_ERR_BUFFER_TOO_SMALL = -7,
+  /**
+   * The shared-memory transport (iceoryx2) failed, or a sample was malformed.
+   */
+  PINHOLE_ERR_TRANSPORT = -8,
+  /**
+   * Any other failure (for example an unreadable IPC directory).
+   */
+  PINHOLE_ERR_OTHER = -9,
+  /**
+   * A bug in the library (a Rust panic, caught at the boundary).
+   */
+  PINHOLE_ERR_INTERNAL = -10,
+} pinhole_status;
+
+/**
+ * Which encoded stream (`output.encode` in the daemon's config).
+ */
 typedef enum pinhole_codec {
   PINHOLE_CODEC_JPEG = 0,
   PINHOLE_CODEC_PNG = 1,
 } pinhole_codec;
 
-// What a call returns: 0 success, 1 nothing there (yet), negative an error.
-// `pinhole_last_error()` has the message of an error.
-typedef enum pinhole_status {
-  PINHOLE_OK = 0,
-  // No frame within the timeout (`pinhole_subscriber_next`), none queued
-  // (`pinhole_subscriber_try_next`), no camera model published yet, no status published.
-  PINHOLE_TIMEOUT = 1,
-  // A null pointer, a camera name that is not 1-64 of A-Z a-z 0-9 _ - ., unknown flags.
-  PINHOLE_ERR_INVALID_ARGUMENT = -1,
-  // Nobody publishes this camera (the message lists those that are published).
-  PINHOLE_ERR_NO_SUCH_CAMERA = -2,
-  // This user may not read the daemon's frames; the message names the group to join.
-  PINHOLE_ERR_ACCESS_DENIED = -3,
-  // The camera's daemon stopped or died. Final, unless opened with `PINHOLE_OPEN_RECONNECT`:
-  // then the next calls wait for it to come back.
-  PINHOLE_ERR_DAEMON_GONE = -4,
-  // The daemon publishes another layout version than this library reads.
-  PINHOLE_ERR_VERSION_MISMATCH = -5,
-  // The subscriber already holds `PINHOLE_MAX_HELD_FRAMES` frames: release one first.
-  PINHOLE_ERR_FRAMES_HELD = -6,
-  // A caller's array is too small; the count it needs was written back.
-  PINHOLE_ERR_BUFFER_TOO_SMALL = -7,
-  // The shared-memory transport (iceoryx2) failed, or a sample was malformed.
-  PINHOLE_ERR_TRANSPORT = -8,
-  // Any other failure (for example an unreadable IPC directory).
-  PINHOLE_ERR_OTHER = -9,
-  // A bug in the library (a Rust panic, caught at the boundary).
-  PINHOLE_ERR_INTERNAL = -10,
-} pinhole_status;
-
-// A subscriber to a camera's JPEG or PNG stream. Use it from one thread at a time.
+/**
+ * A subscriber to a camera's JPEG or PNG stream. Use it from one thread at a time.
+ */
 typedef struct pinhole_encoded_subscriber pinhole_encoded_subscriber;
 
-// A received frame: keeps its pixels in shared memory alive until `pinhole_frame_release`
-// (also after its subscriber is closed). May be released on any thread.
+/**
+ * A received frame: keeps its pixels in shared memory alive until `pinhole_frame_release`
+ * (also after its subscriber is closed). May be released on any thread.
+ */
 typedef struct pinhole_frame pinhole_frame;
 
-// One camera's frames and camera model. Use it from one thread at a time.
+/**
+ * One camera's frames and camera model. Use it from one thread at a time.
+ */
 typedef struct pinhole_subscriber pinhole_subscriber;
 
-// Counters of a subscriber (`pinhole_subscriber_stats`).
+/**
+ * Counters of a subscriber (`pinhole_subscriber_stats`).
+ */
 typedef struct pinhole_stats {
-  // Frames received.
+  /**
+   * Frames received.
+   */
   uint64_t received;
-  // Frames missed (the sum of the gaps).
+  /**
+   * Frames missed (the sum of the gaps).
+   */
   uint64_t dropped;
-  // Times a reconnecting subscriber found its daemon again.
+  /**
+   * Times a reconnecting subscriber found its daemon again.
+   */
   uint64_t reconnects;
-  // Frames held now.
+  /**
+   * Frames held now.
+   */
   uint32_t held;
-  // 1 while connected to a live daemon (as far as it knows), else 0.
+  /**
+   * 1 while connected to a live daemon (as far as it knows), else 0.
+   */
   uint32_t connected;
 } pinhole_stats;
 
-// A camera model in ROS `sensor_msgs/CameraInfo` terms, exactly as the daemon publishes it.
-// All matrices row-major.
+/**
+ * A camera model in ROS `sensor_msgs/CameraInfo` terms, exactly as the daemon publishes it.
+ * All matrices row-major.
+ */
 typedef struct pinhole_camera_model {
-  // `PINHOLE_LAYOUT_VERSION` of the publisher.
+  /**
+   * `PINHOLE_LAYOUT_VERSION` of the publisher.
+   */
   uint32_t layout_version;
-  // Image size the model is for (pixels).
+  /**
+   * Image size the model is for (pixels).
+   */
   uint32_t width;
   uint32_t height;
-  // Bytes of `model` used.
+  /**
+   * Bytes of `model` used.
+   */
   uint32_t model_len;
-  // Distortion model name ("plumb_bob", "rational_polynomial", "equidistant"), UTF-8,
-  // `model_len` bytes, NUL-padded (no NUL when all 64 are used).
+  /**
+   * Distortion model name ("plumb_bob", "rational_polynomial", "equidistant"), UTF-8,
+   * `model_len` bytes, NUL-padded (no NUL when all 64 are used).
+   */
   uint8_t model[64];
-  // Coefficients of `d` used.
+  /**
+   * Coefficients of `d` used.
+   */
   uint32_t d_len;
-  // Written as 0.
+  /**
+   * Written as 0.
+   */
   uint32_t reserved;
-  // Matches `pinhole_header.calibration_id` of frames rectified with this model.
+  /**
+   * Matches `pinhole_header.calibration_id` of frames rectified with this model.
+   */
   uint64_t calibration_id;
-  // Distortion coefficients, `d_len` of them, the rest 0.
+  /**
+   * Distortion coefficients, `d_len` of them, the rest 0.
+   */
   double d[16];
-  // Intrinsic matrix of the raw image.
+  /**
+   * Intrinsic matrix of the raw image.
+   */
   double k[9];
-  // Rectification rotation.
+  /**
+   * Rectification rotation.
+   */
   double r[9];
-  // Projection matrix (3x4) of the rectified image.
+  /**
+   * Projection matrix (3x4) of the rectified image.
+   */
   double p[12];
 } pinhole_camera_model;
 
-// The header of one frame, exactly as the daemon wrote it into shared memory.
+/**
+ * The header of one frame, exactly as the daemon wrote it into shared memory.
+ */
 typedef struct pinhole_header {
-  // `PINHOLE_LAYOUT_VERSION` of the publisher.
+  /**
+   * `PINHOLE_LAYOUT_VERSION` of the publisher.
+   */
   uint32_t layout_version;
-  // `PINHOLE_FORMAT_RGB8` (JPEG/PNG on the encoded streams).
+  /**
+   * `PINHOLE_FORMAT_RGB8` (JPEG/PNG on the encoded streams).
+   */
   uint32_t format;
-  // Source frame counter; a jump of more than one means frames were dropped.
+  /**
+   * Source frame counter; a jump of more than one means frames were dropped.
+   */
   uint64_t sequence;
-  // CLOCK_MONOTONIC (ns) at capture.
+  /**
+   * CLOCK_MONOTONIC (ns) at capture.
+   */
   uint64_t capture_monotonic_ns;
-  // Wall clock (ns since the Unix epoch) at capture.
+  /**
+   * Wall clock (ns since the Unix epoch) at capture.
+   */
   uint64_t capture_wall_ns;
-  // CLOCK_MONOTONIC (ns) when the daemon sent the frame.
+  /**
+   * CLOCK_MONOTONIC (ns) when the daemon sent the frame.
+   */
   uint64_t publish_monotonic_ns;
-  // The recording's timestamp of this frame (ns); UINT64_MAX when there is none.
+  /**
+   * The recording's timestamp of this frame (ns); UINT64_MAX when there is none.
+   */
   uint64_t recorded_ns;
   uint32_t width;
   uint32_t height;
-  // Bytes from one row to the next.
+  /**
+   * Bytes from one row to the next.
+   */
   uint32_t stride;
-  // `PINHOLE_FLAG_*` bits.
+  /**
+   * `PINHOLE_FLAG_*` bits.
+   */
   uint32_t flags;
-  // Exposure time (s); NaN when unknown.
+  /**
+   * Exposure time (s); NaN when unknown.
+   */
   float exposure_s;
-  // Analogue gain; NaN when unknown.
+  /**
+   * Analogue gain; NaN when unknown.
+   */
   float gain;
-  // White-balance gains applied (R, G, B).
+  /**
+   * White-balance gains applied (R, G, B).
+   */
   float wb_gains[3];
-  // Written as 0.
+  /**
+   * Written as 0.
+   */
   uint32_t reserved;
-  // The calibration the pixels were rectified with (0: not rectified).
+  /**
+   * The calibration the pixels were rectified with (0: not rectified).
+   */
   uint64_t calibration_id;
-  // fx, fy, cx, cy (pixels) valid for these pixels; all NaN when unknown.
+  /**
+   * fx, fy, cx, cy (pixels) valid for these pixels; all NaN when unknown.
+   */
   double intrinsics[4];
-  // The camera driver's frame counter; UINT64_MAX when the source has none (replay).
+  /**
+   * The camera driver's frame counter; UINT64_MAX when the source has none (replay).
+   */
   uint64_t driver_sequence;
-  // Frames the driver dropped since its stream started.
+  /**
+   * Frames the driver dropped since its stream started.
+   */
   uint64_t driver_dropped;
-  // Frames the daemon's pipeline dropped since it started.
+  /**
+   * Frames the daemon's pipeline dropped since it started.
+   */
   uint64_t pipeline_dropped;
 } pinhole_header;
 
-// An encoded frame (`pinhole_encoded_next`). A copy (encoded frames are small): valid until
-// the next `pinhole_encoded_next` or `pinhole_encoded_close` on its subscriber.
+/**
+ * An encoded frame (`pinhole_encoded_next`). A copy (encoded frames are small): valid until
+ * the next `pinhole_encoded_next` or `pinhole_encoded_close` on its subscriber.
+ */
 typedef struct pinhole_encoded_frame {
-  // The complete JPEG or PNG file.
+  /**
+   * The complete JPEG or PNG file.
+   */
   const uint8_t *data;
   size_t size;
-  // The raw frame's header, with `format` the codec's and `stride` 0.
+  /**
+   * The raw frame's header, with `format` the codec's and `stride` 0.
+   */
   const struct pinhole_header *header;
-  // Encoded frames missed just before this one.
+  /**
+   * Encoded frames missed just before this one.
+   */
   uint64_t gap;
 } pinhole_encoded_frame;
 
-// A camera's state as its daemon publishes it (once a second).
+/**
+ * A camera's state as its daemon publishes it (once a second).
+ */
 typedef struct pinhole_camera_status {
-  // "starting", "streaming", "waiting for the device", "failed", "stopped"; NUL-terminated.
+  /**
+   * "starting", "streaming", "waiting for the device", "failed", "stopped"; NUL-terminated.
+   */
   char state[32];
-  // Why it is waiting or failed ("" otherwise); NUL-terminated.
+  /**
+   * Why it is waiting or failed ("" otherwise); NUL-terminated.
+   */
   char reason[168];
-  // Frames published per second over the last interval.
+  /**
+   * Frames published per second over the last interval.
+   */
   double fps;
   uint64_t frames_published;
-  // Frames the pipeline dropped (it fell behind a live camera).
+  /**
+   * Frames the pipeline dropped (it fell behind a live camera).
+   */
   uint64_t frames_dropped;
   uint64_t driver_dropped;
   uint64_t frames_bad;
   uint64_t reconnects;
   uint64_t restarts;
-  // Seconds since the daemon wrote it.
+  /**
+   * Seconds since the daemon wrote it.
+   */
   double age_s;
   uint32_t subscribers;
   uint32_t reserved;
 } pinhole_camera_status;
 
-// A camera seen on this machine (`pinhole_list_cameras`).
+/**
+ * A camera seen on this machine (`pinhole_list_cameras`).
+ */
 typedef struct pinhole_camera_entry {
-  // NUL-terminated.
+  /**
+   * NUL-terminated.
+   */
   char camera[68];
-  // Layout version of its services (0 when not a number).
+  /**
+   * Layout version of its services (0 when not a number).
+   */
   uint32_t layout_version;
-  // Publishers registered (0: the daemon is gone, subscribers keep the service).
+  /**
+   * Publishers registered (0: the daemon is gone, subscribers keep the service).
+   */
   uint32_t publishers;
   uint32_t subscribers;
 } pinhole_camera_entry;
@@ -230,217 +384,283 @@ typedef struct pinhole_camera_entry {
 extern "C" {
 #endif // __cplusplus
 
-// The message of this thread's last failed call, "" after a call that succeeded. Valid until
-// this thread's next call into libpinhole; never NULL.
+/**
+ * The message of this thread's last failed call, "" after a call that succeeded. Valid until
+ * this thread's next call into libpinhole; never NULL.
+ */
 const char *pinhole_last_error(void);
 
-// The name of a status code ("PINHOLE_ERR_NO_SUCH_CAMERA"), "PINHOLE_UNKNOWN_STATUS" for a
-// number that is none. A static string.
+/**
+ * The name of a status code ("PINHOLE_ERR_NO_SUCH_CAMERA"), "PINHOLE_UNKNOWN_STATUS" for a
+ * number that is none. A static string.
+ */
 const char *pinhole_status_name(int status);
 
-// The layout version of the frame header and camera model this library reads (compare with
-// `PINHOLE_LAYOUT_VERSION`, the header's).
+/**
+ * The layout version of the frame header and camera model this library reads (compare with
+ * `PINHOLE_LAYOUT_VERSION`, the header's).
+ */
 uint32_t pinhole_layout_version(void);
 
-// The library's version, "0.1.0". A static string.
+/**
+ * The library's version, "0.1.0". A static string.
+ */
 const char *pinhole_library_version(void);
 
-// Connects to `camera` (`pinhole_subscriber_open_with` without flags).
-//
-// # Safety
-// `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
+/**
+ * Connects to `camera` (`pinhole_subscriber_open_with` without flags).
+ *
+ * # Safety
+ * `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
+ */
 int pinhole_subscriber_open(const char *camera, struct pinhole_subscriber **out);
 
-// Connects to `camera`; 0 and `*out` set, or < 0 and `*out` NULL. `flags`:
-// `PINHOLE_OPEN_RECONNECT` or 0. Fails with NO_SUCH_CAMERA, ACCESS_DENIED, DAEMON_GONE,
-// VERSION_MISMATCH, INVALID_ARGUMENT. Close it with `pinhole_subscriber_close`.
-//
-// # Safety
-// `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
+/**
+ * Connects to `camera`; 0 and `*out` set, or < 0 and `*out` NULL. `flags`:
+ * `PINHOLE_OPEN_RECONNECT` or 0. Fails with NO_SUCH_CAMERA, ACCESS_DENIED, DAEMON_GONE,
+ * VERSION_MISMATCH, INVALID_ARGUMENT. Close it with `pinhole_subscriber_close`.
+ *
+ * # Safety
+ * `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
+ */
 int pinhole_subscriber_open_with(const char *camera, uint32_t flags, struct pinhole_subscriber **out);
 
-// Closes a subscriber (NULL: nothing). Frames it gave out stay valid until released.
-//
-// # Safety
-// `s` is NULL or a subscriber from `pinhole_subscriber_open*`, not used afterwards.
+/**
+ * Closes a subscriber (NULL: nothing). Frames it gave out stay valid until released.
+ *
+ * # Safety
+ * `s` is NULL or a subscriber from `pinhole_subscriber_open*`, not used afterwards.
+ */
 void pinhole_subscriber_close(struct pinhole_subscriber *s);
 
-// Waits up to `timeout_ms` for the next frame: 0 and `*out` set (release it with
-// `pinhole_frame_release`), 1 (`PINHOLE_TIMEOUT`) and `*out` NULL when none came, < 0 and
-// `*out` NULL on an error: DAEMON_GONE (with `PINHOLE_OPEN_RECONNECT` the next calls wait for
-// the daemon to come back), FRAMES_HELD (`PINHOLE_MAX_HELD_FRAMES` are held), TRANSPORT, ...
-//
-// # Safety
-// `s` is NULL or a live subscriber not used by another thread during the call; `out` is NULL
-// or writable.
+/**
+ * Waits up to `timeout_ms` for the next frame: 0 and `*out` set (release it with
+ * `pinhole_frame_release`), 1 (`PINHOLE_TIMEOUT`) and `*out` NULL when none came, < 0 and
+ * `*out` NULL on an error: DAEMON_GONE (with `PINHOLE_OPEN_RECONNECT` the next calls wait for
+ * the daemon to come back), FRAMES_HELD (`PINHOLE_MAX_HELD_FRAMES` are held), TRANSPORT, ...
+ *
+ * # Safety
+ * `s` is NULL or a live subscriber not used by another thread during the call; `out` is NULL
+ * or writable.
+ */
 int pinhole_subscriber_next(struct pinhole_subscriber *s, uint32_t timeout_ms, struct pinhole_frame **out);
 
-// `pinhole_subscriber_next` without waiting: 1 when no frame is queued.
-//
-// # Safety
-// As `pinhole_subscriber_next`.
+/**
+ * `pinhole_subscriber_next` without waiting: 1 when no frame is queued.
+ *
+ * # Safety
+ * As `pinhole_subscriber_next`.
+ */
 int pinhole_subscriber_try_next(struct pinhole_subscriber *s, struct pinhole_frame **out);
 
-// The subscriber's counters into `*out`.
-//
-// # Safety
-// `s` is NULL or a live subscriber; `out` is NULL or writable.
+/**
+ * The subscriber's counters into `*out`.
+ *
+ * # Safety
+ * `s` is NULL or a live subscriber; `out` is NULL or writable.
+ */
 int pinhole_subscriber_stats(const struct pinhole_subscriber *s, struct pinhole_stats *out);
 
-// The camera's intrinsic matrix and distortion (the model the daemon published last).
-// `K`: 9 doubles, row-major. `*n_d` on input: how many doubles `D` has room for (`D` may be
-// NULL when it is 0); on output: how many coefficients the model has. When `D` is too small,
-// returns `PINHOLE_ERR_BUFFER_TOO_SMALL` with `*n_d` set to the count needed and writes
-// nothing else. Returns 1 (`PINHOLE_TIMEOUT`) when no model was published (yet), writing
-// nothing. Does not wait (opening waited briefly); `pinhole_subscriber_camera_model` can.
-//
-// # Safety
-// `s` is NULL or a live subscriber not used by another thread during the call; `K` is NULL
-// or has room for 9 doubles; `D` has room for `*n_d` doubles; `n_d` is NULL or writable.
+/**
+ * The camera's intrinsic matrix and distortion (the model the daemon published last).
+ * `K`: 9 doubles, row-major. `*n_d` on input: how many doubles `D` has room for (`D` may be
+ * NULL when it is 0); on output: how many coefficients the model has. When `D` is too small,
+ * returns `PINHOLE_ERR_BUFFER_TOO_SMALL` with `*n_d` set to the count needed and writes
+ * nothing else. Returns 1 (`PINHOLE_TIMEOUT`) when no model was published (yet), writing
+ * nothing. Does not wait (opening waited briefly); `pinhole_subscriber_camera_model` can.
+ *
+ * # Safety
+ * `s` is NULL or a live subscriber not used by another thread during the call; `K` is NULL
+ * or has room for 9 doubles; `D` has room for `*n_d` doubles; `n_d` is NULL or writable.
+ */
 int pinhole_camera_info(struct pinhole_subscriber *s, double *K, double *D, uint32_t *n_d);
 
-// The full camera model (K, D, R, P, model name, calibration id, size) into `*out`, waiting
-// up to `timeout_ms` for the daemon to publish one: 0, or 1 (`PINHOLE_TIMEOUT`, `*out`
-// untouched) when none came.
-//
-// # Safety
-// `s` is NULL or a live subscriber not used by another thread during the call; `out` is NULL
-// or writable.
+/**
+ * The full camera model (K, D, R, P, model name, calibration id, size) into `*out`, waiting
+ * up to `timeout_ms` for the daemon to publish one: 0, or 1 (`PINHOLE_TIMEOUT`, `*out`
+ * untouched) when none came.
+ *
+ * # Safety
+ * `s` is NULL or a live subscriber not used by another thread during the call; `out` is NULL
+ * or writable.
+ */
 int pinhole_subscriber_camera_model(struct pinhole_subscriber *s, uint32_t timeout_ms, struct pinhole_camera_model *out);
 
-// Releases a frame (NULL: nothing), on any thread; its pointers are invalid afterwards.
-//
-// # Safety
-// `f` is NULL or a frame from `pinhole_subscriber_next`/`try_next`, not used afterwards.
+/**
+ * Releases a frame (NULL: nothing), on any thread; its pointers are invalid afterwards.
+ *
+ * # Safety
+ * `f` is NULL or a frame from `pinhole_subscriber_next`/`try_next`, not used afterwards.
+ */
 void pinhole_frame_release(struct pinhole_frame *f);
 
-// The pixels: `height` rows of `stride` bytes (R, G, B per pixel), in the daemon's shared
-// memory, read-only, valid until the frame is released. NULL for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * The pixels: `height` rows of `stride` bytes (R, G, B per pixel), in the daemon's shared
+ * memory, read-only, valid until the frame is released. NULL for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 const uint8_t *pinhole_frame_data(const struct pinhole_frame *f);
 
-// Bytes at `pinhole_frame_data` (`stride * height`); 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Bytes at `pinhole_frame_data` (`stride * height`); 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 size_t pinhole_frame_size(const struct pinhole_frame *f);
 
-// The frame's header as published (the wire struct, see notes/wire-format.md), valid until
-// the frame is released. NULL for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * The frame's header as published (the wire struct, see notes/wire-format.md), valid until
+ * the frame is released. NULL for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 const struct pinhole_header *pinhole_frame_header(const struct pinhole_frame *f);
 
-// Pixels per row; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Pixels per row; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint32_t pinhole_frame_width(const struct pinhole_frame *f);
 
-// Rows; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Rows; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint32_t pinhole_frame_height(const struct pinhole_frame *f);
 
-// Bytes from one row to the next (width * 3); 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Bytes from one row to the next (width * 3); 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint32_t pinhole_frame_stride(const struct pinhole_frame *f);
 
-// `PINHOLE_FORMAT_RGB8`; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * `PINHOLE_FORMAT_RGB8`; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint32_t pinhole_frame_format(const struct pinhole_frame *f);
 
-// The source's frame counter; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * The source's frame counter; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint64_t pinhole_frame_sequence(const struct pinhole_frame *f);
 
-// CLOCK_MONOTONIC at capture, ns; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * CLOCK_MONOTONIC at capture, ns; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint64_t pinhole_frame_timestamp_ns(const struct pinhole_frame *f);
 
-// Wall clock at capture, ns since the Unix epoch; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Wall clock at capture, ns since the Unix epoch; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint64_t pinhole_frame_wall_time_ns(const struct pinhole_frame *f);
 
-// The calibration the pixels were rectified with (0: not rectified), as in
-// `pinhole_camera_model.calibration_id`; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * The calibration the pixels were rectified with (0: not rectified), as in
+ * `pinhole_camera_model.calibration_id`; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint64_t pinhole_frame_calibration_id(const struct pinhole_frame *f);
 
-// Frames this subscriber missed just before this one; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Frames this subscriber missed just before this one; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint64_t pinhole_frame_gap(const struct pinhole_frame *f);
 
-// Whether this is the first frame of a daemon the subscriber reconnected to.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Whether this is the first frame of a daemon the subscriber reconnected to.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 bool pinhole_frame_first_after_reconnect(const struct pinhole_frame *f);
 
-// CLOCK_MONOTONIC when the subscriber took the frame, ns; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * CLOCK_MONOTONIC when the subscriber took the frame, ns; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint64_t pinhole_frame_received_ns(const struct pinhole_frame *f);
 
-// Capture to receive, ns; 0 for a NULL frame.
-//
-// # Safety
-// `f` is NULL or a live frame.
+/**
+ * Capture to receive, ns; 0 for a NULL frame.
+ *
+ * # Safety
+ * `f` is NULL or a live frame.
+ */
 uint64_t pinhole_frame_latency_ns(const struct pinhole_frame *f);
 
-// Connects to `camera`'s encoded stream; 0 and `*out` set, or < 0 and `*out` NULL
-// (TRANSPORT with a message when the daemon does not encode).
-//
-// # Safety
-// `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
-int pinhole_encoded_open(const char *camera, enum pinhole_codec codec, struct pinhole_encoded_subscriber **out);
+/**
+ * Connects to `camera`'s encoded stream (`codec`: a `pinhole_codec`); 0 and `*out` set, or
+ * < 0 and `*out` NULL (TRANSPORT with a message when the daemon does not encode).
+ *
+ * # Safety
+ * `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
+ */
+int pinhole_encoded_open(const char *camera, uint32_t codec, struct pinhole_encoded_subscriber **out);
 
-// Waits up to `timeout_ms` for the next encoded frame: 0 and `*out` filled, 1 when none came,
-// < 0 on an error (DAEMON_GONE when nobody publishes the stream any more).
-//
-// # Safety
-// `s` is NULL or a live encoded subscriber not used by another thread during the call; `out`
-// is NULL or writable.
+/**
+ * Waits up to `timeout_ms` for the next encoded frame: 0 and `*out` filled, 1 when none came,
+ * < 0 on an error (DAEMON_GONE when nobody publishes the stream any more).
+ *
+ * # Safety
+ * `s` is NULL or a live encoded subscriber not used by another thread during the call; `out`
+ * is NULL or writable.
+ */
 int pinhole_encoded_next(struct pinhole_encoded_subscriber *s, uint32_t timeout_ms, struct pinhole_encoded_frame *out);
 
-// Closes an encoded subscriber (NULL: nothing); the last frame's pointers become invalid.
-//
-// # Safety
-// `s` is NULL or from `pinhole_encoded_open`, not used afterwards.
+/**
+ * Closes an encoded subscriber (NULL: nothing); the last frame's pointers become invalid.
+ *
+ * # Safety
+ * `s` is NULL or from `pinhole_encoded_open`, not used afterwards.
+ */
 void pinhole_encoded_close(struct pinhole_encoded_subscriber *s);
 
-// The latest status the daemon published for `camera` into `*out` (waits up to 1.5 s for
-// one): 0, or 1 (`PINHOLE_TIMEOUT`, `*out` untouched) when there is none.
-//
-// # Safety
-// `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
+/**
+ * The latest status the daemon published for `camera` into `*out` (waits up to 1.5 s for
+ * one): 0, or 1 (`PINHOLE_TIMEOUT`, `*out` untouched) when there is none.
+ *
+ * # Safety
+ * `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
+ */
 int pinhole_read_status(const char *camera, struct pinhole_camera_status *out);
 
-// The cameras whose frames services exist, sorted by name. `*n` on input: room in `out` (may
-// be NULL when 0); on output: how many cameras there are. When `out` is too small, returns
-// `PINHOLE_ERR_BUFFER_TOO_SMALL` with `*n` set to the count and writes nothing else.
-//
-// # Safety
-// `out` has room for `*n` entries; `n` is NULL or writable.
+/**
+ * The cameras whose frames services exist, sorted by name. `*n` on input: room in `out` (may
+ * be NULL when 0); on output: how many cameras there are. When `out` is too small, returns
+ * `PINHOLE_ERR_BUFFER_TOO_SMALL` with `*n` set to the count and writes nothing else.
+ *
+ * # Safety
+ * `out` has room for `*n` entries; `n` is NULL or writable.
+ */
 int pinhole_list_cameras(struct pinhole_camera_entry *out, size_t *n);
 
 #ifdef __cplusplus

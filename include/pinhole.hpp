@@ -215,7 +215,7 @@ struct EncodedFrame {
 class EncodedSubscriber {
 public:
     explicit EncodedSubscriber(const std::string &camera, pinhole_codec codec = PINHOLE_CODEC_JPEG) {
-        detail::check(pinhole_encoded_open(camera.c_str(), codec, &s_));
+        detail::check(pinhole_encoded_open(camera.c_str(), static_cast<uint32_t>(codec), &s_));
     }
     EncodedSubscriber(const EncodedSubscriber &) = delete;
     EncodedSubscriber &operator=(const EncodedSubscriber &) = delete;

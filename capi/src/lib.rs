@@ -775,15 +775,15 @@ pub struct pinhole_encoded_frame {
     pub gap: u64,
 }
 
-/// Connects to `camera`'s encoded stream; 0 and `*out` set, or < 0 and `*out` NULL
-/// (TRANSPORT with a message when the daemon does not encode).
+/// Connects to `camera`'s encoded stream (`codec`: a `pinhole_codec`); 0 and `*out` set, or
+/// < 0 and `*out` NULL (TRANSPORT with a message when the daemon does not encode).
 ///
 /// # Safety
 /// `camera` is NULL or a NUL-terminated string; `out` is NULL or writable.
 #[no_mangle]
 pub unsafe extern "C" fn pinhole_encoded_open(
     camera: *const c_char,
-    codec: pinhole_codec,
+    codec: u32,
     out: *mut *mut pinhole_encoded_subscriber,
 ) -> c_int {
     guard(|| {
@@ -791,9 +791,15 @@ pub unsafe extern "C" fn pinhole_encoded_open(
         let out = unsafe { out_ptr(out, "out")? };
         // SAFETY: caller's promise.
         let camera = unsafe { text(camera, "camera")? };
+        // A number, not the enum: C may pass any value, and a Rust enum must hold a valid one.
         let codec = match codec {
-            pinhole_codec::PINHOLE_CODEC_JPEG => Codec::Jpeg,
-            pinhole_codec::PINHOLE_CODEC_PNG => Codec::Png,
+            c if c == pinhole_codec::PINHOLE_CODEC_JPEG as u32 => Codec::Jpeg,
+            c if c == pinhole_codec::PINHOLE_CODEC_PNG as u32 => Codec::Png,
+            c => {
+                return Err(invalid(format!(
+                    "codec {c}: PINHOLE_CODEC_JPEG (0) or PINHOLE_CODEC_PNG (1)"
+                )))
+            }
         };
         let sub = EncodedSubscriber::connect(camera, codec)?;
         *out = Box::into_raw(Box::new(pinhole_encoded_subscriber {

@@ -106,6 +106,11 @@ fn nulls_and_bad_names_are_refused_with_a_message() {
     let rc = unsafe { pinhole_subscriber_next(std::ptr::null_mut(), 0, &mut frame) };
     assert_eq!(rc, PINHOLE_ERR_INVALID_ARGUMENT as c_int);
     assert_eq!(last_error(), "subscriber is NULL");
+    let mut enc: *mut pinhole_encoded_subscriber = std::ptr::null_mut();
+    // SAFETY: valid pointers; a codec number C may pass but no pinhole_codec names.
+    let rc = unsafe { pinhole_encoded_open(c"cam0".as_ptr(), 7, &mut enc) };
+    assert_eq!(rc, PINHOLE_ERR_INVALID_ARGUMENT as c_int);
+    assert!(last_error().starts_with("codec 7:"), "{}", last_error());
     // SAFETY: NULL frame: accessors answer 0 and say why.
     assert_eq!(unsafe { pinhole_frame_width(std::ptr::null()) }, 0);
     assert_eq!(last_error(), "frame is NULL");
