@@ -135,12 +135,14 @@ thread_local! {
 
 fn set_error(message: &str) {
     let text = CString::new(message.replace('\0', " ")).unwrap_or_default();
-    LAST_ERROR.with(|e| *e.borrow_mut() = text);
+    // try_with: a call from a thread's TLS destructors finds the message gone and keeps none
+    // (`with` would panic, and this runs outside `catch_unwind`).
+    let _ = LAST_ERROR.try_with(|e| *e.borrow_mut() = text);
 }
 
 /// Forgets this thread's message (no allocation when there is none: every call does this).
 fn clear_error() {
-    LAST_ERROR.with(|e| {
+    let _ = LAST_ERROR.try_with(|e| {
         if !e.borrow().is_empty() {
             *e.borrow_mut() = CString::default();
         }
@@ -245,9 +247,10 @@ fn put_text(dst: &mut [c_char], s: &str) {
 /// this thread's next call into libpinhole; never NULL.
 #[no_mangle]
 pub extern "C" fn pinhole_last_error() -> *const c_char {
-    match catch_unwind(|| LAST_ERROR.with(|e| e.borrow().as_ptr())) {
-        Ok(p) => p,
-        Err(_) => c"".as_ptr(),
+    let text = catch_unwind(|| LAST_ERROR.try_with(|e| e.borrow().as_ptr()));
+    match text {
+        Ok(Ok(p)) => p,
+        _ => c"".as_ptr(),
     }
 }
 
