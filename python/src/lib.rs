@@ -307,6 +307,11 @@ impl Subscriber {
         held.map(|h| self.wrap(py, h)).transpose()
     }
 
+    /// Whether a frame is queued (cheap; for polling before `try_next()`).
+    fn has_frame(&self, py: Python<'_>) -> PyResult<bool> {
+        self.with(py, |s| s.has_frame())
+    }
+
     /// Frames received so far.
     #[getter]
     fn received(&self, py: Python<'_>) -> PyResult<u64> {
