@@ -25,6 +25,14 @@ if [[ -z ${PINHOLE_ACCESS_INNER:-} ]]; then
     step() { printf '\n--- %s\n' "$1"; }
     step "build pinhole and examples/access_probe"
     cargo build --bin pinhole --example access_probe
+    step "build the Python package for the users (numpy, pytest and pinhole into target/access-python)"
+    # The users cannot run root's Python (under /root); they run Debian's /usr/bin/python3 (the
+    # same CPython 3.11) with these in PYTHONPATH, and examples/dump_frames as the tests' reference.
+    cargo build --example dump_frames
+    rm -rf target/access-python
+    python3 -m pip wheel -q --no-deps -w target/access-python/wheel ./python
+    python3 -m pip install -q --root-user-action=ignore --target target/access-python/lib \
+        numpy pytest target/access-python/wheel/pinhole-*.whl
     if ! unshare --mount --propagation private true 2>/dev/null; then
         echo "tools/access/test.sh: needs a private mount namespace (unshare --mount, CAP_SYS_ADMIN)" \
             "so it can give the test its own /run, /tmp and /dev/shm; not run" >&2
@@ -161,6 +169,47 @@ echo "    daemon's files (the directory's mode is the only gate):"
 find /run/pinhole/iceoryx2 -maxdepth 2 | head -12 | xargs ls -ld | sed 's/^/    | /'
 check "daemon keeps nothing in /dev/shm" test -z "$(find /dev/shm -user pinhole)"
 check "daemon keeps nothing in /tmp" test -z "$(find /tmp -user pinhole)"
+
+step "python: alice's pytest suite, alice's reader across kill -9 and restart, mallory refused"
+# The pinhole package (python/) as the users: the suite against the running daemon
+# (PINHOLE_TEST_CAMERA: it starts and restarts nothing), then examples/python/subscribe.py of
+# alice's through a SIGKILL and a restart of the daemon, then mallory's.
+cp -r target/access-python/lib "$work/pylib"
+cp -r python/tests "$work/pytests"
+cp examples/python/subscribe.py "$work/"
+install -m 755 target/debug/examples/dump_frames "$work/"
+chmod -R a+rX "$work/pylib" "$work/pytests" "$work/subscribe.py"
+py_env=(env HOME=/tmp "PYTHONPATH=$work/pylib" PYTHONDONTWRITEBYTECODE=1)
+check "alice: python/tests against cam0 (PINHOLE_TEST_CAMERA)" \
+    bash -c "${as_alice[*]} ${py_env[*]} PINHOLE_TEST_CAMERA=cam0 PINHOLE_DUMP_FRAMES='$work/dump_frames' \
+        /usr/bin/python3 -m pytest -p no:cacheprovider -q '$work/pytests' >'$work/alice-pytest.log' 2>&1"
+tail -3 "$work/alice-pytest.log" | sed 's/^/    | /'
+"${as_alice[@]}" "${py_env[@]}" /usr/bin/python3 "$work/subscribe.py" cam0 60 >"$work/alice-py.log" 2>&1 &
+pysub=$!
+pids+=("$pysub")
+check "alice's python reader is receiving" wait_for "$work/alice-py.log" "^seq"
+kill -9 "$daemon"
+wait "$daemon" 2>/dev/null || true
+check "alice's python reader waits for the daemon" wait_for "$work/alice-py.log" "^waiting"
+start_daemon "$work/daemon-py.log"
+check "alice's python frames resume" wait_for "$work/alice-py.log" "daemon back"
+check "alice's python reader finishes its 60 frames" wait "$pysub"
+grep -E "^(camera_info|waiting|FRAMES)|daemon back" "$work/alice-py.log" | sort | uniq -c | sed 's/^/    | /' || true
+set +e
+"${as_mallory[@]}" "${py_env[@]}" /usr/bin/python3 "$work/subscribe.py" cam0 1 >"$work/m-py.log" 2>&1
+rc_mpy=$?
+"${as_mallory[@]}" "${py_env[@]}" /usr/bin/python3 -c '
+import pinhole
+try:
+    pinhole.Subscriber("cam0")
+except pinhole.AccessDenied as e:
+    print("AccessDenied:", e)
+' >"$work/m-py-exc.log" 2>&1
+set -e
+sed 's/^/    | m-py: /' "$work/m-py.log" "$work/m-py-exc.log"
+check "mallory's python reader is refused" test "$rc_mpy" != 0
+check "its message names the group to join" grep -q "group \`pinhole\`" "$work/m-py.log"
+check "the exception is pinhole.AccessDenied" grep -q "^AccessDenied: .*group \`pinhole\`" "$work/m-py-exc.log"
 
 step "mallory (not in group pinhole)"
 set +e
