@@ -208,6 +208,26 @@ def test_timeout_returns_none(sub):
         sub.next(timeout=-1)
 
 
+def test_threads_share_a_subscriber(sub):
+    got, errors = [], []
+
+    def reader():
+        try:
+            for _ in range(3):
+                with next_frame(sub) as frame:
+                    got.append(frame.sequence)
+        except Exception as e:  # reported below, with the thread's error
+            errors.append(e)
+
+    threads = [threading.Thread(target=reader) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not errors
+    assert len(got) == 6 and len(set(got)) == 6, got
+
+
 def test_iteration_and_close(camera):
     sub = pinhole.Subscriber(camera)
     for frame in sub:
