@@ -6,11 +6,30 @@ Same rules as the Rust subscriber library: the IPC root is $PINHOLE_IPC_ROOT, el
 """
 
 from types import TracebackType
-from typing import Iterator, Literal, Optional, Tuple, TypedDict
+from typing import Iterator, List, Literal, Optional, Tuple, TypedDict, final
 
 import numpy as np
 import numpy.typing as npt
 
+__all__ = [
+    "__version__",
+    "LAYOUT_VERSION",
+    "Error",
+    "NoSuchCamera",
+    "DaemonGone",
+    "AccessDenied",
+    "VersionMismatch",
+    "FramesHeld",
+    "FrameReleased",
+    "Subscriber",
+    "Frame",
+    "FrameBuffer",
+    "EncodedSubscriber",
+    "EncodedFrame",
+    "status",
+    "list_cameras",
+    "ipc_root",
+]
 __version__: str
 LAYOUT_VERSION: int
 
@@ -35,7 +54,7 @@ class FramesHeld(Error):
 class FrameReleased(Error):
     """The frame was released; its attributes can no longer be read."""
 
-class CameraInfo(TypedDict):
+class _CameraInfo(TypedDict):
     width: int
     height: int
     distortion_model: str
@@ -45,7 +64,7 @@ class CameraInfo(TypedDict):
     R: npt.NDArray[np.float64]  # (3, 3)
     P: npt.NDArray[np.float64]  # (3, 4)
 
-class CameraStatus(TypedDict):
+class _CameraStatus(TypedDict):
     state: str
     reason: str
     fps: float
@@ -58,12 +77,13 @@ class CameraStatus(TypedDict):
     restarts: int
     age_s: float
 
-class CameraEntry(TypedDict):
+class _CameraEntry(TypedDict):
     camera: str
     layout_version: str
     publishers: int
     subscribers: int
 
+@final
 class Frame:
     """One developed frame, in the daemon's shared memory until released.
 
@@ -140,12 +160,14 @@ class Frame:
     @property
     def recorded_ns(self) -> Optional[int]: ...
 
+@final
 class FrameBuffer:
     """The `base` of a frame's arrays (keeps the shared memory alive)."""
 
     @property
     def __array_interface__(self) -> dict: ...
 
+@final
 class Subscriber:
     """Receives one camera's frames.
 
@@ -153,12 +175,12 @@ class Subscriber:
     next() returns None until it is back. reconnect=False: next() raises DaemonGone.
     """
 
-    def __init__(self, camera: str, *, reconnect: bool = True) -> None: ...
+    def __new__(cls, camera: str, *, reconnect: bool = True) -> "Subscriber": ...
     @property
     def camera(self) -> str: ...
     @property
     def reconnect(self) -> bool: ...
-    def camera_info(self, timeout: Optional[float] = 0.0) -> Optional[CameraInfo]: ...
+    def camera_info(self, timeout: Optional[float] = 0.0) -> Optional[_CameraInfo]: ...
     def next(self, timeout: Optional[float] = None) -> Optional[Frame]:
         """The next frame within `timeout` seconds (None: no limit), else None.
         The GIL is released while waiting."""
@@ -185,6 +207,7 @@ class Subscriber:
     def __iter__(self) -> Iterator[Frame]: ...
     def __next__(self) -> Frame: ...
 
+@final
 class EncodedFrame:
     @property
     def data(self) -> bytes:
@@ -208,10 +231,13 @@ class EncodedFrame:
     @property
     def gap(self) -> int: ...
 
+@final
 class EncodedSubscriber:
     """The daemon's encoded stream (its config sets output.encode = "jpeg" or "png")."""
 
-    def __init__(self, camera: str, codec: Literal["jpeg", "jpg", "png"] = "jpeg") -> None: ...
+    def __new__(
+        cls, camera: str, codec: Literal["jpeg", "jpg", "png"] = "jpeg"
+    ) -> "EncodedSubscriber": ...
     @property
     def camera(self) -> str: ...
     @property
@@ -220,6 +246,6 @@ class EncodedSubscriber:
     def __iter__(self) -> Iterator[EncodedFrame]: ...
     def __next__(self) -> EncodedFrame: ...
 
-def status(camera: str) -> Optional[CameraStatus]: ...
-def list_cameras() -> list[CameraEntry]: ...
+def status(camera: str) -> Optional[_CameraStatus]: ...
+def list_cameras() -> List[_CameraEntry]: ...
 def ipc_root() -> str: ...
