@@ -13,7 +13,10 @@ take N frames each way:
 - publish_to_array: blocking `next()`, from the daemon's publish timestamp to the array in
   hand (CLOCK_MONOTONIC in both processes): wake-up included.
 
-Prints medians and 90th percentiles in microseconds, and the Python minus Rust medians.
+Prints medians and 90th percentiles in microseconds, and the Python minus Rust medians. For a
+Rust side built like the wheel (release):
+    cargo build --release --example receive_timing --no-default-features --features subscriber
+    PINHOLE_RECEIVE_TIMING=target/release/examples/receive_timing python3 python/bench.py
 """
 
 import argparse
