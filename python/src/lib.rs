@@ -119,17 +119,14 @@ impl From<LibError> for Failure {
     }
 }
 
-fn closed_error(camera: &str) -> PyErr {
-    Error::new_err(format!(
-        "the subscriber of camera `{camera}` was closed; make a new pinhole.Subscriber"
-    ))
-}
-
 impl Failure {
     fn into_py(self, camera: &str) -> PyErr {
         match self {
             Failure::Lib(e) => to_py(e),
-            Failure::Closed => closed_error(camera),
+            Failure::Closed => Error::new_err(format!(
+                "this subscriber of camera `{camera}` was closed (close() or the end of its \
+                 `with` block); make a new one"
+            )),
         }
     }
 }
@@ -655,7 +652,8 @@ impl FrameBuffer {
 struct EncodedSubscriber {
     camera: String,
     codec: Codec,
-    inner: Mutex<share::EncodedSubscriber>,
+    /// `None` after `close()`.
+    inner: Mutex<Option<share::EncodedSubscriber>>,
 }
 
 /// What the encoded stream delivers per frame (copied out of shared memory: small).
@@ -679,13 +677,29 @@ impl EncodedSubscriber {
         Ok(Self {
             camera,
             codec,
-            inner: Mutex::new(sub),
+            inner: Mutex::new(Some(sub)),
         })
     }
 
     #[getter]
     fn camera(&self) -> &str {
         &self.camera
+    }
+
+    /// Disconnects; frames taken before are copies and stay.
+    fn close(&self, py: Python<'_>) {
+        let sub = py.detach(|| lock(&self.inner).take());
+        drop(sub);
+    }
+
+    fn __enter__(slf: Py<Self>) -> Py<Self> {
+        slf
+    }
+
+    #[pyo3(signature = (*_exc))]
+    fn __exit__(&self, py: Python<'_>, _exc: &Bound<'_, PyTuple>) -> bool {
+        self.close(py);
+        false
     }
 
     #[getter]
@@ -699,7 +713,8 @@ impl EncodedSubscriber {
     fn next(&self, py: Python<'_>, timeout: Option<f64>) -> PyResult<Option<EncodedFrame>> {
         let timeout = timeout_arg("timeout", timeout)?;
         let got = wait_sliced(py, &self.camera, timeout, |slice| {
-            let mut sub = lock(&self.inner);
+            let mut guard = lock(&self.inner);
+            let sub = guard.as_mut().ok_or(Failure::Closed)?;
             Ok(sub.next_frame(slice)?.map(|f| EncodedCopy {
                 header: *f.header(),
                 gap: f.gap(),

@@ -282,6 +282,10 @@ def test_encoded_stream(camera):
     assert frame is not None, "no JPEG frame"
     assert frame.data[:2] == b"\xff\xd8" and frame.codec == "jpeg"
     assert frame.width > 0 and frame.height > 0 and frame.timestamp_ns > 0
+    enc.close()
+    with pytest.raises(pinhole.Error, match="closed"):
+        enc.next(timeout=0.1)
+    assert frame.data[:2] == b"\xff\xd8"  # a copy: still there
     with pytest.raises(ValueError, match="codec"):
         pinhole.EncodedSubscriber(camera, codec="gif")
 
