@@ -13,7 +13,8 @@ take N frames each way:
 - publish_to_array: blocking `next()`, from the daemon's publish timestamp to the array in
   hand (CLOCK_MONOTONIC in both processes): wake-up included.
 
-Prints medians and 90th percentiles in microseconds, and the Python minus Rust medians. For a
+Prints medians and 90th percentiles in microseconds, and the Python minus Rust medians, and for
+scale what `frame.image.copy()` costs. For a
 Rust side built like the wheel (release):
     cargo build --release --example receive_timing --no-default-features --features subscriber
     PINHOLE_RECEIVE_TIMING=target/release/examples/receive_timing python3 python/bench.py
@@ -62,7 +63,18 @@ def python_side(camera, count):
             latency.append((now - frame.publish_ns) / 1e3)
             del img
             frame.release()
-    return {"call": call, "publish_to_array": latency}
+        copy = []  # for scale: what a copy of each frame would cost on top
+        while len(copy) < min(count, 50):
+            frame = sub.next(timeout=10.0)
+            if frame is None:
+                sys.exit("bench.py: no frame for 10 s")
+            img = frame.image
+            t0 = time.perf_counter_ns()
+            owned = img.copy()
+            copy.append((time.perf_counter_ns() - t0) / 1e3)
+            del img, owned
+            frame.release()
+    return {"call": call, "publish_to_array": latency, "copy": copy}
 
 
 def rust_side(camera, count):
@@ -155,6 +167,9 @@ def main():
         r_med, r_p90, _ = rust[name]
         p_med, p_p90 = quantile(py[name], 0.5), quantile(py[name], 0.9)
         print(f"{name:18} {r_med:12.2f} {r_p90:9.2f} {p_med:10.2f} {p_p90:8.2f} {p_med - r_med:10.2f}")
+    c = py["copy"]
+    print(f"{'image.copy()':18} {'':12} {'':9} {quantile(c, 0.5):10.2f} {quantile(c, 0.9):8.2f}"
+          "   (what zero-copy saves)")
 
 
 if __name__ == "__main__":
