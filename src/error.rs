@@ -47,10 +47,11 @@ pub enum Error {
         "camera `{camera}`: the publishing daemon is gone; restart `pinhole run` and reconnect"
     )]
     DaemonGone { camera: String },
-    /// Daemon and library disagree on the shared-memory layout.
-    #[error("camera `{camera}`: {held} frames are still held, the most a subscriber may keep; release one (frame.release(), the end of a `with` block, or dropping its arrays) before taking the next")]
+    /// A binding's caller keeps as many frames as a subscriber may hold (`HeldFrame`).
+    #[error("camera `{camera}`: {held} frames are still held, the most a subscriber may keep; release one before taking the next (pinhole_frame_release in C, dropping the Frame in C++ and Rust, frame.release() or the end of its `with` block in Python, where arrays taken from it hold it too)")]
     FramesHeld { camera: String, held: usize },
 
+    /// Daemon and library disagree on the shared-memory layout.
     #[error("camera `{camera}`: the daemon publishes layout version {daemon}, this library reads version {library}; rebuild the subscriber against the daemon's pinhole version")]
     VersionMismatch {
         camera: String,
