@@ -66,6 +66,38 @@ use iceoryx2_cal::static_storage::{
     StaticStorageOpenError, StaticStorageReadError, StaticStorageUnlockError, StaticStorageView,
 };
 
+/// `NamedConceptMgmt` of a wrapper: everything is the inner concept's, whose files these are.
+macro_rules! forward_mgmt {
+    ([$($generics:tt)*] $ty:ty, $inner:ty, $config:ty) => {
+        impl<$($generics)*> NamedConceptMgmt for $ty {
+            type Configuration = $config;
+
+            unsafe fn remove_cfg(
+                name: &FileName,
+                cfg: &Self::Configuration,
+            ) -> Result<bool, NamedConceptRemoveError> {
+                // SAFETY: forwarded; the caller upholds the stock contract.
+                unsafe { <$inner>::remove_cfg(name, cfg) }
+            }
+
+            fn does_exist_cfg(
+                name: &FileName,
+                cfg: &Self::Configuration,
+            ) -> Result<bool, NamedConceptDoesExistError> {
+                <$inner>::does_exist_cfg(name, cfg)
+            }
+
+            fn list_cfg(cfg: &Self::Configuration) -> Result<Vec<FileName>, NamedConceptListError> {
+                <$inner>::list_cfg(cfg)
+            }
+
+            fn remove_path_hint(value: &Path) -> Result<(), NamedConceptPathHintRemoveError> {
+                <$inner>::remove_path_hint(value)
+            }
+        }
+    };
+}
+
 /// Payload segments: the daemon writes, readers map them read-only.
 pub const PAYLOAD_MODE: u32 = 0o640;
 /// Files iceoryx2's subscribers must write.
@@ -356,32 +388,11 @@ impl<T: Debug + Send + Sync + ZeroCopySend, M: Mode> NamedConcept for Storage<T,
     }
 }
 
-impl<T: Debug + Send + Sync + ZeroCopySend, M: Mode> NamedConceptMgmt for Storage<T, M> {
-    type Configuration = DynamicConfig<T>;
-
-    unsafe fn remove_cfg(
-        name: &FileName,
-        cfg: &Self::Configuration,
-    ) -> Result<bool, NamedConceptRemoveError> {
-        // SAFETY: forwarded; the caller upholds the stock contract.
-        unsafe { InnerDynamic::<T>::remove_cfg(name, cfg) }
-    }
-
-    fn does_exist_cfg(
-        name: &FileName,
-        cfg: &Self::Configuration,
-    ) -> Result<bool, NamedConceptDoesExistError> {
-        InnerDynamic::<T>::does_exist_cfg(name, cfg)
-    }
-
-    fn list_cfg(cfg: &Self::Configuration) -> Result<Vec<FileName>, NamedConceptListError> {
-        InnerDynamic::<T>::list_cfg(cfg)
-    }
-
-    fn remove_path_hint(value: &Path) -> Result<(), NamedConceptPathHintRemoveError> {
-        InnerDynamic::<T>::remove_path_hint(value)
-    }
-}
+forward_mgmt!(
+    [T: Debug + Send + Sync + ZeroCopySend, M: Mode] Storage<T, M>,
+    InnerDynamic<T>,
+    DynamicConfig<T>
+);
 
 impl<T: Debug + Send + Sync + ZeroCopySend, M: Mode> DynamicStorage<T> for Storage<T, M> {
     type Builder<'b> = StorageBuilder<'b, T, M>;
@@ -534,32 +545,7 @@ impl NamedConcept for StaticFile {
     }
 }
 
-impl NamedConceptMgmt for StaticFile {
-    type Configuration = StaticConfig;
-
-    unsafe fn remove_cfg(
-        name: &FileName,
-        cfg: &Self::Configuration,
-    ) -> Result<bool, NamedConceptRemoveError> {
-        // SAFETY: forwarded; the caller upholds the stock contract.
-        unsafe { InnerStatic::remove_cfg(name, cfg) }
-    }
-
-    fn does_exist_cfg(
-        name: &FileName,
-        cfg: &Self::Configuration,
-    ) -> Result<bool, NamedConceptDoesExistError> {
-        InnerStatic::does_exist_cfg(name, cfg)
-    }
-
-    fn list_cfg(cfg: &Self::Configuration) -> Result<Vec<FileName>, NamedConceptListError> {
-        InnerStatic::list_cfg(cfg)
-    }
-
-    fn remove_path_hint(value: &Path) -> Result<(), NamedConceptPathHintRemoveError> {
-        InnerStatic::remove_path_hint(value)
-    }
-}
+forward_mgmt!([] StaticFile, InnerStatic, StaticConfig);
 
 impl StaticStorageView for StaticFile {
     fn len(&self) -> u64 {
@@ -776,32 +762,7 @@ impl MonitoringBuilder<Monitoring> for MonitoringBuilderImpl {
     }
 }
 
-impl NamedConceptMgmt for Monitoring {
-    type Configuration = MonitorConfig;
-
-    unsafe fn remove_cfg(
-        name: &FileName,
-        cfg: &Self::Configuration,
-    ) -> Result<bool, NamedConceptRemoveError> {
-        // SAFETY: forwarded; the caller upholds the stock contract.
-        unsafe { FileLockMonitoring::remove_cfg(name, cfg) }
-    }
-
-    fn does_exist_cfg(
-        name: &FileName,
-        cfg: &Self::Configuration,
-    ) -> Result<bool, NamedConceptDoesExistError> {
-        FileLockMonitoring::does_exist_cfg(name, cfg)
-    }
-
-    fn list_cfg(cfg: &Self::Configuration) -> Result<Vec<FileName>, NamedConceptListError> {
-        FileLockMonitoring::list_cfg(cfg)
-    }
-
-    fn remove_path_hint(value: &Path) -> Result<(), NamedConceptPathHintRemoveError> {
-        FileLockMonitoring::remove_path_hint(value)
-    }
-}
+forward_mgmt!([] Monitoring, FileLockMonitoring, MonitorConfig);
 
 impl monitoring::Monitoring for Monitoring {
     type Token = <FileLockMonitoring as monitoring::Monitoring>::Token;
