@@ -69,6 +69,14 @@ impl Env {
             status.success(),
             "cargo build --bin pinhole --example dump_frames failed"
         );
+        // `cargo test` builds this crate's test, not its cdylib and staticlib: on a fresh clone
+        // they are not there yet.
+        let status = Command::new(env!("CARGO"))
+            .args(["build", "-q", "-p", "pinhole-capi", "--lib"])
+            .current_dir(&self.repo)
+            .status()
+            .expect("run cargo");
+        assert!(status.success(), "cargo build -p pinhole-capi --lib failed");
         for lib in ["libpinhole.so", "libpinhole.a"] {
             assert!(
                 self.out.join(lib).exists(),
