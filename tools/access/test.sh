@@ -257,8 +257,10 @@ cp examples/python/subscribe.py "$work/"
 install -m 755 target/debug/examples/dump_frames "$work/"
 chmod -R a+rX "$work/pylib" "$work/pytests" "$work/subscribe.py"
 py_env=(env HOME=/tmp "PYTHONPATH=$work/pylib" PYTHONDONTWRITEBYTECODE=1)
+# From $work: the checkout's own path may lie under the /tmp this namespace replaced (CI clones
+# there), and pytest changes back into its starting directory.
 check "alice: python/tests against cam0 (PINHOLE_TEST_CAMERA)" \
-    bash -c "${as_alice[*]} ${py_env[*]} PINHOLE_TEST_CAMERA=cam0 PINHOLE_DUMP_FRAMES='$work/dump_frames' \
+    bash -c "cd '$work' && ${as_alice[*]} ${py_env[*]} PINHOLE_TEST_CAMERA=cam0 PINHOLE_DUMP_FRAMES='$work/dump_frames' \
         /usr/bin/python3 -m pytest -p no:cacheprovider -q '$work/pytests' >'$work/alice-pytest.log' 2>&1"
 tail -3 "$work/alice-pytest.log" | sed 's/^/    | /'
 "${as_alice[@]}" "${py_env[@]}" /usr/bin/python3 "$work/subscribe.py" cam0 60 >"$work/alice-py.log" 2>&1 &
