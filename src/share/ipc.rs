@@ -167,10 +167,12 @@ pub fn root(what: &str) -> Result<IpcRoot> {
 }
 
 /// `services/` under the root: only publishers create services, so readers get no write.
-const SERVICES_MODE: u32 = 0o2750;
+/// No setgid bit: under systemd's `RestrictSUIDSGID=` a chmod that sets it is refused, and
+/// `share::storage` gives every file its directory's group itself.
+const SERVICES_MODE: u32 = 0o0750;
 /// `nodes/` under the root: every process registers its node there; sticky, so nobody removes
-/// another's files.
-const NODES_MODE: u32 = 0o3770;
+/// another's files (no setgid bit, as for `services/`).
+const NODES_MODE: u32 = 0o1770;
 
 /// A publisher's part before its node exists: the directories iceoryx2 would otherwise make
 /// with its stock modes (owner-only, so the daemon's group could not get in, or made by a
@@ -183,10 +185,13 @@ pub(crate) fn prepare_for_publishing(root: &IpcRoot) -> Result<()> {
     let mode = meta.permissions().mode() & 0o7777;
     let root_owner = meta.uid();
     if meta.uid() == euid() && mode & 0o070 != 0 && mode & 0o1000 == 0 {
+        // The packaged unit makes it 3770 itself (RuntimeDirectoryMode=): a chmod that keeps
+        // its setgid bit would be refused there (RestrictSUIDSGID=).
         std::fs::set_permissions(&root.path, std::fs::Permissions::from_mode(mode | 0o1000))
             .map_err(|e| {
                 Error::Share(format!(
-                    "iceoryx2 directory {shown}: cannot make it sticky ({e}); `chmod +t {shown}`"
+                    "iceoryx2 directory {shown}: cannot make it sticky ({e}); `chmod +t {shown}`, \
+                     or create it with mode 3770"
                 ))
             })?;
     }

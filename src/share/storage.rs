@@ -17,8 +17,8 @@
 //!   zero-copy connections that carry sample offsets back and forth (`.connection`), event
 //!   state (`.event_mgmt`) and sockets (`.event`), the node monitors' lock files: 0660. A
 //!   reader can disturb these (a denial of service against other readers) but not the frames.
-//! - directories: `services/` 2750 (only the daemon creates services, so a reader cannot
-//!   publish under any name), the root and `nodes/` 3770 (setgid for the group, sticky so a
+//! - directories: `services/` 0750 (only the daemon creates services, so a reader cannot
+//!   publish under any name), the root 3770 and `nodes/` 1770 (sticky so a
 //!   reader cannot remove or replace anybody else's files); `ipc::prepare_root` makes them.
 //!
 //! Nothing is opened through a symbolic link: before the stock code opens a file another
@@ -104,8 +104,9 @@ pub const PAYLOAD_MODE: u32 = 0o640;
 pub const SHARED_MODE: u32 = 0o660;
 /// Descriptions written once by their creator.
 pub const STATIC_MODE: u32 = 0o440;
-/// A reader's node directory (`Target::settle_reader_dir`).
-const READER_NODE_DIR_MODE: u32 = 0o2770;
+/// A reader's node directory (`Target::settle_reader_dir`); its group is set explicitly, so no
+/// setgid bit (which a sandboxed reader under `RestrictSUIDSGID=` could not set).
+const READER_NODE_DIR_MODE: u32 = 0o0770;
 
 fn std_path(path: &FilePath) -> PathBuf {
     PathBuf::from(OsStr::from_bytes(path.as_bytes()))
@@ -241,12 +242,14 @@ impl Target {
         };
         let (meta, parent_meta) = (std::fs::symlink_metadata(dir)?, std::fs::metadata(parent)?);
         let me = super::ipc::euid();
-        if meta.is_dir()
-            && meta.uid() == me
-            && parent_meta.uid() != me
-            && parent.file_name() == Some(OsStr::new("nodes"))
-            && meta.permissions().mode() & 0o7777 != READER_NODE_DIR_MODE
-        {
+        if !meta.is_dir() || meta.uid() != me || parent.file_name() != Some(OsStr::new("nodes")) {
+            return Ok(());
+        }
+        // Every node directory gets the group of `nodes/`, the daemon's.
+        if meta.gid() != parent_meta.gid() {
+            std::os::unix::fs::lchown(dir, None, Some(parent_meta.gid()))?;
+        }
+        if parent_meta.uid() != me && meta.permissions().mode() & 0o7777 != READER_NODE_DIR_MODE {
             std::fs::set_permissions(dir, std::fs::Permissions::from_mode(READER_NODE_DIR_MODE))?;
         }
         Ok(())

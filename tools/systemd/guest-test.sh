@@ -104,8 +104,8 @@ else
 fi
 for d in /run/pinhole /run/pinhole/iceoryx2; do
     runtime="$(stat -c '%a %U:%G' "$d" 2>&1)"
-    [[ $runtime == "2770 pinhole:pinhole" ]] && ok "$d is $runtime" ||
-        bad "$d is '$runtime', wanted 2770 pinhole:pinhole"
+    [[ $runtime == "3770 pinhole:pinhole" ]] && ok "$d is $runtime" ||
+        bad "$d is '$runtime', wanted 3770 pinhole:pinhole"
 done
 
 # --- the camera modules' majors exist before the device policy is made ------------------
