@@ -15,8 +15,9 @@
 //! backed by files under the root path instead, each given the mode a group-shared directory
 //! needs by `share::storage`: every iceoryx2 resource sits in one directory, whose mode
 //! decides who gets in (notes/access.md has the details). The packaged daemon's directory is
-//! `/run/pinhole/iceoryx2`, owner and group `pinhole`, mode 2770 (setgid, so files of every
-//! member get group `pinhole`; the daemon adds the sticky bit): the daemon's group can read
+//! `/run/pinhole/iceoryx2`, owner and group `pinhole`, mode 3770 (setgid, so files of every
+//! member get group `pinhole`; sticky, which the daemon adds where it is missing): the
+//! daemon's group can read
 //! frames (iceoryx2 subscribers need write access to some files, to register and to hand
 //! samples back, but not to the frames), everybody else gets a clear "add the user to group
 //! `pinhole`" and cannot
