@@ -2,7 +2,9 @@
 //! the Rust subscriber library and writes each one's pixels as `DIR/<sequence>.rgb` (packed
 //! rows, exactly the shared bytes) and its camera model as `DIR/camera_info.txt`, one
 //! `key value...` line per field, so a Python, C or C++ reader of the same daemon can compare
-//! what it got byte for byte. It also prints `FRAME <sequence> <capture_monotonic_ns>` per frame.
+//! what it got byte for byte. It also prints `FRAME <sequence> <capture_monotonic_ns>` per frame
+//! and appends `<sequence> <capture_wall_ns>` to `DIR/stamps.txt` (the wall clock is what
+//! readers over the network, such as the ROS 2 test, match frames by).
 //!
 //! `cargo run --example dump_frames -- CAMERA COUNT DIR`
 use std::fmt::Write as _;
@@ -40,6 +42,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
         std::fs::write(dir.join("camera_info.txt"), text)?;
     }
+    let mut stamps = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(dir.join("stamps.txt"))?;
     let mut out = std::io::stdout().lock();
     let mut got = 0;
     while got < count {
@@ -51,6 +57,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         let h = *frame.header();
         std::fs::write(dir.join(format!("{}.rgb", h.sequence)), frame.pixels())?;
+        writeln!(stamps, "{} {}", h.sequence, h.capture_wall_ns)?;
         writeln!(out, "FRAME {} {}", h.sequence, h.capture_monotonic_ns)?;
         out.flush()?;
         got += 1;

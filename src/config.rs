@@ -598,6 +598,10 @@ pub struct PublishConfig {
     pub camera: String,
     /// Frames a late or slow subscriber can still get (publisher history / subscriber buffer).
     pub history: usize,
+    /// Also publish this camera to ROS 2 when the daemon's `[ros2]` is enabled.
+    pub ros2: bool,
+    /// `header.frame_id` of its ROS 2 messages; default `<camera>_optical_frame`.
+    pub frame_id: Option<String>,
 }
 
 impl Default for PublishConfig {
@@ -606,6 +610,8 @@ impl Default for PublishConfig {
             enabled: false,
             camera: "cam0".into(),
             history: 2,
+            ros2: true,
+            frame_id: None,
         }
     }
 }

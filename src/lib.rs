@@ -38,6 +38,8 @@ pub mod raw;
 #[cfg(feature = "daemon")]
 pub mod recording;
 #[cfg(feature = "daemon")]
+pub mod ros2;
+#[cfg(feature = "daemon")]
 pub mod soak;
 #[cfg(feature = "daemon")]
 pub mod sources;

@@ -62,3 +62,47 @@ fn the_packaged_config_is_a_valid_daemon_config() {
     let cfg = pinhole::daemon::config::DaemonConfig::load(std::path::Path::new(quick)).unwrap();
     assert_eq!(cfg.cameras[0].name, "cam0");
 }
+
+#[test]
+fn the_ros2_example_loads_with_the_feature_and_says_which_without() {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/config/ros2.toml");
+    let loaded = pinhole::daemon::config::DaemonConfig::load(std::path::Path::new(path));
+    if cfg!(feature = "ros2") {
+        let cfg = loaded.unwrap();
+        assert!(cfg.ros2.enabled);
+        assert_eq!(cfg.cameras[0].name, "front");
+        assert_eq!(
+            cfg.cameras[0].config.publish.frame_id.as_deref(),
+            Some("front_optical_frame")
+        );
+        assert!(cfg.cameras[0].config.source.path.as_ref().unwrap().is_dir());
+    } else {
+        let e = loaded.unwrap_err().to_string();
+        assert!(
+            e.contains("ros2.enabled") && e.contains("--features ros2"),
+            "{e}"
+        );
+    }
+}
+
+#[test]
+fn ros2_camera_names_must_be_ros_names() {
+    let text = "[publish]\ncamera = \"front-left\"\n[ros2]\nenabled = true\n";
+    let e = pinhole::daemon::config::DaemonConfig::parse(text)
+        .unwrap_err()
+        .to_string();
+    if cfg!(feature = "ros2") {
+        assert!(
+            e.contains("camera.name") && e.contains("publish.ros2 = false"),
+            "{e}"
+        );
+        let ok = "[publish]\ncamera = \"front-left\"\nros2 = false\n[ros2]\nenabled = true\n";
+        pinhole::daemon::config::DaemonConfig::parse(ok).unwrap();
+    } else {
+        assert!(e.contains("--features ros2"), "{e}");
+    }
+    let e = pinhole::daemon::config::DaemonConfig::parse("[ros2]\nenabld = true\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("ros2"), "{e}");
+}

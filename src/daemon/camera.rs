@@ -63,6 +63,24 @@ pub struct CameraContext {
     pub stall_cameras: Option<Vec<String>>,
     /// The `[metrics]` the endpoint was started with (a reload cannot move it).
     pub metrics_config: crate::metrics::MetricsConfig,
+    /// The `[ros2]` the daemon's Zenoh session was opened with (a reload cannot change it).
+    pub ros2_config: crate::ros2::Ros2Config,
+    /// The daemon's ROS 2 node, when `[ros2]` is enabled.
+    #[cfg(feature = "ros2")]
+    pub ros2: Option<Arc<crate::ros2::bridge::Ros2Node>>,
+}
+
+impl CameraContext {
+    /// Whether this camera's frames go to ROS 2 (one more subscriber of its frames, and of its
+    /// JPEG stream when it has one).
+    pub fn ros2_bridge(&self, cfg: &Config) -> bool {
+        ros2_bridge(&self.ros2_config, cfg)
+    }
+}
+
+/// Whether a camera configured as `cfg` goes to ROS 2 under `[ros2]` = `ros2`.
+pub fn ros2_bridge(ros2: &crate::ros2::Ros2Config, cfg: &Config) -> bool {
+    ros2.enabled && cfg.publish.ros2 && cfg!(feature = "ros2")
 }
 
 /// How to plan again for the same stream with other settings.
@@ -952,14 +970,18 @@ fn wait(shared: &CameraShared, d: Duration) {
 
 /// Runs one graph for the camera until it ends; an error says why it ended early.
 /// The frames service's options for a camera configured as `cfg` whose frames are
-/// `max_frame_bytes` long (the encoder, when on, is one more subscriber).
-fn publish_options(cfg: &Config, max_frame_bytes: usize) -> PublishOptions {
+/// `max_frame_bytes` long (the encoder and the ROS 2 bridge, when on, are one more subscriber
+/// each).
+fn publish_options(cfg: &Config, max_frame_bytes: usize, ros2: bool) -> PublishOptions {
     let mut opts = PublishOptions {
         max_frame_bytes,
         history: cfg.publish.history,
         ..PublishOptions::default()
     };
     if cfg.output.encode != Encoding::None {
+        opts.max_subscribers += 1;
+    }
+    if ros2 {
         opts.max_subscribers += 1;
     }
     opts
@@ -971,12 +993,12 @@ fn publish_options(cfg: &Config, max_frame_bytes: usize) -> PublishOptions {
 /// Recordings (size in the recording) and cameras at the node's current size give None; their
 /// publishers are still checked one by one in `Publisher::new`. The encoder's own service
 /// (compressed frames, far smaller) is not counted.
-pub fn publish_options_from_config(cfg: &Config) -> Option<PublishOptions> {
+pub fn publish_options_from_config(cfg: &Config, ros2: bool) -> Option<PublishOptions> {
     let (w, h) = cfg.source.v4l2.as_ref()?.size().ok()??;
     if cfg.isp.undistort.enabled && cfg.isp.undistort.calibration.is_some() {
         return None;
     }
-    Some(publish_options(cfg, w as usize * h as usize * 3))
+    Some(publish_options(cfg, w as usize * h as usize * 3, ros2))
 }
 
 fn run_graph(
@@ -1022,7 +1044,8 @@ fn run_graph(
         Encoding::Jpeg => Some(Codec::Jpeg),
         Encoding::Png => Some(Codec::Png),
     };
-    let opts = publish_options(cfg, plan.output_len());
+    let ros2 = ctx.ros2_bridge(cfg);
+    let opts = publish_options(cfg, plan.output_len(), ros2);
     let encoder_stop = Arc::new(AtomicBool::new(false));
     let encoder = match codec {
         Some(codec) => {
@@ -1035,7 +1058,8 @@ fn run_graph(
                         codec,
                         jpeg_quality: cfg.output.jpeg_quality,
                         max_bytes: plan.output_len(),
-                        max_subscribers: PublishOptions::default().max_subscribers,
+                        max_subscribers: PublishOptions::default().max_subscribers
+                            + usize::from(ros2 && codec == Codec::Jpeg),
                     },
                     Arc::clone(&encoder_stop),
                     move |line| log.write(Level::Notice, Some(&cam), Some("encode"), &line),
@@ -1044,6 +1068,31 @@ fn run_graph(
             )
         }
         None => None,
+    };
+    #[cfg(feature = "ros2")]
+    let bridge = match (&ctx.ros2, ros2) {
+        (Some(node), true) => {
+            let log = Arc::clone(&log);
+            let cam = name.clone();
+            let opts = crate::ros2::bridge::CameraBridge {
+                camera: name.clone(),
+                frame_id: cfg
+                    .publish
+                    .frame_id
+                    .clone()
+                    .unwrap_or_else(|| crate::ros2::default_frame_id(&name)),
+                jpeg: codec == Some(Codec::Jpeg),
+            };
+            Some(
+                node.spawn_camera(opts, Arc::clone(&encoder_stop), move |line| {
+                    log.write(Level::Notice, Some(&cam), Some("ros2"), &line)
+                })
+                .map_err(|e| {
+                    crate::error::Error::Share(format!("starting the ROS 2 bridge: {e}"))
+                })?,
+            )
+        }
+        _ => None,
     };
     let info_msg = match &plan.rectification {
         Some(r) => CameraInfoMsg::rectified(r),
@@ -1103,6 +1152,19 @@ fn run_graph(
                 ),
             );
         }
+    }
+    #[cfg(feature = "ros2")]
+    if let Some(b) = bridge {
+        let s = b.join();
+        log.info(
+            Some(&name),
+            &format!(
+                "ROS 2: {} images, {} compressed, {} frames skipped",
+                s.images.load(Ordering::Relaxed),
+                s.compressed.load(Ordering::Relaxed),
+                s.skipped.load(Ordering::Relaxed)
+            ),
+        );
     }
     let report = report?;
     log.info(

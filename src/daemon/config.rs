@@ -1,6 +1,6 @@
 //! The daemon's config file: cameras (`[[camera]]`), each a full single-camera `Config` made
 //! from the file's top-level sections (the defaults every camera shares) with the camera's own
-//! tables laid over them key by key, plus the daemon-wide `[daemon]` and `[metrics]` sections.
+//! tables laid over them key by key, plus the daemon-wide `[daemon]`, `[metrics]` and `[ros2]` sections.
 //!
 //! A file without `[[camera]]` is one camera named by `publish.camera`, so every single-camera
 //! config keeps working. Errors name the camera and the key (`camera front: isp.demosaic: ...`)
@@ -47,6 +47,7 @@ pub struct DaemonConfig {
     pub cameras: Vec<CameraConfig>,
     pub daemon: DaemonSettings,
     pub metrics: crate::metrics::MetricsConfig,
+    pub ros2: crate::ros2::Ros2Config,
 }
 
 /// Keys a camera table may have besides the sections of `Config`.
@@ -80,6 +81,12 @@ impl DaemonConfig {
             None => crate::metrics::MetricsConfig::default(),
         };
         metrics.validate()?;
+        let ros2 = match doc.remove("ros2") {
+            Some(v) => crate::ros2::Ros2Config::deserialize(v)
+                .map_err(|e| Error::config(key_of(&e, "ros2"), clean(&e)))?,
+            None => crate::ros2::Ros2Config::default(),
+        };
+        ros2.validate()?;
         if daemon.workers > crate::graph::bands::MAX_BANDS {
             return Err(Error::config(
                 "daemon.workers",
@@ -123,9 +130,38 @@ impl DaemonConfig {
             cameras,
             daemon,
             metrics,
+            ros2,
         };
         cfg.check_cameras()?;
+        cfg.check_ros2_names()?;
         Ok(cfg)
+    }
+
+    /// The cameras going to ROS 2 have names ROS accepts in a topic, and sane frame ids.
+    fn check_ros2_names(&self) -> Result<()> {
+        for c in &self.cameras {
+            let p = &c.config.publish;
+            if let Some(f) = &p.frame_id {
+                if f.is_empty() || f.len() > 256 || f.chars().any(|ch| ch.is_control()) {
+                    return Err(Error::config(
+                        "publish.frame_id",
+                        format!("camera {}: 1 to 256 printable characters", c.name),
+                    ));
+                }
+            }
+            if self.ros2.enabled && p.ros2 && !crate::ros2::rmw::check_name_part(&c.name) {
+                return Err(Error::config(
+                    "camera.name",
+                    format!(
+                        "camera `{}` goes to ROS 2 (its topics are /<namespace>/{}/...), but ROS \
+                         names are letters, digits and `_`, not starting with a digit; rename \
+                         it, or set `publish.ros2 = false` for it",
+                        c.name, c.name
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// Names are unique and valid; no two cameras open the same device.

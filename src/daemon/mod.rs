@@ -184,6 +184,39 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         stall_after_frames,
         stall_cameras,
         metrics_config: cfg.metrics.clone(),
+        ros2_config: cfg.ros2.clone(),
+        #[cfg(feature = "ros2")]
+        ros2: if cfg.ros2.enabled {
+            let l = Arc::clone(&log);
+            let node = crate::ros2::bridge::Ros2Node::start(
+                &cfg.ros2,
+                Arc::new(move |line: String| {
+                    l.write(log::Level::Notice, None, Some("ros2"), &line)
+                }),
+            )?;
+            log.info(
+                None,
+                &format!(
+                    "ROS 2: node {}/{} in domain {}, Zenoh {} {}{}",
+                    cfg.ros2.namespace().trim_end_matches('/'),
+                    cfg.ros2.node_name,
+                    cfg.ros2.domain_id,
+                    cfg.ros2.mode,
+                    if cfg.ros2.listen.is_empty() {
+                        format!("connecting to {}", cfg.ros2.connect.join(", "))
+                    } else {
+                        format!("listening on {}", cfg.ros2.listen.join(", "))
+                    },
+                    match node.node() {
+                        Some(n) => format!(", session {}", n.zid),
+                        None => String::new(),
+                    }
+                ),
+            );
+            Some(node)
+        } else {
+            None
+        },
     };
     log.info(
         None,
@@ -365,8 +398,11 @@ fn check_shm_for_all(cfg: &DaemonConfig) -> Result<()> {
         .cameras
         .iter()
         .filter_map(|c| {
-            camera::publish_options_from_config(&c.config)
-                .map(|o| (c.name.as_str(), crate::share::shm_budget(&o)))
+            camera::publish_options_from_config(
+                &c.config,
+                camera::ros2_bridge(&cfg.ros2, &c.config),
+            )
+            .map(|o| (c.name.as_str(), crate::share::shm_budget(&o)))
         })
         .collect();
     if known.len() < 2 {
@@ -585,6 +621,9 @@ fn reload(
     let mut refused = Vec::new();
     if cfg.metrics != ctx.metrics_config {
         said.push("[metrics] changes take effect at the next start".to_string());
+    }
+    if cfg.ros2 != ctx.ros2_config {
+        said.push("[ros2] changes take effect at the next start".to_string());
     }
     // Removed cameras stop; their services go with their publishers.
     let gone: Vec<String> = cameras

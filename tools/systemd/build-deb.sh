@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # shellcheck disable=SC2015 # "A && ok || bad": ok never fails
-# Build the Debian package with cargo-deb (release build, --features v4l2 as Cargo.toml's
+# Build the Debian package with cargo-deb (release build, --features full (v4l2, ros2) as Cargo.toml's
 # [package.metadata.deb] says), after the C library of the capi crate, and check what is in it:
 # the files, the conffile, the maintainer scripts and what they do, the C library's symbols and
 # that the packaged examples build with its headers, library and pkg-config file. Installs
@@ -46,7 +46,7 @@ if [[ -z $deb ]]; then
     # cargo deb builds the default member only; the C library it packages is the capi crate's.
     echo "== cargo build -p pinhole-capi --profile $profile (libpinhole.so, libpinhole.a)"
     cargo build -p pinhole-capi --profile "$profile" >&2
-    echo "== cargo deb --strip --profile $profile (--features v4l2; the debug info stays out of the package)"
+    echo "== cargo deb --strip --profile $profile (--features full; the debug info stays out of the package)"
     # Through a file, not `tee /dev/stderr`: opening /dev/stderr anew truncates a log file that
     # stderr is redirected to (CI's own log lost everything before this step that way).
     log=$(mktemp)

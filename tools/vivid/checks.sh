@@ -1,5 +1,5 @@
 # What the VM test scripts (test.sh, vimc-test.sh) share: the check counters and the build of a
-# `--features v4l2` test binary. Sourced, not run.
+# `--features full` test binary. Sourced, not run.
 
 failures=0
 ok() { printf 'ok   - %s\n' "$*"; }
@@ -8,10 +8,10 @@ bad() {
     failures=$((failures + 1))
 }
 
-# test_binary NAME: builds tests/NAME.rs with --features v4l2 and prints its executable's path.
+# test_binary NAME: builds tests/NAME.rs with --features full and prints its executable's path.
 test_binary() {
     local name=$1 bin
-    cargo test --features v4l2 --test "$name" --no-run --message-format=json >"target/$name-build.json"
+    cargo test --features full --test "$name" --no-run --message-format=json >"target/$name-build.json"
     bin=$(sed -n "s/.*\"executable\":\"\\([^\"]*$name-[0-9a-f]*\\)\".*/\\1/p" "target/$name-build.json" | tail -n 1)
     [[ -x $bin ]] || { echo "no $name test binary built" >&2; return 1; }
     printf '%s\n' "$bin"

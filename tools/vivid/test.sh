@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # pinhole's live-capture tests against the kernel's vivid driver, in the VM (run by .ci/run,
 # runnable by hand from the repo root). Two VM runs:
-#   1. tests/vivid.rs, built with --features v4l2: Bayer orders and depths on single- and
+#   1. tests/vivid.rs, built with --features full: Bayer orders and depths on single- and
 #      multi-planar nodes, grey, timestamps and drops against the driver's own numbers,
 #      controls, disconnect/fatal error/unbind, a stalled stream restarted by its source;
 #      then tests/vivid_alloc.rs: allocations in the steady state of a graph on the live source;
@@ -17,8 +17,8 @@ cd "$repo"
 # shellcheck source=checks.sh
 . "$here/checks.sh"
 
-echo "== building with --features v4l2"
-cargo build --features v4l2 --bin pinhole
+echo "== building with --features full"
+cargo build --features full --bin pinhole
 test_bin=$(test_binary vivid)
 alloc_bin=$(test_binary vivid_alloc)
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # pinhole against a media-controller pipeline: the kernel's vimc driver in the VM (run by
 # .ci/run, runnable by hand from the repo root). Two VM runs:
-#   1. tests/vimc.rs (--features v4l2): every Bayer order and depth from vimc's default
+#   1. tests/vimc.rs (--features full): every Bayer order and depth from vimc's default
 #      (RGB888) state with the colour bars checked, the default choice, sensor controls set and
 #      read back with a flip, a mismatch set by hand repaired and impossible formats refused;
 #   2. the command line as a user runs it: `cameras --devices` shows the pipeline, `record`
@@ -18,8 +18,8 @@ cd "$repo"
 # shellcheck source=checks.sh
 . "$here/checks.sh"
 
-echo "== building with --features v4l2"
-cargo build --features v4l2 --bin pinhole
+echo "== building with --features full"
+cargo build --features full --bin pinhole
 test_bin=$(test_binary vimc)
 
 "$here/prepare.sh" -q --vimc
