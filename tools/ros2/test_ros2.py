@@ -326,10 +326,9 @@ def loopback(args):
                 check(bytes(msg.data) == r[1], f"frame {r[0]}: pixels differ from the subscriber's")
                 matched += 1
         check(matched >= 5, f"only {matched} images matched a Rust subscriber frame by stamp")
-        check(
-            seqs == list(range(seqs[0], seqs[0] + len(seqs))),
-            f"attachment sequence does not rise by one: {seqs}",
-        )
+        # Images are big enough for Zenoh to drop one when the machine is busy (best effort):
+        # their numbers only rise; the small camera_info messages below must rise by one.
+        check(all(b > a for a, b in zip(seqs, seqs[1:])), f"image sequence not rising: {seqs}")
         print(f"images: {len(got)} received, {matched} equal to the Rust subscriber's, seq {seqs[0]}..{seqs[-1]}")
 
         info_ref = read_info(dump_dir / "camera_info.txt")
@@ -337,6 +336,11 @@ def loopback(args):
         check(got_info, "no camera_info")
         image_stamps = {stamp_ns(TYPES.deserialize_cdr(p, MSG["Image"]).header) for p, _, _ in got}
         same_stamp = 0
+        info_seqs = [attachment(att)[0] for _, att, _ in got_info]
+        check(
+            info_seqs == list(range(info_seqs[0], info_seqs[0] + len(info_seqs))),
+            f"camera_info attachment sequence does not rise by one: {info_seqs}",
+        )
         for payload, att, _ in got_info:
             m = TYPES.deserialize_cdr(payload, MSG["CameraInfo"])
             check((m.width, m.height) == (1280, 720), f"camera_info size {m.width}x{m.height}")
@@ -345,7 +349,6 @@ def loopback(args):
                 got_v = [float(v) for v in getattr(m, field.lower() if field != "D" else "d")]
                 ref_v = [float(v) for v in info_ref[field]]
                 check(got_v == ref_v, f"camera_info {field}: {got_v} != {ref_v}")
-            attachment(att)
             same_stamp += stamp_ns(m.header) in image_stamps
         check(same_stamp >= 5, f"camera_info and image stamps agree only {same_stamp} times")
         print(f"camera_info: {len(got_info)} received, K/D/R/P equal to the shared camera_info")
@@ -507,17 +510,19 @@ def netns(args):
         got = sum(x["n"] for x in first)
         check(got >= 10, f"frames across the veth pair: {got} in 4 s")
         before = rss_kib(pid)
+        # Longer than Zenoh's 10 s lease: the reader's session to the daemon is closed, and it
+        # must connect again by itself when the link comes back.
         sh("ip", "-n", NS_A, "link", "set", "ph-ros2-a", "down")
-        cut = lines(4)
+        cut = lines(12)
         during = rss_kib(pid)
         sh("ip", "-n", NS_A, "link", "set", "ph-ros2-a", "up")
-        after_lines = lines(12)
+        after_lines = lines(15)
         after = rss_kib(pid)
         resumed = sum(x["n"] for x in after_lines[-5:])
         check(resumed >= 10, f"frames after the link came back: {[x['n'] for x in after_lines]}")
         check(after - before < 64 * 1024 and during - before < 64 * 1024, f"RSS {before} -> {during} -> {after} KiB")
         print(
-            f"netns: {got} frames in 4 s across the veth pair; link cut for 4 s "
+            f"netns: {got} frames in 4 s across the veth pair; link cut for 12 s "
             f"({sum(x['n'] for x in cut)} frames then), {resumed} in the last 5 s after; "
             f"daemon RSS {before} -> {during} -> {after} KiB"
         )
