@@ -209,14 +209,15 @@ mod tests {
         };
         let mut out = Vec::new();
         camera_info(&mut out, &header(), &info);
-        // Header (16 + "cam\0" = 20), height, width (28), "plumb_bob\0" (4 + 10 = 42), pad to
-        // 44, d's length (48): the first double is at 48, already aligned.
+        // The header is 16 bytes (stamp 8, "cam\0" 4 + 4): height, width (24), "plumb_bob\0"
+        // (28 + 10 = 38), pad to 40, d's length (44), pad to 48 for the first double.
         let body = &out[4..];
-        assert_eq!(&body[20..24], &480u32.to_le_bytes());
-        assert_eq!(&body[28..32], &10u32.to_le_bytes());
-        assert_eq!(&body[32..42], b"plumb_bob\0");
-        assert_eq!(&body[42..44], &[0, 0]);
-        assert_eq!(&body[44..48], &5u32.to_le_bytes());
+        assert_eq!(&body[16..20], &480u32.to_le_bytes());
+        assert_eq!(&body[24..28], &10u32.to_le_bytes());
+        assert_eq!(&body[28..38], b"plumb_bob\0");
+        assert_eq!(&body[38..40], &[0, 0]);
+        assert_eq!(&body[40..44], &5u32.to_le_bytes());
+        assert_eq!(&body[44..48], &[0, 0, 0, 0]);
         assert_eq!(&body[48..56], &0.1f64.to_le_bytes());
         // 5 + 9 + 9 + 12 doubles, then binning (2) and roi (4) u32s and do_rectify.
         let doubles_end = 48 + 35 * 8;
