@@ -84,6 +84,43 @@ impl Config {
         }
     }
 
+    /// The H.264 keys' ranges, and that this build has the encoder when it is asked for.
+    fn validate_h264(&self) -> Result<()> {
+        let o = &self.output;
+        if o.encode == Encoding::H264 && !cfg!(feature = "h264") {
+            return Err(Error::config(
+                "output.encode",
+                "\"h264\" needs a pinhole built with the H.264 encoder: \
+                 `cargo build --release --features h264`",
+            ));
+        }
+        if !(1..=3600).contains(&o.keyframe_interval) {
+            return Err(Error::config(
+                "output.keyframe_interval",
+                "must be in 1..=3600 frames",
+            ));
+        }
+        if !(50..=200_000).contains(&o.bitrate_kbps) {
+            return Err(Error::config(
+                "output.bitrate_kbps",
+                "must be in 50..=200000 kbit/s",
+            ));
+        }
+        if !(o.h264_frame_rate.is_finite() && (0.0..=240.0).contains(&o.h264_frame_rate)) {
+            return Err(Error::config(
+                "output.h264_frame_rate",
+                "must be 0 (the source's rate) or up to 240 fps",
+            ));
+        }
+        if !(1..=OutputConfig::MAX_H264_THREADS).contains(&o.h264_threads) {
+            return Err(Error::config(
+                "output.h264_threads",
+                format!("must be in 1..={}", OutputConfig::MAX_H264_THREADS),
+            ));
+        }
+        Ok(())
+    }
+
     /// Range checks serde cannot express.
     pub fn validate(&self) -> Result<()> {
         if let Some(v) = &self.source.v4l2 {
@@ -129,6 +166,7 @@ impl Config {
         if !(1..=100).contains(&self.output.jpeg_quality) {
             return Err(Error::config("output.jpeg_quality", "must be in 1..=100"));
         }
+        self.validate_h264()?;
         if !(1..=64).contains(&self.graph.threads) {
             return Err(Error::config("graph.threads", "must be in 1..=64"));
         }
@@ -568,6 +606,18 @@ pub enum Encoding {
     None,
     Png,
     Jpeg,
+    /// A video stream (`pinhole run` only; needs the `h264` build feature).
+    H264,
+}
+
+/// How hard the H.264 encoder searches (`output.h264_complexity`, openh264's complexity mode).
+#[derive(Clone, Copy, Debug, Default, Deserialize, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum H264Complexity {
+    #[default]
+    Low,
+    Medium,
+    High,
 }
 
 #[derive(Clone, Debug, Deserialize, PartialEq)]
@@ -577,6 +627,20 @@ pub struct OutputConfig {
     pub jpeg_quality: u8,
     /// Write each developed frame here (encoded as `encode`, PNG when `none`).
     pub dir: Option<PathBuf>,
+    /// H.264: frames from one IDR to the next (also one whenever a subscriber connects).
+    pub keyframe_interval: u32,
+    /// H.264: target bitrate in kbit/s (openh264's bitrate rate control).
+    pub bitrate_kbps: u32,
+    /// H.264: the frame rate the bitrate is spread over; 0 takes `source.rate`, else 30.
+    pub h264_frame_rate: f64,
+    /// H.264: encoder threads (openh264 slices the frame; 1 keeps one slice per frame).
+    pub h264_threads: u16,
+    pub h264_complexity: H264Complexity,
+}
+
+impl OutputConfig {
+    /// Most H.264 encoder threads accepted.
+    pub const MAX_H264_THREADS: u16 = 4;
 }
 
 impl Default for OutputConfig {
@@ -585,6 +649,11 @@ impl Default for OutputConfig {
             encode: Encoding::None,
             jpeg_quality: 90,
             dir: None,
+            keyframe_interval: 30,
+            bitrate_kbps: 8000,
+            h264_frame_rate: 0.0,
+            h264_threads: 1,
+            h264_complexity: H264Complexity::Low,
         }
     }
 }
@@ -613,6 +682,22 @@ impl Default for PublishConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `output.encode = "h264"` parses in every build; without the encoder it is refused by
+    /// name, saying how to build one with it.
+    #[test]
+    fn h264_needs_its_feature() {
+        let cfg = Config::from_table(toml::from_str("[output]\nencode = \"h264\"\n").unwrap());
+        if cfg!(feature = "h264") {
+            assert!(cfg.is_ok(), "{cfg:?}");
+        } else {
+            let e = cfg.unwrap_err().to_string();
+            assert!(
+                e.contains("output.encode") && e.contains("--features h264"),
+                "{e}"
+            );
+        }
+    }
 
     #[test]
     fn empty_config_is_the_default() {

@@ -1,6 +1,7 @@
 //! `pinhole subscribe`: receive a camera's frames (or its encoded stream), print per-frame
 //! latency and gaps, save PNGs (or the encoded files).
 
+use std::io::Write as _;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -26,8 +27,9 @@ pub struct Args {
     /// Busy-poll instead of blocking on the frame event.
     #[arg(long)]
     pub poll: bool,
-    /// Receive the encoded stream (`jpeg` or `png`, published when the daemon's config sets
-    /// output.encode) instead of raw frames; --save writes the files as they are.
+    /// Receive the encoded stream (`jpeg`, `png` or `h264`, published when the daemon's config
+    /// sets output.encode) instead of raw frames; --save writes the JPEG/PNG files as they
+    /// are, and H.264 as one Annex B file DIR/<camera>.h264 starting at an IDR.
     #[arg(long, value_name = "CODEC")]
     pub encoded: Option<String>,
     /// Exit when the daemon goes away instead of waiting for it to come back (raw frames;
@@ -38,8 +40,22 @@ pub struct Args {
 
 fn run_encoded(args: &Args, camera: &str, codec: &str, stop: &AtomicBool) -> anyhow::Result<()> {
     let Some(codec) = Codec::parse(codec) else {
-        bail!("--encoded {codec}: use jpeg or png");
+        bail!("--encoded {codec}: use jpeg, png or h264");
     };
+    // H.264 is one stream, saved as one Annex B file that starts at an IDR (with SPS and
+    // PPS): access units before the first one cannot be decoded, nor those after a gap until
+    // the next IDR (the encoder forces one when a subscriber connects, and every
+    // output.keyframe_interval frames).
+    let mut stream = match (&args.save, codec) {
+        (Some(dir), Codec::H264) => {
+            let path = dir.join(format!("{camera}.h264"));
+            let file = std::fs::File::create(&path)
+                .with_context(|| format!("creating {}", path.display()))?;
+            Some((path, std::io::BufWriter::new(file)))
+        }
+        _ => None,
+    };
+    let mut decodable = false;
     let timeout = Duration::from_secs_f64(args.timeout);
     let mut sub = EncodedSubscriber::connect(camera, codec)?;
     let slice = Duration::from_millis(100).min(timeout);
@@ -78,11 +94,24 @@ fn run_encoded(args: &Args, camera: &str, codec: &str, stop: &AtomicBool) -> any
             frame.bytes().len(),
             latency_us
         );
-        if let Some(dir) = &args.save {
+        if let Some((path, out)) = &mut stream {
+            if frame.gap() > 0 {
+                decodable = false;
+            }
+            decodable = decodable || pinhole::share::h264::starts_stream(frame.bytes());
+            if decodable {
+                out.write_all(frame.bytes())
+                    .with_context(|| format!("writing {}", path.display()))?;
+            }
+        } else if let Some(dir) = &args.save {
             let path = dir.join(format!("{camera}_{:08}.{}", h.sequence, codec.extension()));
             std::fs::write(&path, frame.bytes())
                 .with_context(|| format!("saving {}", path.display()))?;
         }
+    }
+    if let Some((path, mut out)) = stream {
+        out.flush()
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     println!("{received} {} frames, {missed} missed", codec.name());
     Ok(())

@@ -979,6 +979,24 @@ pub fn publish_options_from_config(cfg: &Config) -> Option<PublishOptions> {
     Some(publish_options(cfg, w as usize * h as usize * 3))
 }
 
+/// The H.264 encoder's settings from `[output]`; the bitrate is spread over the frame rate
+/// given there, else the source's, else 30 fps.
+fn h264_options(cfg: &Config) -> crate::share::h264::H264Options {
+    let o = &cfg.output;
+    let frame_rate = if o.h264_frame_rate > 0.0 {
+        o.h264_frame_rate
+    } else {
+        cfg.source.rate.unwrap_or(30.0).clamp(1.0, 240.0)
+    };
+    crate::share::h264::H264Options {
+        keyframe_interval: o.keyframe_interval,
+        bitrate_kbps: o.bitrate_kbps,
+        frame_rate,
+        threads: o.h264_threads,
+        complexity: o.h264_complexity,
+    }
+}
+
 fn run_graph(
     shared: &Arc<CameraShared>,
     ctx: &CameraContext,
@@ -1021,6 +1039,7 @@ fn run_graph(
         Encoding::None => None,
         Encoding::Jpeg => Some(Codec::Jpeg),
         Encoding::Png => Some(Codec::Png),
+        Encoding::H264 => Some(Codec::H264),
     };
     let opts = publish_options(cfg, plan.output_len());
     let encoder_stop = Arc::new(AtomicBool::new(false));
@@ -1034,7 +1053,14 @@ fn run_graph(
                         camera: name.clone(),
                         codec,
                         jpeg_quality: cfg.output.jpeg_quality,
-                        max_bytes: plan.output_len(),
+                        h264: h264_options(cfg),
+                        // An access unit larger than the frame's I420 planes is pathological
+                        // (it is skipped, and an IDR follows); JPEG/PNG may reach the RGB size.
+                        max_bytes: if codec == Codec::H264 {
+                            plan.output_len() / 2 + 4096
+                        } else {
+                            plan.output_len()
+                        },
                         max_subscribers: PublishOptions::default().max_subscribers,
                     },
                     Arc::clone(&encoder_stop),

@@ -87,6 +87,14 @@ pub struct FrameWriter {
 
 impl FrameWriter {
     pub fn new(dir: PathBuf, encoding: Encoding, jpeg_quality: u8) -> Result<Self> {
+        if encoding == Encoding::H264 {
+            // A video stream is not a file per frame; the daemon publishes it.
+            return Err(Error::config(
+                "output.encode",
+                "\"h264\" is the daemon's stream (`pinhole run`); frames written to \
+                 output.dir are \"png\" or \"jpeg\"",
+            ));
+        }
         std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
         Ok(Self {
             dir,

@@ -19,7 +19,9 @@ use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use super::header::{sequence_gap, FrameHeader, FORMAT_JPEG, FORMAT_PNG, LAYOUT_VERSION};
+use super::header::{
+    sequence_gap, FrameHeader, FORMAT_H264, FORMAT_JPEG, FORMAT_PNG, LAYOUT_VERSION,
+};
 use super::{create_node, service_name, validate_camera_name, Ipc};
 use crate::error::{Error, Result};
 
@@ -28,6 +30,8 @@ use crate::error::{Error, Result};
 pub enum Codec {
     Jpeg,
     Png,
+    /// H.264 access units (Annex B), one per frame; see `FORMAT_H264`.
+    H264,
 }
 
 impl Codec {
@@ -36,6 +40,7 @@ impl Codec {
         match self {
             Codec::Jpeg => "jpeg",
             Codec::Png => "png",
+            Codec::H264 => "h264",
         }
     }
 
@@ -43,6 +48,7 @@ impl Codec {
         match s {
             "jpeg" | "jpg" => Some(Codec::Jpeg),
             "png" => Some(Codec::Png),
+            "h264" | "h.264" => Some(Codec::H264),
             _ => None,
         }
     }
@@ -52,6 +58,7 @@ impl Codec {
         match self {
             Codec::Jpeg => FORMAT_JPEG,
             Codec::Png => FORMAT_PNG,
+            Codec::H264 => FORMAT_H264,
         }
     }
 
@@ -60,11 +67,12 @@ impl Codec {
         match self {
             Codec::Jpeg => "jpg",
             Codec::Png => "png",
+            Codec::H264 => "h264",
         }
     }
 }
 
-/// `pinhole/<camera>/jpeg` or `pinhole/<camera>/png`.
+/// `pinhole/<camera>/jpeg`, `/png` or `/h264`.
 pub fn encoded_service_name(camera: &str, codec: Codec) -> String {
     format!("pinhole/{camera}/{}", codec.name())
 }
@@ -79,6 +87,8 @@ pub struct EncodedSubscriber {
     camera: String,
     codec: Codec,
     last_sequence: Option<u64>,
+    /// H.264: the last access-unit number (`FrameHeader::reserved`).
+    last_unit: Option<u32>,
 }
 
 /// One encoded frame, read in place in shared memory.
@@ -94,12 +104,14 @@ impl EncodedFrame<'_> {
         self.sample.user_header()
     }
 
-    /// The encoded file bytes (a complete JPEG or PNG).
+    /// The encoded bytes: a complete JPEG or PNG file, or one H.264 access unit.
     pub fn bytes(&self) -> &[u8] {
         self.sample.payload()
     }
 
     /// Encoded frames missed just before this one (the encoder or this reader fell behind).
+    /// For H.264, access units this reader missed (the encoder's skipped raw frames do not
+    /// count): after one, P-frames cannot be decoded until the next IDR.
     pub fn gap(&self) -> u64 {
         self.gap
     }
@@ -157,6 +169,7 @@ impl EncodedSubscriber {
             camera: camera.to_owned(),
             codec,
             last_sequence: None,
+            last_unit: None,
         })
     }
 
@@ -182,7 +195,16 @@ impl EncodedSubscriber {
                     });
                 }
                 h.validate_encoded(self.codec.format(), sample.payload().len())?;
-                let gap = sequence_gap(&mut self.last_sequence, h.sequence);
+                let mut gap = sequence_gap(&mut self.last_sequence, h.sequence);
+                if self.codec == Codec::H264 {
+                    // Raw frames the encoder skipped leave the stream intact; what matters to a
+                    // decoder is a missed access unit.
+                    gap = match self.last_unit {
+                        Some(last) => h.reserved.wrapping_sub(last).wrapping_sub(1) as u64,
+                        None => 0,
+                    };
+                    self.last_unit = Some(h.reserved);
+                }
                 return Ok(Some(EncodedFrame {
                     sample,
                     gap,
@@ -226,8 +248,40 @@ mod encoder {
     use crate::config::Encoding;
     use crate::error::{Error, Result};
     use crate::graph::sinks::encode_into;
+    use crate::share::h264::H264Options;
     use crate::share::header::FrameHeader;
     use crate::share::{create_publisher_node, monotonic_ns, service_name, Subscriber};
+
+    /// What turns a frame into a sample's bytes.
+    enum FrameEncoder {
+        Image(Encoding),
+        /// Made at the first frame (its size is the header's) and again if the size changes.
+        #[cfg(feature = "h264")]
+        H264(Option<Box<H264State>>),
+    }
+
+    #[cfg(feature = "h264")]
+    struct H264State {
+        enc: crate::share::h264::H264Encoder,
+        /// Access units since the last IDR.
+        since_idr: u32,
+        /// Subscribers of the h264 stream at the last frame: a rise means a reader that needs
+        /// an IDR to start decoding.
+        subscribers: usize,
+        /// The last access unit was not sent: the references after it are broken, so the
+        /// next one is an IDR.
+        need_idr: bool,
+    }
+
+    impl FrameEncoder {
+        /// The frame just encoded was not sent.
+        fn skipped(&mut self) {
+            #[cfg(feature = "h264")]
+            if let FrameEncoder::H264(Some(s)) = self {
+                s.need_idr = true;
+            }
+        }
+    }
 
     /// What the daemon's encoder thread does.
     #[derive(Clone, Debug)]
@@ -235,6 +289,8 @@ mod encoder {
         pub camera: String,
         pub codec: Codec,
         pub jpeg_quality: u8,
+        /// The H.264 encoder's settings (`Codec::H264`).
+        pub h264: H264Options,
         /// Largest encoded frame accepted; a frame that encodes larger is skipped and counted.
         pub max_bytes: usize,
         /// Subscribers of the encoded stream.
@@ -296,7 +352,9 @@ mod encoder {
             .publish_subscribe::<[u8]>()
             .user_header::<FrameHeader>()
             .enable_safe_overflow(true)
-            .history_size(1)
+            // A late H.264 reader could not decode an old P-frame; it waits for the IDR its
+            // arrival causes instead.
+            .history_size(if opts.codec == Codec::H264 { 0 } else { 1 })
             .subscriber_max_buffer_size(2)
             .subscriber_max_borrowed_samples(MAX_BORROWED)
             .max_subscribers(opts.max_subscribers)
@@ -323,10 +381,22 @@ mod encoder {
             .notifier_builder()
             .create()
             .map_err(|e| share_err("cannot create the encoded notifier", e))?;
-        let encoding = match opts.codec {
-            Codec::Jpeg => Encoding::Jpeg,
-            Codec::Png => Encoding::Png,
+        let mut encoder = match opts.codec {
+            Codec::Jpeg => FrameEncoder::Image(Encoding::Jpeg),
+            Codec::Png => FrameEncoder::Image(Encoding::Png),
+            #[cfg(feature = "h264")]
+            Codec::H264 => FrameEncoder::H264(None),
+            #[cfg(not(feature = "h264"))]
+            Codec::H264 => {
+                return Err(Error::Invalid(
+                    "output.encode = \"h264\": this pinhole was built without the H.264 \
+                     encoder; build it with `--features h264`"
+                        .into(),
+                ))
+            }
         };
+        // H.264 access units sent (`FrameHeader::reserved` of each).
+        let mut units: u32 = 0;
         let mut buf = Vec::with_capacity(opts.max_bytes);
         let mut last_cleanup = monotonic_ns();
         while !stop.load(Ordering::Relaxed) {
@@ -339,21 +409,40 @@ mod encoder {
             };
             report.frames_skipped += frame.gap();
             let mut header = *frame.header();
-            let encoded = encode_into(
-                frame.pixels(),
-                header.width,
-                header.height,
-                encoding,
-                opts.jpeg_quality,
-                &mut buf,
-            );
+            let encoded = match &mut encoder {
+                FrameEncoder::Image(encoding) => encode_into(
+                    frame.pixels(),
+                    header.width,
+                    header.height,
+                    *encoding,
+                    opts.jpeg_quality,
+                    &mut buf,
+                ),
+                #[cfg(feature = "h264")]
+                FrameEncoder::H264(state) => {
+                    let subscribers = service.dynamic_config().number_of_subscribers();
+                    encode_h264(opts, state, &header, frame.pixels(), subscribers, &mut buf)
+                }
+            };
             drop(frame);
+            if let Err(e) = &encoded {
+                // A frame size openh264 refuses will not change by itself: stop with the reason
+                // in the log rather than skip every frame silently.
+                if opts.codec == Codec::H264 && report.frames_encoded == 0 {
+                    return Err(Error::Invalid(e.to_string()));
+                }
+            }
             if encoded.is_err() || buf.len() > opts.max_bytes {
                 report.frames_skipped += 1;
+                encoder.skipped();
                 continue;
             }
             header.format = opts.codec.format();
             header.stride = 0;
+            if opts.codec == Codec::H264 {
+                header.reserved = units;
+                units = units.wrapping_add(1);
+            }
             header.publish_monotonic_ns = monotonic_ns();
             let mut sample = publisher
                 .loan_slice_uninit(buf.len())
@@ -371,6 +460,44 @@ mod encoder {
                 let _ = node.try_cleanup_dead_nodes();
             }
         }
+        Ok(())
+    }
+
+    /// One frame through the H.264 encoder into `buf`: an IDR at the first frame, every
+    /// `keyframe_interval` frames, when a subscriber has connected since the last frame, and
+    /// after an access unit that was not sent (`H264State::need_idr`).
+    #[cfg(feature = "h264")]
+    fn encode_h264(
+        opts: &EncoderOptions,
+        state: &mut Option<Box<H264State>>,
+        header: &FrameHeader,
+        pixels: &[u8],
+        subscribers: usize,
+        buf: &mut Vec<u8>,
+    ) -> Result<()> {
+        use crate::share::h264::H264Encoder;
+        if state
+            .as_ref()
+            .is_none_or(|s| s.enc.size() != (header.width, header.height))
+        {
+            *state = None;
+            *state = Some(Box::new(H264State {
+                enc: H264Encoder::new(header.width, header.height, &opts.h264)?,
+                since_idr: 0,
+                subscribers,
+                need_idr: false,
+            }));
+        }
+        let Some(s) = state.as_mut() else {
+            return Ok(());
+        };
+        let force = s.need_idr
+            || subscribers > s.subscribers
+            || s.since_idr + 1 >= opts.h264.keyframe_interval;
+        s.subscribers = subscribers;
+        let idr = s.enc.encode(pixels, force, buf)?;
+        s.since_idr = if idr { 0 } else { s.since_idr + 1 };
+        s.need_idr = false;
         Ok(())
     }
 }

@@ -21,6 +21,10 @@ pub const FORMAT_RGB8: u32 = 1;
 pub const FORMAT_JPEG: u32 = 2;
 /// Format code of a PNG-encoded frame (on `pinhole/<camera>/png`).
 pub const FORMAT_PNG: u32 = 3;
+/// Format code of an H.264 access unit (on `pinhole/<camera>/h264`): Annex B byte stream, one
+/// frame per sample, SPS and PPS in front of every IDR, no B-frames (decode order is display
+/// order), colour BT.601 limited range (signalled in the SPS's VUI).
+pub const FORMAT_H264: u32 = 4;
 
 /// `FrameHeader::flags`: the first frame after the camera came back (it vanished or failed);
 /// the gap in `sequence` before it is the time it was away.
@@ -66,7 +70,10 @@ pub struct FrameHeader {
     pub gain: f32,
     /// White-balance gains applied (R, G, B).
     pub wb_gains: [f32; 3],
-    /// Keeps `calibration_id` 8-byte aligned without implicit padding; written as 0.
+    /// Keeps `calibration_id` 8-byte aligned without implicit padding; written as 0, except
+    /// on `FORMAT_H264` samples: the stream's access-unit number (wrapping), so that a reader
+    /// tells a unit it missed (the references after it are broken until the next IDR) from a
+    /// raw frame the encoder skipped (the stream is intact; `sequence` jumps).
     pub reserved: u32,
     /// Calibration the pixels were rectified with (0 = not rectified).
     pub calibration_id: u64,
@@ -133,7 +140,7 @@ impl FrameHeader {
         self.stride as usize * self.height as usize
     }
 
-    /// Checks the header of an encoded frame (`FORMAT_JPEG`, `FORMAT_PNG`): the code, a
+    /// Checks the header of an encoded frame (`FORMAT_JPEG`, `FORMAT_PNG`, `FORMAT_H264`): the code, a
     /// non-empty payload, stride 0 (rows do not exist in the payload).
     pub fn validate_encoded(&self, format: u32, payload_len: usize) -> Result<()> {
         if self.format != format {

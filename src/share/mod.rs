@@ -15,7 +15,8 @@
 //!   subscriber that joins late gets the current model at once.
 //!
 //! - `pinhole/<camera>/jpeg` or `/png` (publish-subscribe and event), when the daemon's config
-//!   sets `output.encode`: the same frames encoded, with the raw frame's header (`encoded`).
+//!   sets `output.encode`: the same frames encoded, with the raw frame's header (`encoded`;
+//!   `h264` is the video stream's conversion, encoder and Annex B helpers).
 //!
 //! - `pinhole/<camera>/status` (publish-subscribe, history 1): the daemon's view of the camera
 //!   (state, rate, drops, subscribers), refreshed every second (`status`).
@@ -25,6 +26,8 @@
 
 mod budget;
 pub mod encoded;
+#[cfg(feature = "daemon")]
+pub mod h264;
 mod header;
 pub mod ipc;
 mod publisher;
@@ -35,8 +38,8 @@ mod subscriber;
 pub use budget::{check_shm, check_shm_budget, shm_budget, shm_dir, shm_free};
 pub use encoded::{Codec, EncodedFrame, EncodedSubscriber};
 pub use header::{
-    bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FLAG_RESUMED, FORMAT_JPEG,
-    FORMAT_PNG, FORMAT_RGB8, LAYOUT_VERSION, MAX_DISTORTION_COEFFS, MAX_MODEL_NAME,
+    bytes_per_pixel, CameraInfoMsg, CameraInfoWire, FrameHeader, FLAG_RESUMED, FORMAT_H264,
+    FORMAT_JPEG, FORMAT_PNG, FORMAT_RGB8, LAYOUT_VERSION, MAX_DISTORTION_COEFFS, MAX_MODEL_NAME,
 };
 pub use publisher::{
     PublishOptions, Publisher, PublisherStats, MAX_BORROWED_PER_SUBSCRIBER, MAX_FRAME_BYTES,
