@@ -1,6 +1,6 @@
 //! H.264 encode rate on this machine's CPU: developed frames of the bundled 1080p and 720p
 //! recordings (rectified, as the daemon publishes them) through the RGB→I420 conversion and
-//! openh264, at each complexity and thread count, alone (the ISP beside it is
+//! openh264, at each complexity, alone (the ISP beside it is
 //! `tools/h264/realtime.sh`). No thresholds: it prints what it measured.
 //!
 //! `cargo bench --features h264 --bench h264 [-- FRAMES]`
@@ -57,12 +57,11 @@ fn main() {
         let convert_ms = t.elapsed().as_secs_f64() * 1e3 / n as f64;
         println!("{w}x{h}: RGB→I420 {convert_ms:.2} ms/frame");
         for complexity in [H264Complexity::Low, H264Complexity::Medium] {
-            for threads in [1u16, 2] {
+            {
                 let opts = H264Options {
                     keyframe_interval: 30,
                     bitrate_kbps: if h >= 1080 { 8000 } else { 4000 },
                     frame_rate: 30.0,
-                    threads,
                     complexity,
                 };
                 let mut enc = H264Encoder::new(w, h, &opts).expect("encoder");
@@ -76,7 +75,7 @@ fn main() {
                 }
                 let s = t.elapsed().as_secs_f64();
                 println!(
-                    "{w}x{h}: {complexity:?}, {threads} thread(s): {:.1} fps ({:.1} ms/frame), \
+                    "{w}x{h}: {complexity:?}: {:.1} fps ({:.1} ms/frame), \
                      {:.0} kbit/s at 30 fps",
                     n as f64 / s,
                     s * 1e3 / n as f64,

@@ -112,12 +112,6 @@ impl Config {
                 "must be 0 (the source's rate) or up to 240 fps",
             ));
         }
-        if !(1..=OutputConfig::MAX_H264_THREADS).contains(&o.h264_threads) {
-            return Err(Error::config(
-                "output.h264_threads",
-                format!("must be in 1..={}", OutputConfig::MAX_H264_THREADS),
-            ));
-        }
         Ok(())
     }
 
@@ -633,14 +627,7 @@ pub struct OutputConfig {
     pub bitrate_kbps: u32,
     /// H.264: the frame rate the bitrate is spread over; 0 takes `source.rate`, else 30.
     pub h264_frame_rate: f64,
-    /// H.264: encoder threads (openh264 slices the frame; 1 keeps one slice per frame).
-    pub h264_threads: u16,
     pub h264_complexity: H264Complexity,
-}
-
-impl OutputConfig {
-    /// Most H.264 encoder threads accepted.
-    pub const MAX_H264_THREADS: u16 = 4;
 }
 
 impl Default for OutputConfig {
@@ -652,7 +639,6 @@ impl Default for OutputConfig {
             keyframe_interval: 30,
             bitrate_kbps: 8000,
             h264_frame_rate: 0.0,
-            h264_threads: 1,
             h264_complexity: H264Complexity::Low,
         }
     }

@@ -61,8 +61,6 @@ fn h264_keys_are_checked_by_name() {
         ("bitrate_kbps", "1"),
         ("h264_frame_rate", "-1.0"),
         ("h264_frame_rate", "nan"),
-        ("h264_threads", "0"),
-        ("h264_threads", "9"),
         ("h264_complexity", "\"extreme\""),
     ] {
         let text = format!("{base}{key} = {value}\n");
@@ -72,7 +70,7 @@ fn h264_keys_are_checked_by_name() {
             "{key} = {value}: {err}"
         );
     }
-    let ok = DaemonConfig::parse(&format!("{base}keyframe_interval = 1\nh264_threads = 2\n"));
+    let ok = DaemonConfig::parse(&format!("{base}keyframe_interval = 1\nbitrate_kbps = 50\n"));
     assert!(ok.is_ok(), "{ok:?}");
     // A file of frames cannot be a video stream.
     let cfg = Config {

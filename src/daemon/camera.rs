@@ -992,7 +992,6 @@ fn h264_options(cfg: &Config) -> crate::share::h264::H264Options {
         keyframe_interval: o.keyframe_interval,
         bitrate_kbps: o.bitrate_kbps,
         frame_rate,
-        threads: o.h264_threads,
         complexity: o.h264_complexity,
     }
 }

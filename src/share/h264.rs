@@ -17,7 +17,6 @@ pub struct H264Options {
     pub bitrate_kbps: u32,
     /// Frames per second the bitrate is spread over.
     pub frame_rate: f64,
-    pub threads: u16,
     pub complexity: H264Complexity,
 }
 
@@ -27,7 +26,6 @@ impl Default for H264Options {
             keyframe_interval: 30,
             bitrate_kbps: 8000,
             frame_rate: 30.0,
-            threads: 1,
             complexity: H264Complexity::Low,
         }
     }
@@ -186,7 +184,9 @@ mod encoder {
                 // of openh264's own, no scene-change IDRs that would shift the cadence.
                 .intra_frame_period(IntraFramePeriod::from_num_frames(0))
                 .scene_change_detect(false)
-                .num_threads(opts.threads)
+                // One thread: the crate configures one slice per frame, which leaves
+                // openh264's threads nothing to share (measured: 2 threads, same rate).
+                .num_threads(1)
                 .complexity(complexity)
                 .vui(VuiConfig::bt601());
             let enc = Encoder::with_api_config(OpenH264API::from_source(), config).map_err(err)?;

@@ -5,15 +5,14 @@
 # account: frames published by the ISP and access units encoded and skipped by the encoder
 # thread (skipped = it fell behind). No thresholds; the numbers are the result.
 #
-# tools/h264/realtime.sh [RECORDING [RATE [SECONDS [THREADS [COMPLEXITY]]]]]
-#   defaults: recordings/synth-1080p-bggr10 30 20 1 low
+# tools/h264/realtime.sh [RECORDING [RATE [SECONDS [COMPLEXITY]]]]
+#   defaults: recordings/synth-1080p-bggr10 30 20 low
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 rec=$(realpath "${1:-recordings/synth-1080p-bggr10}")
 rate=${2:-30}
 seconds=${3:-20}
-threads=${4:-1}
-complexity=${5:-low}
+complexity=${4:-low}
 bin=${PINHOLE_BIN:-target/debug/pinhole}
 work=$(mktemp -d /tmp/pinhole-h264-rt.XXXXXX)
 trap 'rm -rf "$work"' EXIT
@@ -27,7 +26,6 @@ loop = true
 
 [output]
 encode = "h264"
-h264_threads = $threads
 h264_complexity = "$complexity"
 
 [publish]
