@@ -28,6 +28,8 @@ pub mod graph;
 #[cfg(feature = "daemon")]
 pub mod isp;
 #[cfg(feature = "daemon")]
+pub mod mcap_file;
+#[cfg(feature = "daemon")]
 pub mod metrics;
 #[cfg(feature = "daemon")]
 pub mod panic_guard;

@@ -7,6 +7,7 @@ pub mod develop;
 pub mod isp_flags;
 pub mod quality;
 pub mod record;
+pub mod record_mcap;
 pub mod reload;
 pub mod replay;
 pub mod run;

@@ -34,38 +34,44 @@ pub struct Args {
     /// any, goes into the recording.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Frames to record.
+    /// Frames to record (with --mcap: per camera; without it, until SIGINT/SIGTERM).
     #[arg(long)]
-    pub frames: u64,
+    pub frames: Option<u64>,
     /// The recording directory (created; must be empty if it exists).
     #[arg(short = 'o', long = "out")]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
+    /// Write developed frames to this MCAP file instead (Foxglove schemas; see README "Record
+    /// MCAP"): from the camera (--device/--id), a recording (--recording) or a running
+    /// daemon's cameras (--camera).
+    #[arg(long, value_name = "FILE")]
+    pub mcap: Option<PathBuf>,
+    /// With --mcap: develop this recording's frames (as fast as the ISP runs).
+    #[arg(long, value_name = "DIR")]
+    pub recording: Option<PathBuf>,
+    /// With --mcap: a running daemon's camera, as a subscriber; repeat for several cameras.
+    #[arg(long = "camera", value_name = "NAME")]
+    pub cameras: Vec<String>,
+    /// With --camera: the daemon's stream to record: raw (RawImage), jpeg or png
+    /// (CompressedImage) or h264 (CompressedVideo).
+    #[arg(long, value_name = "STREAM", default_value = "raw")]
+    pub stream: String,
+    /// With --camera: give up on a camera that sends nothing for this many seconds.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
 }
 
-#[cfg(not(feature = "v4l2"))]
-pub fn run(_a: Args) -> Result<()> {
-    anyhow::bail!(
-        "this pinhole was built without V4L2 support: rebuild with `--features v4l2` \
-         (needs libclang: apt-get install libclang-dev)"
-    )
-}
-
-#[cfg(feature = "v4l2")]
 pub fn run(a: Args) -> Result<()> {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::Arc;
-    use std::time::Instant;
+    if a.mcap.is_some() {
+        return super::record_mcap::run(&a);
+    }
+    record_dng(a)
+}
 
-    use anyhow::Context;
-    use pinhole::config::{Config, WhiteBalance};
-    use pinhole::isp::wb_smoothing::GainSmoother;
-    use pinhole::isp::white_balance;
-    use pinhole::recording::{FrameStamp, Pushed, Recorder, RecorderOptions};
-    use pinhole::sources::buffer::StreamFormat;
-    use pinhole::sources::v4l2::V4l2Source;
-    use pinhole::sources::{FrameSource, Pixels, SourceFrame};
-
-    let cfg = match &a.config {
+/// The camera `a` names (flags over `--config`), checked.
+#[cfg(feature = "v4l2")]
+pub fn camera_config(a: &Args) -> Result<pinhole::config::Config> {
+    use pinhole::config::Config;
+    let mut cfg = match &a.config {
         Some(p) => Config::load(p)?,
         None => Config::default(),
     };
@@ -89,7 +95,42 @@ pub fn run(a: Args) -> Result<()> {
     let mut check = Config::default();
     check.source.v4l2 = Some(v.clone());
     check.validate()?;
-    if a.frames == 0 {
+    cfg.source.v4l2 = Some(v);
+    cfg.source.path = None;
+    Ok(cfg)
+}
+
+#[cfg(not(feature = "v4l2"))]
+fn record_dng(_a: Args) -> Result<()> {
+    anyhow::bail!(
+        "this pinhole was built without V4L2 support: rebuild with `--features v4l2` \
+         (needs libclang: apt-get install libclang-dev)"
+    )
+}
+
+#[cfg(feature = "v4l2")]
+fn record_dng(a: Args) -> Result<()> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use std::time::Instant;
+
+    use anyhow::Context;
+    use pinhole::config::{Config, WhiteBalance};
+    use pinhole::isp::wb_smoothing::GainSmoother;
+    use pinhole::isp::white_balance;
+    use pinhole::recording::{FrameStamp, Pushed, Recorder, RecorderOptions};
+    use pinhole::sources::buffer::StreamFormat;
+    use pinhole::sources::v4l2::V4l2Source;
+    use pinhole::sources::{FrameSource, Pixels, SourceFrame};
+
+    let (Some(frames), Some(out)) = (a.frames, a.out.clone()) else {
+        anyhow::bail!("give --frames N and --out DIR (or --mcap FILE)");
+    };
+    let cfg = camera_config(&a)?;
+    let Some(v) = cfg.source.v4l2.clone() else {
+        anyhow::bail!("no camera configured");
+    };
+    if frames == 0 {
         anyhow::bail!("--frames must be at least 1");
     }
     let camera = cfg.publish.camera.clone();
@@ -115,7 +156,7 @@ pub fn run(a: Args) -> Result<()> {
     let fps = (source.frame_interval_s() > 0.0).then(|| 1.0 / source.frame_interval_s());
     let calibration = pinhole::app::calibration_path(&cfg, None).map(|p| p.to_owned());
     let mut recorder = Recorder::create(
-        &a.out,
+        &out,
         RecorderOptions {
             camera: camera.clone(),
             source: Some(format!("{path} ({id})")),
@@ -155,10 +196,10 @@ pub fn run(a: Args) -> Result<()> {
     )?;
     eprintln!(
         "pinhole: recording {} frames of {} {width}x{height}{} from {path} to {}",
-        a.frames,
+        frames,
         pinhole::sources::fourcc::name(source.fourcc()).trim_end(),
         fps.map_or(String::new(), |f| format!(" at {f:.2} fps")),
-        a.out.display()
+        out.display()
     );
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -171,7 +212,7 @@ pub fn run(a: Args) -> Result<()> {
         WhiteBalance::GreyWorld | WhiteBalance::ShadesOfGrey | WhiteBalance::GreyEdge
     );
     let mut smoother = GainSmoother::new(8.0, 0.0)?;
-    let mut source = source.with_limit(Some(a.frames));
+    let mut source = source.with_limit(Some(frames));
     let status = source.status();
     let started = Instant::now();
     let mut failure = None;
