@@ -112,6 +112,9 @@ impl McapFile {
         let ctx = Context::new();
         let options = McapWriteOptions::new()
             .compression(Some(McapCompression::Zstd))
+            // zstd's fastest level: raw sensor-noisy RGB compresses little at any level, and
+            // the default (3) held a 1080p camera below 30 fps on one core.
+            .compression_level(1)
             // A raw 1080p frame is one chunk of its own; compressed frames share 4 MiB
             // chunks, which bounds what a killed recorder loses and the writer's memory.
             .chunk_size(Some(4 << 20))
