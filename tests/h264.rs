@@ -35,9 +35,27 @@ fn h264_stream_decodes_in_ffmpeg() {
             return;
         }
     }
+    // The MCAP part (record --mcap --stream h264) when the PyPI MCAP readers are there too.
+    let require_mcap = std::env::var_os("PINHOLE_REQUIRE_MCAP").is_some_and(|v| v == "1");
+    let have_mcap = Command::new("python3")
+        .args(["-c", "import mcap, mcap_protobuf, PIL"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    assert!(
+        have_mcap || !require_mcap,
+        "python3 with mcap and mcap-protobuf-support is needed"
+    );
+    if !have_mcap {
+        eprintln!("the MCAP part is skipped: PyPI mcap, mcap-protobuf-support are not there");
+    }
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/tools/h264/check.py");
-    let out = Command::new("python3")
-        .arg(script)
+    let mut cmd = Command::new("python3");
+    if have_mcap {
+        cmd.arg(script).arg("--mcap");
+    } else {
+        cmd.arg(script);
+    }
+    let out = cmd
         .arg("--pinhole")
         .arg(env!("CARGO_BIN_EXE_pinhole"))
         .arg("--dump-frames")

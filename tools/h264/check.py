@@ -11,7 +11,9 @@ the stream with examples/h264_subscriber at the same time, stops the daemon, the
 - IDRs come every --interval units after the first (the reader never falls behind at 10 fps);
 - every unit's sequence and capture timestamp equal the raw frame's of that sequence;
 - each picture, converted back with BT.601 limited range, has a PSNR against the raw RGB frame
-  of the same sequence of at least --min-psnr dB (the minimum and mean are printed).
+  of the same sequence of at least --min-psnr dB (the minimum and mean are printed);
+- with --mcap, `pinhole record --mcap --stream h264` of the same stream passes
+  tools/mcap/check.py (CompressedVideo, starts at an IDR, every unit decodes).
 
 Usage: check.py --pinhole BIN --dump-frames BIN --h264-reader BIN [--count N] [--interval N]
 """
@@ -88,6 +90,12 @@ def main():
     ap.add_argument("--interval", type=int, default=10)
     ap.add_argument("--min-psnr", type=float, default=32.0)
     ap.add_argument("--keep", help="keep the work files in this directory")
+    ap.add_argument(
+        "--mcap",
+        action="store_true",
+        help="also record the stream with `pinhole record --mcap --stream h264` and check the "
+        "file with tools/mcap/check.py (needs PyPI mcap, mcap-protobuf-support)",
+    )
     args = ap.parse_args()
 
     work = Path(args.keep or tempfile.mkdtemp(prefix="pinhole-h264-"))
@@ -154,6 +162,18 @@ camera = "{camera}"
                 if "no h264 stream" not in reader.stderr or time.monotonic() > deadline:
                     sys.exit(f"h264_subscriber failed: {reader.stderr.strip()}")
                 time.sleep(0.3)
+            if args.mcap:
+                # The stream into an MCAP file as foxglove.CompressedVideo, while dump_frames
+                # still runs, so tools/mcap/check.py has the raw frames to decode against.
+                mcap_file = work / "h264.mcap"
+                rec = subprocess.run(
+                    [args.pinhole, "record", "--mcap", str(mcap_file), "--camera", camera,
+                     "--stream", "h264", "--frames", "12"],
+                    env=env, capture_output=True, text=True, timeout=120,
+                )
+                log.write(rec.stdout + rec.stderr)
+                if rec.returncode != 0:
+                    sys.exit(f"record --mcap --stream h264 failed: {rec.stderr.strip()}")
         finally:
             dump.send_signal(signal.SIGTERM)
             out, _ = dump.communicate(timeout=30)
@@ -220,6 +240,15 @@ camera = "{camera}"
         f"mean {np.mean(values):.2f} dB"
     )
     assert min(values) >= args.min_psnr, f"PSNR {min(values):.2f} dB < {args.min_psnr}"
+    if args.mcap:
+        check = subprocess.run(
+            [sys.executable, str(REPO / "tools/mcap/check.py"), str(work / "h264.mcap"),
+             "--camera", camera, "--kind", "h264", "--count", "12", "--raw-dir", str(raw_dir),
+             "--min-psnr", str(args.min_psnr)],
+            capture_output=True, text=True,
+        )
+        print(check.stdout.strip(), check.stderr.strip())
+        assert check.returncode == 0, "the H.264 MCAP file failed its check"
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
 
