@@ -115,7 +115,7 @@ fn record_dng(a: Args) -> Result<()> {
     use std::time::Instant;
 
     use anyhow::Context;
-    use pinhole::config::{Config, WhiteBalance};
+    use pinhole::config::WhiteBalance;
     use pinhole::isp::wb_smoothing::GainSmoother;
     use pinhole::isp::white_balance;
     use pinhole::recording::{FrameStamp, Pushed, Recorder, RecorderOptions};
