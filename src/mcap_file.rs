@@ -2,8 +2,8 @@
 //! `foxglove.RawImage` (rgb8), `foxglove.CompressedImage` (jpeg, png) or
 //! `foxglove.CompressedVideo` (h264) on `/<camera>/image`, and `foxglove.CameraCalibration` on
 //! `/<camera>/calibration` before the first frame and whenever the calibration changes. Log
-//! time (and each message's timestamp) is the frame's: the recording's own timestamp when
-//! there is one, else the capture wall clock. Chunked, zstd, with message and chunk indexes
+//! time (and each message's timestamp) is the frame's: a converted recording's own timestamps,
+//! else (a camera, a daemon's stream) the capture wall clock. Chunked, zstd, with message and chunk indexes
 //! (the `foxglove` crate's MCAP writer, on a `Context` of our own so that no other sink of the
 //! process sees these channels, nor we theirs).
 //!

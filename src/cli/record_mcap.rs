@@ -363,9 +363,11 @@ fn record_raw(
     Ok(())
 }
 
+/// A daemon's frame: its capture wall clock (a replaying daemon's recording timestamps repeat
+/// when it loops, so they are no log time).
 fn stamp_of(h: &pinhole::share::FrameHeader) -> ImageStamp {
     ImageStamp {
-        log_time_ns: h.recorded().unwrap_or(h.capture_wall_ns),
+        log_time_ns: h.capture_wall_ns,
         width: h.width,
         height: h.height,
         calibration_id: h.calibration_id,
