@@ -43,5 +43,7 @@ pub mod soak;
 pub mod sources;
 #[cfg(feature = "daemon")]
 pub mod synth;
+#[cfg(feature = "daemon")]
+pub mod view;
 
 pub use error::{Error, Result};
