@@ -42,7 +42,7 @@ use serde::Deserialize;
 
 use crate::error::{Error, Result};
 
-pub use http::serve;
+pub use http::{serve, serve_with_view};
 
 /// `Content-Type` of [`Metrics::render`].
 pub const PROMETHEUS_TEXT: &str = prometheus_client::encoding::prometheus_text::CONTENT_TYPE;
