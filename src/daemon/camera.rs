@@ -63,6 +63,7 @@ pub struct CameraContext {
     pub stall_cameras: Option<Vec<String>>,
     /// The `[metrics]` the endpoint was started with (a reload cannot move it).
     pub metrics_config: crate::metrics::MetricsConfig,
+    pub foxglove_config: crate::view::FoxgloveConfig,
 }
 
 /// How to plan again for the same stream with other settings.

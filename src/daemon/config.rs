@@ -1,6 +1,6 @@
 //! The daemon's config file: cameras (`[[camera]]`), each a full single-camera `Config` made
 //! from the file's top-level sections (the defaults every camera shares) with the camera's own
-//! tables laid over them key by key, plus the daemon-wide `[daemon]` and `[metrics]` sections.
+//! tables laid over them key by key, plus the daemon-wide `[daemon]`, `[metrics]` and `[foxglove]` sections.
 //!
 //! A file without `[[camera]]` is one camera named by `publish.camera`, so every single-camera
 //! config keeps working. Errors name the camera and the key (`camera front: isp.demosaic: ...`)
@@ -47,6 +47,7 @@ pub struct DaemonConfig {
     pub cameras: Vec<CameraConfig>,
     pub daemon: DaemonSettings,
     pub metrics: crate::metrics::MetricsConfig,
+    pub foxglove: crate::view::FoxgloveConfig,
 }
 
 /// Keys a camera table may have besides the sections of `Config`.
@@ -80,6 +81,12 @@ impl DaemonConfig {
             None => crate::metrics::MetricsConfig::default(),
         };
         metrics.validate()?;
+        let foxglove = match doc.remove("foxglove") {
+            Some(v) => crate::view::FoxgloveConfig::deserialize(v)
+                .map_err(|e| Error::config(key_of(&e, "foxglove"), clean(&e)))?,
+            None => crate::view::FoxgloveConfig::default(),
+        };
+        foxglove.validate()?;
         if daemon.workers > crate::graph::bands::MAX_BANDS {
             return Err(Error::config(
                 "daemon.workers",
@@ -123,6 +130,7 @@ impl DaemonConfig {
             cameras,
             daemon,
             metrics,
+            foxglove,
         };
         cfg.check_cameras()?;
         Ok(cfg)
@@ -325,5 +333,32 @@ mod tests {
         .unwrap_err()
         .to_string();
         assert!(e.contains("/dev/video0") && e.contains("camera `a`"), "{e}");
+    }
+
+    #[test]
+    fn foxglove_section_is_checked_by_key() {
+        let c = DaemonConfig::parse("[foxglove]\nlisten = \"127.0.0.1:8765\"\n").unwrap();
+        assert_eq!(c.foxglove.listen.as_deref(), Some("127.0.0.1:8765"));
+        assert_eq!(
+            DaemonConfig::parse("").unwrap().foxglove,
+            crate::view::FoxgloveConfig::default()
+        );
+        let e = DaemonConfig::parse("[foxglove]\nlisten = \"0.0.0.0:8765\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("foxglove.listen") && e.contains("allow_remote"),
+            "{e}"
+        );
+        let c = DaemonConfig::parse("[foxglove]\nlisten = \"0.0.0.0:8765\"\nallow_remote = true\n");
+        assert!(c.is_ok());
+        let e = DaemonConfig::parse("[foxglove]\nlisen = \"127.0.0.1:8765\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("foxglove.lisen"), "{e}");
+        let e = DaemonConfig::parse("[foxglove]\nlisten = 8765\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("foxglove"), "{e}");
     }
 }

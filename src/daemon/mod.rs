@@ -184,6 +184,7 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         stall_after_frames,
         stall_cameras,
         metrics_config: cfg.metrics.clone(),
+        foxglove_config: cfg.foxglove.clone(),
     };
     log.info(
         None,
@@ -203,14 +204,40 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
     );
     let metrics = Arc::new(crate::metrics::Metrics::new());
     let metrics_stop = Arc::new(AtomicBool::new(false));
+    let foxglove = match cfg.foxglove.listen_addr()? {
+        Some(addr) => {
+            let server = crate::view::foxglove::FoxgloveServer::start(addr)?;
+            log.info(
+                None,
+                &format!("Foxglove view on ws://{} (foxglove.sdk.v1)", server.addr()),
+            );
+            Some(server)
+        }
+        None => None,
+    };
+    // The viewers' bridges run only when somebody can look: the preview page lives on the
+    // metrics server, the live view on the Foxglove one.
+    let view = (cfg.metrics.listen.is_some() || foxglove.is_some()).then(|| {
+        let log = Arc::clone(&log);
+        Arc::new(crate::view::Hub::new(
+            foxglove.as_ref().map(|f| f.context()),
+            move |camera: &str, line: String| {
+                log.write(Level::Notice, Some(camera), Some("view"), &line)
+            },
+        ))
+    });
     let server = match cfg.metrics.listen_addr()? {
         Some(addr) => {
-            let (bound, handle) = crate::metrics::serve(
+            let (bound, handle) = crate::metrics::serve_with_view(
                 &addr.to_string(),
                 Arc::clone(&metrics),
+                view.clone(),
                 Arc::clone(&metrics_stop),
             )?;
-            log.info(None, &format!("metrics on http://{bound}/metrics"));
+            log.info(
+                None,
+                &format!("metrics on http://{bound}/metrics, camera preview on http://{bound}/"),
+            );
             Some(handle)
         }
         None => None,
@@ -230,6 +257,9 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         )
         .map_err(|e| Error::Invalid(format!("starting camera {}: {e}", c.name)))?;
         cameras.insert(c.name.clone(), cam);
+    }
+    if let Some(v) = &view {
+        v.sync(cameras.keys().map(String::as_str));
     }
 
     let probe = PoolProbe::start(&band_pool);
@@ -257,6 +287,9 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
             outcome.reloads += 1;
             let generation = files.as_mut().and_then(|f| f.begin().ok());
             let (applied, message) = reload(&opts, &mut sup, &ctx, &metrics, &mut cameras, &stop);
+            if let Some(v) = &view {
+                v.sync(cameras.keys().map(String::as_str));
+            }
             if let Some(f) = &files {
                 if let Err(e) = f.answer(applied, &message) {
                     log.warn(
@@ -303,7 +336,7 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
                 let _ = notifier.status(&status_line(&cameras));
             }
             log_bad_frames(&log, &cameras, &mut bad_seen);
-            publish_status(&log, &cameras, &mut published, dt);
+            publish_status(&log, &cameras, &mut published, dt, view.as_deref());
         }
         if let Some(n) = hang_pool_after {
             let total: u64 = cameras
@@ -349,6 +382,13 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
                 "did not stop (a hung stage): exiting without waiting for it",
             );
         }
+    }
+    // The bridges first (they end within a slice), then the servers that show what they fed.
+    if let Some(v) = &view {
+        v.stop();
+    }
+    if let Some(f) = foxglove {
+        f.stop();
     }
     metrics_stop.store(true, Ordering::Relaxed);
     if let Some(h) = server {
@@ -586,6 +626,9 @@ fn reload(
     if cfg.metrics != ctx.metrics_config {
         said.push("[metrics] changes take effect at the next start".to_string());
     }
+    if cfg.foxglove != ctx.foxglove_config {
+        said.push("[foxglove] changes take effect at the next start".to_string());
+    }
     // Removed cameras stop; their services go with their publishers.
     let gone: Vec<String> = cameras
         .keys()
@@ -765,6 +808,7 @@ fn publish_status(
     cameras: &BTreeMap<String, Camera>,
     out: &mut BTreeMap<String, StatusOut>,
     dt: f64,
+    view: Option<&crate::view::Hub>,
 ) {
     out.retain(|name, _| cameras.contains_key(name));
     for (name, c) in cameras {
@@ -807,6 +851,9 @@ fn publish_status(
         };
         if let Some(p) = &entry.publisher {
             let _ = p.publish(&status);
+        }
+        if let Some(v) = view {
+            v.set_status(name, &status);
         }
         let m = &s.metrics;
         m.set_subscribers(status.subscribers as usize);
