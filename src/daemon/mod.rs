@@ -234,10 +234,8 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
                 view.clone(),
                 Arc::clone(&metrics_stop),
             )?;
-            log.info(
-                None,
-                &format!("metrics on http://{bound}/metrics, camera preview on http://{bound}/"),
-            );
+            log.info(None, &format!("metrics on http://{bound}/metrics"));
+            log.info(None, &format!("camera preview on http://{bound}/"));
             Some(handle)
         }
         None => None,

@@ -772,7 +772,7 @@ mod tests {
             n = n.wrapping_add(1);
             feed.set_preview(u64::from(n), 8, 4, 0, jpeg(n));
             std::thread::sleep(Duration::from_millis(20));
-            if n % 25 == 0 {
+            if n.is_multiple_of(25) {
                 let mut s = TcpStream::connect(addr).unwrap();
                 s.write_all(b"GET /cameras/cam/mjpeg HTTP/1.1\r\n\r\n")
                     .unwrap();

@@ -243,6 +243,9 @@ impl Feed {
     }
 }
 
+/// Where a bridge's lines go: the camera's name and the line.
+type LogFn = Arc<dyn Fn(&str, String) + Send + Sync>;
+
 struct Running {
     feed: Arc<Feed>,
     stop: Arc<AtomicBool>,
@@ -253,7 +256,7 @@ struct Running {
 pub struct Hub {
     feeds: Mutex<BTreeMap<String, Running>>,
     foxglove: Option<Arc<::foxglove::Context>>,
-    log: Arc<dyn Fn(&str, String) + Send + Sync>,
+    log: LogFn,
 }
 
 impl Hub {
