@@ -323,7 +323,9 @@ async def main():
         )
         check(
             "a reading client keeps its rate beside a stalled one",
-            stall_fps >= 0.7 * fps,
+            # Half: the machine's load moves the rate by a third either way; a reader held up
+            # by the stalled one would get next to nothing.
+            stall_fps >= 0.5 * fps,
             f"{stall_fps:.2f} vs {fps:.2f} fps",
         )
         stalled.close()
