@@ -47,5 +47,7 @@ pub mod soak;
 pub mod sources;
 #[cfg(feature = "daemon")]
 pub mod synth;
+#[cfg(feature = "daemon")]
+pub mod view;
 
 pub use error::{Error, Result};

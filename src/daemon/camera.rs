@@ -65,6 +65,11 @@ pub struct CameraContext {
     pub metrics_config: crate::metrics::MetricsConfig,
     /// The `[ros2]` the daemon's Zenoh session was opened with (a reload cannot change it).
     pub ros2_config: crate::ros2::Ros2Config,
+    /// The `[foxglove]` the live view was started with.
+    pub foxglove_config: crate::view::FoxgloveConfig,
+    /// The preview page or the Foxglove view is on: each camera has a view bridge, one more
+    /// subscriber of its frames and of its JPEG stream.
+    pub viewer: bool,
     /// The daemon's ROS 2 node, when `[ros2]` is enabled.
     #[cfg(feature = "ros2")]
     pub ros2: Option<Arc<crate::ros2::bridge::Ros2Node>>,
@@ -75,6 +80,12 @@ impl CameraContext {
     /// JPEG stream when it has one).
     pub fn ros2_bridge(&self, cfg: &Config) -> bool {
         ros2_bridge(&self.ros2_config, cfg)
+    }
+
+    /// The daemon's own subscribers of a camera's frames besides its encoder (the ROS 2 and
+    /// view bridges), which its services are sized for on top of the users'.
+    pub fn own_subscribers(&self, cfg: &Config) -> usize {
+        usize::from(self.ros2_bridge(cfg)) + usize::from(self.viewer)
     }
 }
 
@@ -970,9 +981,9 @@ fn wait(shared: &CameraShared, d: Duration) {
 
 /// Runs one graph for the camera until it ends; an error says why it ended early.
 /// The frames service's options for a camera configured as `cfg` whose frames are
-/// `max_frame_bytes` long (the encoder and the ROS 2 bridge, when on, are one more subscriber
-/// each).
-fn publish_options(cfg: &Config, max_frame_bytes: usize, ros2: bool) -> PublishOptions {
+/// `max_frame_bytes` long (the encoder, when on, is one more subscriber, and so is each of the
+/// daemon's `own` bridges).
+fn publish_options(cfg: &Config, max_frame_bytes: usize, own: usize) -> PublishOptions {
     let mut opts = PublishOptions {
         max_frame_bytes,
         history: cfg.publish.history,
@@ -981,9 +992,7 @@ fn publish_options(cfg: &Config, max_frame_bytes: usize, ros2: bool) -> PublishO
     if cfg.output.encode != Encoding::None {
         opts.max_subscribers += 1;
     }
-    if ros2 {
-        opts.max_subscribers += 1;
-    }
+    opts.max_subscribers += own;
     opts
 }
 
@@ -993,12 +1002,12 @@ fn publish_options(cfg: &Config, max_frame_bytes: usize, ros2: bool) -> PublishO
 /// Recordings (size in the recording) and cameras at the node's current size give None; their
 /// publishers are still checked one by one in `Publisher::new`. The encoder's own service
 /// (compressed frames, far smaller) is not counted.
-pub fn publish_options_from_config(cfg: &Config, ros2: bool) -> Option<PublishOptions> {
+pub fn publish_options_from_config(cfg: &Config, own: usize) -> Option<PublishOptions> {
     let (w, h) = cfg.source.v4l2.as_ref()?.size().ok()??;
     if cfg.isp.undistort.enabled && cfg.isp.undistort.calibration.is_some() {
         return None;
     }
-    Some(publish_options(cfg, w as usize * h as usize * 3, ros2))
+    Some(publish_options(cfg, w as usize * h as usize * 3, own))
 }
 
 /// The H.264 encoder's settings from `[output]`; the bitrate is spread over the frame rate
@@ -1062,8 +1071,7 @@ fn run_graph(
         Encoding::Png => Some(Codec::Png),
         Encoding::H264 => Some(Codec::H264),
     };
-    let ros2 = ctx.ros2_bridge(cfg);
-    let opts = publish_options(cfg, plan.output_len(), ros2);
+    let opts = publish_options(cfg, plan.output_len(), ctx.own_subscribers(cfg));
     let encoder_stop = Arc::new(AtomicBool::new(false));
     let encoder = match codec {
         Some(codec) => {
@@ -1083,9 +1091,13 @@ fn run_graph(
                         } else {
                             plan.output_len()
                         },
-                        // The ROS 2 bridge reads the JPEG stream too.
+                        // The ROS 2 and view bridges read the JPEG stream too.
                         max_subscribers: PublishOptions::default().max_subscribers
-                            + usize::from(ros2 && codec == Codec::Jpeg),
+                            + if codec == Codec::Jpeg {
+                                ctx.own_subscribers(cfg)
+                            } else {
+                                0
+                            },
                     },
                     Arc::clone(&encoder_stop),
                     move |line| log.write(Level::Notice, Some(&cam), Some("encode"), &line),
@@ -1096,7 +1108,7 @@ fn run_graph(
         None => None,
     };
     #[cfg(feature = "ros2")]
-    let bridge = match (&ctx.ros2, ros2) {
+    let bridge = match (&ctx.ros2, ctx.ros2_bridge(cfg)) {
         (Some(node), true) => {
             let log = Arc::clone(&log);
             let cam = name.clone();

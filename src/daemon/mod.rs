@@ -185,6 +185,8 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         stall_cameras,
         metrics_config: cfg.metrics.clone(),
         ros2_config: cfg.ros2.clone(),
+        foxglove_config: cfg.foxglove.clone(),
+        viewer: cfg.metrics.listen.is_some() || cfg.foxglove.listen.is_some(),
         #[cfg(feature = "ros2")]
         ros2: if cfg.ros2.enabled {
             let l = Arc::clone(&log);
@@ -236,14 +238,38 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
     );
     let metrics = Arc::new(crate::metrics::Metrics::new());
     let metrics_stop = Arc::new(AtomicBool::new(false));
+    let foxglove = match cfg.foxglove.listen_addr()? {
+        Some(addr) => {
+            let server = crate::view::foxglove::FoxgloveServer::start(addr)?;
+            log.info(
+                None,
+                &format!("Foxglove view on ws://{} (foxglove.sdk.v1)", server.addr()),
+            );
+            Some(server)
+        }
+        None => None,
+    };
+    // The viewers' bridges run only when somebody can look: the preview page lives on the
+    // metrics server, the live view on the Foxglove one.
+    let view = (cfg.metrics.listen.is_some() || foxglove.is_some()).then(|| {
+        let log = Arc::clone(&log);
+        Arc::new(crate::view::Hub::new(
+            foxglove.as_ref().map(|f| f.context()),
+            move |camera: &str, line: String| {
+                log.write(Level::Notice, Some(camera), Some("view"), &line)
+            },
+        ))
+    });
     let server = match cfg.metrics.listen_addr()? {
         Some(addr) => {
-            let (bound, handle) = crate::metrics::serve(
+            let (bound, handle) = crate::metrics::serve_with_view(
                 &addr.to_string(),
                 Arc::clone(&metrics),
+                view.clone(),
                 Arc::clone(&metrics_stop),
             )?;
             log.info(None, &format!("metrics on http://{bound}/metrics"));
+            log.info(None, &format!("camera preview on http://{bound}/"));
             Some(handle)
         }
         None => None,
@@ -263,6 +289,9 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
         )
         .map_err(|e| Error::Invalid(format!("starting camera {}: {e}", c.name)))?;
         cameras.insert(c.name.clone(), cam);
+    }
+    if let Some(v) = &view {
+        v.sync(cameras.keys().map(String::as_str));
     }
 
     let probe = PoolProbe::start(&band_pool);
@@ -290,6 +319,9 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
             outcome.reloads += 1;
             let generation = files.as_mut().and_then(|f| f.begin().ok());
             let (applied, message) = reload(&opts, &mut sup, &ctx, &metrics, &mut cameras, &stop);
+            if let Some(v) = &view {
+                v.sync(cameras.keys().map(String::as_str));
+            }
             if let Some(f) = &files {
                 if let Err(e) = f.answer(applied, &message) {
                     log.warn(
@@ -336,7 +368,7 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
                 let _ = notifier.status(&status_line(&cameras));
             }
             log_bad_frames(&log, &cameras, &mut bad_seen);
-            publish_status(&log, &cameras, &mut published, dt);
+            publish_status(&log, &cameras, &mut published, dt, view.as_deref());
         }
         if let Some(n) = hang_pool_after {
             let total: u64 = cameras
@@ -383,6 +415,13 @@ pub fn run(opts: RunOptions) -> Result<Outcome> {
             );
         }
     }
+    // The bridges first (they end within a slice), then the servers that show what they fed.
+    if let Some(v) = &view {
+        v.stop();
+    }
+    if let Some(f) = foxglove {
+        f.stop();
+    }
     metrics_stop.store(true, Ordering::Relaxed);
     if let Some(h) = server {
         let _ = h.join();
@@ -400,7 +439,8 @@ fn check_shm_for_all(cfg: &DaemonConfig) -> Result<()> {
         .filter_map(|c| {
             camera::publish_options_from_config(
                 &c.config,
-                camera::ros2_bridge(&cfg.ros2, &c.config),
+                usize::from(camera::ros2_bridge(&cfg.ros2, &c.config))
+                    + usize::from(cfg.metrics.listen.is_some() || cfg.foxglove.listen.is_some()),
             )
             .map(|o| (c.name.as_str(), crate::share::shm_budget(&o)))
         })
@@ -804,6 +844,7 @@ fn publish_status(
     cameras: &BTreeMap<String, Camera>,
     out: &mut BTreeMap<String, StatusOut>,
     dt: f64,
+    view: Option<&crate::view::Hub>,
 ) {
     out.retain(|name, _| cameras.contains_key(name));
     for (name, c) in cameras {
@@ -846,6 +887,9 @@ fn publish_status(
         };
         if let Some(p) = &entry.publisher {
             let _ = p.publish(&status);
+        }
+        if let Some(v) = view {
+            v.set_status(name, &status);
         }
         let m = &s.metrics;
         m.set_subscribers(status.subscribers as usize);
