@@ -333,6 +333,15 @@ impl AsRef<[u8]> for FramePixels {
 
 const POLL: Duration = Duration::from_millis(100);
 
+/// The graph ended (its publisher went before the bridge was told): the camera thread stops
+/// the bridge next, and a "daemon gone" then would be noise, not news.
+fn wait_for_stop(stop: &AtomicBool) -> Result<()> {
+    while !stop.load(Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(())
+}
+
 fn connect_frames(camera: &str, stop: &AtomicBool) -> Result<Option<Subscriber>> {
     // The frames service appears once the graph's last stage made its publisher.
     loop {
@@ -374,13 +383,7 @@ fn run_raw(
         let frame = match frames.next_held(POLL) {
             Ok(Some(f)) => f,
             Ok(None) => continue,
-            Err(Error::DaemonGone { .. }) => {
-                // The graph ended (its publisher went first); the camera thread stops us next.
-                while !stop.load(Ordering::Relaxed) {
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-                return Ok(());
-            }
+            Err(Error::DaemonGone { .. }) => return wait_for_stop(stop),
             Err(Error::FramesHeld { .. }) => {
                 // Zenoh still holds both frames this subscriber may borrow (it has not written
                 // them out yet): wait for it rather than fail.
@@ -456,12 +459,7 @@ fn run_compressed(
         let frame = match jpeg.next_frame(POLL) {
             Ok(Some(f)) => f,
             Ok(None) => continue,
-            Err(Error::DaemonGone { .. }) => {
-                while !stop.load(Ordering::Relaxed) {
-                    std::thread::sleep(Duration::from_millis(10));
-                }
-                return Ok(());
-            }
+            Err(Error::DaemonGone { .. }) => return wait_for_stop(stop),
             Err(e) => return Err(e),
         };
         let h = *frame.header();
