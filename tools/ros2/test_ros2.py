@@ -83,7 +83,7 @@ def rss_kib(pid):
 
 
 class Daemon:
-    def __init__(self, binary, work, recording, ros2, rate=10.0, camera="front", prefix=()):
+    def __init__(self, binary, work, recording, ros2, rate=10.0, camera="front", prefix=(), extra=""):
         self.work = work
         self.ipc = work / "ipc"
         self.ipc.mkdir(mode=0o700, exist_ok=True)
@@ -106,6 +106,7 @@ frame_id = "{camera}_optical"
 [ros2]
 enabled = true
 {ros2}
+{extra}
 """
         )
         self.env = dict(os.environ, PINHOLE_IPC_ROOT=str(self.ipc))
@@ -549,7 +550,10 @@ def measure_one(args, recording, where, rate):
         endpoint = f"tcp/127.0.0.1:{port}"
         ros2 = f'mode = "peer"\nconnect = []\nlisten = ["{endpoint}"]\n'
         prefix = ()
-    daemon = Daemon(args.bin, work, recording, ros2, rate=rate, prefix=prefix)
+    # A light ISP (bilinear, no undistortion), so that what is measured is the transport, not
+    # how fast this build develops a frame.
+    light = '[isp]\ndemosaic = "bilinear"\n[isp.undistort]\nenabled = false\n'
+    daemon = Daemon(args.bin, work, recording, ros2, rate=rate, prefix=prefix, extra=light)
     try:
         time.sleep(3)
         if where == "veth":
@@ -588,7 +592,7 @@ def measure(args):
     links = ["loopback"] + (["veth"] if os.geteuid() == 0 and shutil.which("ip") else [])
     for rec in (REC_720, REC_1080):
         for where in links:
-            for rate in (30.0, 200.0):
+            for rate in (30.0, 60.0):
                 measure_one(args, rec, where, rate)
 
 
