@@ -342,13 +342,14 @@ fn wait_for_stop(stop: &AtomicBool) -> Result<()> {
     Ok(())
 }
 
-fn connect_frames(camera: &str, stop: &AtomicBool) -> Result<Option<Subscriber>> {
-    // The frames service appears once the graph's last stage made its publisher.
+/// Connects with `connect` once its service exists: the frames service appears once the
+/// graph's last stage made its publisher, the JPEG one once the encoder made its own.
+fn connect_when_there<S>(stop: &AtomicBool, connect: impl Fn() -> Result<S>) -> Result<Option<S>> {
     loop {
         if stop.load(Ordering::Relaxed) {
             return Ok(None);
         }
-        match Subscriber::connect(camera) {
+        match connect() {
             Ok(s) => return Ok(Some(s)),
             Err(Error::NoSuchCamera { .. }) | Err(Error::DaemonGone { .. }) => {
                 std::thread::sleep(Duration::from_millis(20))
@@ -367,7 +368,7 @@ fn run_raw(
     let Some(c) = node.wait_connected(stop) else {
         return Ok(());
     };
-    let Some(mut frames) = connect_frames(&opts.camera, stop)? else {
+    let Some(mut frames) = connect_when_there(stop, || Subscriber::connect(&opts.camera))? else {
         return Ok(());
     };
     let mut image = node.publisher(c, &format!("{}/image_raw", opts.camera), &rmw::IMAGE)?;
@@ -437,17 +438,11 @@ fn run_compressed(
     let Some(c) = node.wait_connected(stop) else {
         return Ok(());
     };
-    let mut jpeg = loop {
-        if stop.load(Ordering::Relaxed) {
-            return Ok(());
-        }
-        match EncodedSubscriber::connect(&opts.camera, Codec::Jpeg) {
-            Ok(s) => break s,
-            Err(Error::NoSuchCamera { .. }) | Err(Error::DaemonGone { .. }) => {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => return Err(e),
-        }
+    let Some(mut jpeg) = connect_when_there(stop, || {
+        EncodedSubscriber::connect(&opts.camera, Codec::Jpeg)
+    })?
+    else {
+        return Ok(());
     };
     let mut publisher = node.publisher(
         c,

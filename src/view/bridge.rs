@@ -83,6 +83,16 @@ impl Bridge<'_> {
         }
     }
 
+    /// Hands a picture to the feed (the page) and, with a Foxglove server, to its channel.
+    fn show(&self, h: &crate::share::FrameHeader, jpeg: Bytes) {
+        let p = self
+            .feed
+            .set_preview(h.sequence, h.width, h.height, h.capture_wall_ns, jpeg);
+        if let Some(c) = self.channels {
+            c.log_image(&p);
+        }
+    }
+
     fn watched(&self) -> bool {
         self.feed.watchers() > 0 || self.channels.is_some_and(|c| c.image_watched())
     }
@@ -142,16 +152,7 @@ impl Bridge<'_> {
                         let h = *f.header();
                         let jpeg = Bytes::copy_from_slice(f.bytes());
                         drop(f);
-                        let p = self.feed.set_preview(
-                            h.sequence,
-                            h.width,
-                            h.height,
-                            h.capture_wall_ns,
-                            jpeg,
-                        );
-                        if let Some(c) = self.channels {
-                            c.log_image(&p);
-                        }
+                        self.show(&h, jpeg);
                     }
                     Ok(None) => {}
                     // Gone (the camera's graph restarted, encode switched off): look again.
@@ -183,16 +184,7 @@ impl Bridge<'_> {
                         continue;
                     }
                     let jpeg = Bytes::copy_from_slice(&self.buf);
-                    let p = self.feed.set_preview(
-                        h.sequence,
-                        h.width,
-                        h.height,
-                        h.capture_wall_ns,
-                        jpeg,
-                    );
-                    if let Some(c) = self.channels {
-                        c.log_image(&p);
-                    }
+                    self.show(&h, jpeg);
                 }
                 Ok(_) => {}
                 // The reconnecting subscriber says so once and then waits for the camera.
